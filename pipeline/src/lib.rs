@@ -1,0 +1,6 @@
+//! Stellar's pipeline crate: configuration, the CLI and (as it lands) the dataflow graph.
+#![forbid(missing_docs)]
+
+pub mod cli;
+pub mod commands;
+pub mod config;

@@ -1,0 +1,94 @@
+//! The `stellar` binary end to end: subcommands, their output and their errors.
+
+use std::process::Command;
+
+fn stellar(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_stellar"))
+        .args(args)
+        .output()
+        .expect("run stellar");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn every_subcommand_has_help() {
+    let (ok, top, _) = stellar(&["--help"]);
+    assert!(ok);
+    let subcommands: Vec<&str> = top
+        .lines()
+        .skip_while(|l| !l.starts_with("Commands:"))
+        .skip(1)
+        .take_while(|l| l.starts_with("  "))
+        .filter_map(|l| l.split_whitespace().next())
+        .filter(|s| *s != "help")
+        .collect();
+    assert!(subcommands.contains(&"metrics"), "{top}");
+    for sub in subcommands {
+        let (ok, text, err) = stellar(&[sub, "--help"]);
+        assert!(ok, "{sub} --help failed: {err}");
+        assert!(text.contains("Usage:"), "{sub}: {text}");
+    }
+}
+
+#[test]
+fn metrics_of_two_seeds() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = dir.path().join("seed0.csv");
+    let b = dir.path().join("seed1.csv");
+    // seed 0: FWT .9, NBT 1/6, AUC .8, Final SR .7 (see stellar-report's tests)
+    std::fs::write(&a, "stage,t1,t2,t3\n1,0.8,,\n2,0.6,0.9,\n3,0.4,0.7,1.0\n").unwrap();
+    // seed 1: no forgetting, all ones: FWT 1, NBT 0, AUC 1, Final SR 1
+    std::fs::write(&b, "stage,t1,t2,t3\n1,1,,\n2,1,1,\n3,1,1,1\n").unwrap();
+    let (ok, out, err) = stellar(&[
+        "metrics",
+        a.to_str().unwrap(),
+        b.to_str().unwrap(),
+        "--method",
+        "T-Stellar",
+        "--format",
+        "csv",
+    ]);
+    assert!(ok, "{err}");
+    let line = out.lines().nth(1).unwrap();
+    let cells: Vec<&str> = line.split(',').collect();
+    assert_eq!(cells[0], "T-Stellar");
+    assert_eq!(cells[1], "2");
+    let fwt: f64 = cells[2].parse().unwrap();
+    let fwt_std: f64 = cells[3].parse().unwrap();
+    let nbt: f64 = cells[4].parse().unwrap();
+    let final_sr: f64 = cells[8].parse().unwrap();
+    assert!((fwt - 0.95).abs() < 1e-12);
+    assert!((fwt_std - (2.0f64 * 0.05 * 0.05).sqrt()).abs() < 1e-12);
+    assert!((nbt - 1.0 / 12.0).abs() < 1e-12);
+    assert!((final_sr - 0.85).abs() < 1e-12);
+
+    let (ok, md, _) = stellar(&["metrics", a.to_str().unwrap(), "--show-matrix"]);
+    assert!(ok);
+    assert!(md.contains("| run | 1 | 90.0 | 16.7 | 80.0 | 70.0 |"), "{md}");
+    assert!(md.contains("| 1 | 80 | · | · |"), "{md}");
+}
+
+#[test]
+fn metrics_errors_name_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.csv");
+    std::fs::write(&bad, "stage,a\n1,2.0\n").unwrap();
+    let (ok, _, err) = stellar(&["metrics", bad.to_str().unwrap()]);
+    assert!(!ok);
+    assert!(err.contains("bad.csv") && err.contains("[0, 1]"), "{err}");
+    let (ok, _, err) = stellar(&["metrics", "/nonexistent/R.csv"]);
+    assert!(!ok && err.contains("/nonexistent/R.csv"), "{err}");
+}
+
+#[test]
+fn config_prints_a_valid_resolved_preset() {
+    let (ok, out, err) = stellar(&["config", "--preset", "paper"]);
+    assert!(ok, "{err}");
+    assert!(out.contains("width = 1024"), "{out}");
+    let (ok, _, err) = stellar(&["config", "--preset", "nope"]);
+    assert!(!ok && err.contains("nope"), "{err}");
+}

@@ -1,0 +1,25 @@
+//! Stellar's report sink: the continual-learning success matrix `R`, the metrics the paper
+//! reports (FWT, NBT, AUC, Final SR) with their mean and standard deviation over seeds, and
+//! renderings as CSV and markdown.
+//!
+//! ```
+//! use stellar_report::{ClMetrics, SuccessMatrix};
+//! let r = SuccessMatrix::from_rows(&[vec![1.0, 0.0], vec![0.5, 1.0]]).unwrap();
+//! let m = ClMetrics::from_matrix(&r);
+//! assert_eq!(m.fwt, 1.0);
+//! assert_eq!(m.nbt, 0.25);
+//! assert_eq!(m.final_sr, 0.75);
+//! ```
+#![forbid(missing_docs)]
+
+mod csv;
+mod error;
+mod matrix;
+mod metrics;
+mod render;
+
+pub use crate::csv::{parse_csv, read_csv, to_csv, write_csv};
+pub use crate::error::{Error, Result};
+pub use crate::matrix::SuccessMatrix;
+pub use crate::metrics::{ClMetrics, MetricSummary};
+pub use crate::render::{matrix_markdown, metrics_csv, metrics_markdown};

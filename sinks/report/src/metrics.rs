@@ -1,0 +1,112 @@
+//! FWT, NBT, AUC and Final SR, exactly as the Stellar paper's appendix ("Metrics Formulations")
+//! defines them, following LIBERO (Liu et al. 2023).
+//!
+//! With `M` learned tasks and `R` 1-based:
+//!
+//! - `FWT = 1/M sum_m R[m,m]`
+//! - `NBT = 1/M sum_m 1/(M-m) sum_{q>m} (R[m,m] - R[q,m])`
+//! - `AUC = 1/M sum_m 1/(M-m+1) (R[m,m] + sum_{q>m} R[q,m])`
+//! - `Final SR = 1/M sum_j R[M,j]`
+//!
+//! The `m = M` term of NBT is `0/0`: the last task has no later stage in which to be forgotten.
+//! We count that term as 0 and keep the paper's `1/M` in front (we do not renormalise by
+//! `1/(M-1)`), so a run with one task has NBT 0 and NBT is comparable across runs of equal `M`.
+
+use crate::matrix::SuccessMatrix;
+
+/// The four continual-learning metrics of one run, as rates in `[0, 1]` (NBT may be negative
+/// when later tasks improve earlier ones).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ClMetrics {
+    /// Forward transfer: mean success on each task right after learning it.
+    pub fwt: f64,
+    /// Negative backward transfer: mean drop on each task after later tasks are learned.
+    pub nbt: f64,
+    /// Area under the success-rate curve of each task from the moment it was learned.
+    pub auc: f64,
+    /// Mean success over all tasks after learning the last one.
+    pub final_sr: f64,
+}
+
+impl ClMetrics {
+    /// Computes the metrics over the `M = R.stages()` tasks learned so far.
+    pub fn from_matrix(r: &SuccessMatrix) -> Self {
+        let m = r.stages();
+        let mf = m as f64;
+        let mut fwt = 0.0;
+        let mut nbt = 0.0;
+        let mut auc = 0.0;
+        for t in 0..m {
+            let diag = r.learned(t, t);
+            fwt += diag;
+            let later: Vec<f64> = (t + 1..m).map(|q| r.learned(q, t)).collect();
+            if !later.is_empty() {
+                nbt += later.iter().map(|v| diag - v).sum::<f64>() / later.len() as f64;
+            }
+            auc += (diag + later.iter().sum::<f64>()) / (later.len() + 1) as f64;
+        }
+        let final_sr = (0..m).map(|j| r.learned(m - 1, j)).sum::<f64>() / mf;
+        Self {
+            fwt: fwt / mf,
+            nbt: nbt / mf,
+            auc: auc / mf,
+            final_sr,
+        }
+    }
+
+    fn as_array(&self) -> [f64; 4] {
+        [self.fwt, self.nbt, self.auc, self.final_sr]
+    }
+
+    fn from_array(a: [f64; 4]) -> Self {
+        Self {
+            fwt: a[0],
+            nbt: a[1],
+            auc: a[2],
+            final_sr: a[3],
+        }
+    }
+}
+
+/// Mean and standard deviation of the metrics over seeds.
+///
+/// The standard deviation is the sample one (`n - 1` in the denominator), and 0 for one seed.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct MetricSummary {
+    /// Per-metric mean over seeds.
+    pub mean: ClMetrics,
+    /// Per-metric sample standard deviation over seeds.
+    pub std: ClMetrics,
+    /// How many seeds went in.
+    pub seeds: usize,
+}
+
+impl MetricSummary {
+    /// Summarises the metrics of several seeds. `None` for an empty slice.
+    pub fn over_seeds(runs: &[ClMetrics]) -> Option<Self> {
+        if runs.is_empty() {
+            return None;
+        }
+        let n = runs.len() as f64;
+        let mut mean = [0.0; 4];
+        for run in runs {
+            for (acc, v) in mean.iter_mut().zip(run.as_array()) {
+                *acc += v / n;
+            }
+        }
+        let mut std = [0.0; 4];
+        if runs.len() > 1 {
+            for run in runs {
+                for ((acc, v), mu) in std.iter_mut().zip(run.as_array()).zip(mean) {
+                    *acc += (v - mu).powi(2) / (n - 1.0);
+                }
+            }
+            std.iter_mut().for_each(|s| *s = s.sqrt());
+        }
+        Some(Self {
+            mean: ClMetrics::from_array(mean),
+            std: ClMetrics::from_array(std),
+            seeds: runs.len(),
+        })
+    }
+}
