@@ -274,7 +274,11 @@ fn preset_table(name: &str, origin: &str) -> Result<toml::Table, ConfigError> {
         .ok_or_else(|| ConfigError::UnknownPreset {
             origin: origin.to_string(),
             name: name.to_string(),
-            known: PRESETS.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", "),
+            known: PRESETS
+                .iter()
+                .map(|(n, _)| *n)
+                .collect::<Vec<_>>()
+                .join(", "),
         })?;
     text.parse::<toml::Table>().map_err(|e| ConfigError::Parse {
         origin: format!("preset {name}"),
@@ -304,10 +308,12 @@ impl StellarConfig {
     /// Parses configuration text; `origin` names it in errors. Without a `preset` key the
     /// file starts from `cpu-small`.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let over = text.parse::<toml::Table>().map_err(|e| ConfigError::Parse {
-            origin: origin.to_string(),
-            message: e.to_string(),
-        })?;
+        let over = text
+            .parse::<toml::Table>()
+            .map_err(|e| ConfigError::Parse {
+                origin: origin.to_string(),
+                message: e.to_string(),
+            })?;
         let name = match over.get("preset") {
             None => "cpu-small".to_string(),
             Some(toml::Value::String(s)) => s.clone(),
@@ -395,7 +401,7 @@ impl StellarConfig {
                 return Err(bad(key, v.to_string(), "must be at least 1"));
             }
         }
-        if self.model.width % self.model.heads != 0 {
+        if !self.model.width.is_multiple_of(self.model.heads) {
             return Err(bad(
                 "model.heads",
                 self.model.heads.to_string(),
@@ -413,7 +419,10 @@ impl StellarConfig {
             return Err(bad(
                 "model.semantic_top_k",
                 self.model.semantic_top_k.to_string(),
-                &format!("must be in 1..=model.max_components = {}", self.model.max_components),
+                &format!(
+                    "must be in 1..=model.max_components = {}",
+                    self.model.max_components
+                ),
             ));
         }
         if self.variant == Variant::TsStellar && self.model.skill_encoder_layers == 0 {
@@ -431,7 +440,11 @@ impl StellarConfig {
         ];
         for (key, v) in unit {
             if !(0.0..=1.0).contains(&v) || (key.contains("dropout") && v >= 1.0) {
-                return Err(bad(key, v.to_string(), "must be in [0, 1) for dropout, [0, 1] for fractions"));
+                return Err(bad(
+                    key,
+                    v.to_string(),
+                    "must be in [0, 1) for dropout, [0, 1] for fractions",
+                ));
             }
         }
         let strictly_positive: [(&str, f64); 5] = [
@@ -472,7 +485,11 @@ impl StellarConfig {
                 .strip_prefix("cuda:")
                 .is_some_and(|n| n.parse::<usize>().is_ok());
         if !device_ok {
-            return Err(bad("device", format!("{:?}", self.device), "must be \"cpu\", \"cuda\" or \"cuda:N\""));
+            return Err(bad(
+                "device",
+                format!("{:?}", self.device),
+                "must be \"cpu\", \"cuda\" or \"cuda:N\"",
+            ));
         }
         Ok(())
     }

@@ -1,5 +1,7 @@
 //! The `stellar` binary end to end: subcommands, their output and their errors.
 
+#![allow(clippy::unwrap_used)]
+
 use std::process::Command;
 
 fn stellar(args: &[&str]) -> (bool, String, String) {
@@ -68,7 +70,10 @@ fn metrics_of_two_seeds() {
 
     let (ok, md, _) = stellar(&["metrics", a.to_str().unwrap(), "--show-matrix"]);
     assert!(ok);
-    assert!(md.contains("| run | 1 | 90.0 | 16.7 | 80.0 | 70.0 |"), "{md}");
+    assert!(
+        md.contains("| run | 1 | 90.0 | 16.7 | 80.0 | 70.0 |"),
+        "{md}"
+    );
     assert!(md.contains("| 1 | 80 | · | · |"), "{md}");
 }
 

@@ -1,11 +1,16 @@
 //! Configuration: presets, overrides, and errors that name the key and the file.
 
+#![allow(clippy::unwrap_used)]
+
 use stellar::config::{ConfigError, KnowledgeModel, StellarConfig, Variant};
 
 #[test]
 fn paper_preset_is_the_papers_table() {
     let c = StellarConfig::preset("paper").unwrap();
-    assert_eq!((c.model.width, c.model.layers, c.model.heads), (1024, 12, 8));
+    assert_eq!(
+        (c.model.width, c.model.layers, c.model.heads),
+        (1024, 12, 8)
+    );
     assert_eq!((c.model.experts, c.model.top_k), (4, 2));
     assert_eq!((c.model.latent_dim, c.model.chunk), (10, 10));
     assert_eq!(c.knowledge.gamma0, 5.0);
@@ -34,7 +39,10 @@ fn a_file_overrides_single_keys_of_its_preset() {
     .unwrap();
     assert_eq!(c.variant, Variant::Er);
     assert_eq!(c.train.steps_per_task, 20);
-    assert_eq!(c.train.batch_size, 128, "untouched keys keep the preset's value");
+    assert_eq!(
+        c.train.batch_size, 128,
+        "untouched keys keep the preset's value"
+    );
     assert_eq!(c.model.width, 1024);
 }
 
@@ -46,7 +54,9 @@ fn resolved_config_round_trips_through_toml() {
 }
 
 fn error(text: &str) -> String {
-    StellarConfig::from_toml(text, "run.toml").unwrap_err().to_string()
+    StellarConfig::from_toml(text, "run.toml")
+        .unwrap_err()
+        .to_string()
 }
 
 #[test]
@@ -60,7 +70,10 @@ fn unknown_keys_name_the_key_and_the_file() {
 #[test]
 fn out_of_range_values_name_the_key_and_the_file() {
     let e = error("[model]\ntop_k = 5\n");
-    assert!(e.contains("run.toml") && e.contains("model.top_k") && e.contains("5"), "{e}");
+    assert!(
+        e.contains("run.toml") && e.contains("model.top_k") && e.contains("5"),
+        "{e}"
+    );
     let e = error("[model]\nheads = 5\n");
     assert!(e.contains("model.heads"), "{e}");
     let e = error("[replay]\nfraction = 1.5\n");

@@ -2,7 +2,10 @@
 
 use std::path::PathBuf;
 
-use stellar_report::{ClMetrics, MetricSummary, matrix_markdown, metrics_csv, metrics_markdown, read_csv};
+use stellar_report::{
+    ClMetrics, MetricSummary, matrix_markdown, metrics_csv, metrics_markdown, plot_success_curves,
+    plot_success_heatmap, read_csv,
+};
 
 /// Output formats of `stellar metrics`.
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -30,6 +33,9 @@ pub struct MetricsArgs {
     /// Also print each success matrix (markdown format only).
     #[arg(long)]
     pub show_matrix: bool,
+    /// Write a heatmap and the success curves of each matrix as PNGs into this folder.
+    #[arg(long, value_name = "DIR")]
+    pub plot: Option<PathBuf>,
 }
 
 /// Runs `stellar metrics`.
@@ -52,6 +58,28 @@ pub fn run(args: &MetricsArgs) -> anyhow::Result<()> {
         }
         per_seed.push(ClMetrics::from_matrix(&r));
         matrices.push(r);
+    }
+    if let Some(dir) = &args.plot {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| anyhow::anyhow!("creating {}: {e}", dir.display()))?;
+        for (path, r) in args.files.iter().zip(&matrices) {
+            let stem = path
+                .file_stem()
+                .map_or("R".into(), |s| s.to_string_lossy().into_owned());
+            let heatmap = dir.join(format!("{stem}_heatmap.png"));
+            let curves = dir.join(format!("{stem}_curves.png"));
+            plot_success_heatmap(
+                r,
+                &format!("{}: success matrix ({stem})", args.method),
+                &heatmap,
+            )?;
+            plot_success_curves(
+                r,
+                &format!("{}: success per task ({stem})", args.method),
+                &curves,
+            )?;
+            eprintln!("wrote {} and {}", heatmap.display(), curves.display());
+        }
     }
     let summary = MetricSummary::over_seeds(&per_seed)
         .ok_or_else(|| anyhow::anyhow!("no success matrices given"))?;

@@ -31,7 +31,11 @@ pub fn parse_csv(text: &str, origin: &str) -> Result<SuccessMatrix> {
     if lines.is_empty() {
         return Err(fail("empty file: no rows".into()));
     }
-    let header = if lines[0].1.iter().any(|c| !c.is_empty() && parse_cell(c).is_err()) {
+    let header = if lines[0]
+        .1
+        .iter()
+        .any(|c| !c.is_empty() && parse_cell(c).is_err())
+    {
         Some(lines.remove(0).1)
     } else {
         None
@@ -63,7 +67,11 @@ pub fn parse_csv(text: &str, origin: &str) -> Result<SuccessMatrix> {
                 cells.len(),
                 tasks.len() + skip,
                 tasks.len(),
-                if skip == 1 { " plus the stage label" } else { "" }
+                if skip == 1 {
+                    " plus the stage label"
+                } else {
+                    ""
+                }
             )));
         }
         let mut row = Vec::with_capacity(tasks.len());

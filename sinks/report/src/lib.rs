@@ -1,6 +1,6 @@
 //! Stellar's report sink: the continual-learning success matrix `R`, the metrics the paper
 //! reports (FWT, NBT, AUC, Final SR) with their mean and standard deviation over seeds, and
-//! renderings as CSV and markdown.
+//! renderings as CSV, markdown and PNG (heatmap of `R`, success curves).
 //!
 //! ```
 //! use stellar_report::{ClMetrics, SuccessMatrix};
@@ -16,10 +16,12 @@ mod csv;
 mod error;
 mod matrix;
 mod metrics;
+mod plot;
 mod render;
 
 pub use crate::csv::{parse_csv, read_csv, to_csv, write_csv};
 pub use crate::error::{Error, Result};
 pub use crate::matrix::SuccessMatrix;
 pub use crate::metrics::{ClMetrics, MetricSummary};
+pub use crate::plot::{plot_success_curves, plot_success_heatmap};
 pub use crate::render::{matrix_markdown, metrics_csv, metrics_markdown};

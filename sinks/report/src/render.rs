@@ -13,8 +13,9 @@ fn pct(mean: f64, std: f64, seeds: usize) -> String {
 
 /// A markdown table with one row per method (in percent, `mean ± std` over seeds).
 pub fn metrics_markdown(rows: &[(String, MetricSummary)]) -> String {
-    let mut out =
-        String::from("| method | seeds | FWT (↑) | NBT (↓) | AUC (↑) | Final SR (↑) |\n|---|---|---|---|---|---|\n");
+    let mut out = String::from(
+        "| method | seeds | FWT (↑) | NBT (↓) | AUC (↑) | Final SR (↑) |\n|---|---|---|---|---|---|\n",
+    );
     for (name, s) in rows {
         out.push_str(&format!(
             "| {name} | {} | {} | {} | {} | {} |\n",
@@ -30,9 +31,8 @@ pub fn metrics_markdown(rows: &[(String, MetricSummary)]) -> String {
 
 /// The same table as CSV, rates in `[0, 1]` with separate std columns.
 pub fn metrics_csv(rows: &[(String, MetricSummary)]) -> String {
-    let mut out = String::from(
-        "method,seeds,fwt,fwt_std,nbt,nbt_std,auc,auc_std,final_sr,final_sr_std\n",
-    );
+    let mut out =
+        String::from("method,seeds,fwt,fwt_std,nbt,nbt_std,auc,auc_std,final_sr,final_sr_std\n");
     for (name, s) in rows {
         out.push_str(&format!(
             "{name},{},{},{},{},{},{},{},{},{}\n",

@@ -1,5 +1,7 @@
 //! Reading and writing success matrices, and the errors bad files give.
 
+#![allow(clippy::unwrap_used)]
+
 use stellar_report::{SuccessMatrix, parse_csv, read_csv, to_csv, write_csv};
 
 #[test]
@@ -38,9 +40,15 @@ fn err(text: &str) -> String {
 #[test]
 fn errors_name_the_file_and_the_cell() {
     let e = err("stage,a,b\n1,0.9,\n2,1.5,0.8\n");
-    assert!(e.contains("R.csv") && e.contains("row 2, column 1 (a)") && e.contains("[0, 1]"), "{e}");
+    assert!(
+        e.contains("R.csv") && e.contains("row 2, column 1 (a)") && e.contains("[0, 1]"),
+        "{e}"
+    );
     let e = err("stage,a,b\n1,0.9,\n2,,0.8\n");
-    assert!(e.contains("row 2, column 1 (a)") && e.contains("missing"), "{e}");
+    assert!(
+        e.contains("row 2, column 1 (a)") && e.contains("missing"),
+        "{e}"
+    );
     let e = err("stage,a,b\n1,0.9\n");
     assert!(e.contains("line 2") && e.contains("expected 3"), "{e}");
     let e = err("stage,a,b\n1,0.9,x\n");

@@ -1,5 +1,7 @@
 //! Metrics against matrices computed by hand from the paper's formulas.
 
+#![allow(clippy::unwrap_used)]
+
 use stellar_report::{ClMetrics, MetricSummary, SuccessMatrix, parse_csv};
 
 fn close(a: f64, b: f64) -> bool {
@@ -24,10 +26,18 @@ fn three_tasks_by_hand() {
 /// Upper-triangle values (zero-shot success on future tasks) must not change any metric.
 #[test]
 fn future_tasks_do_not_count() {
-    let a = SuccessMatrix::from_rows(&[vec![0.8, 0.0, 0.0], vec![0.6, 0.9, 0.0], vec![0.4, 0.7, 1.0]])
-        .unwrap();
-    let b = SuccessMatrix::from_rows(&[vec![0.8, 0.5, 0.3], vec![0.6, 0.9, 0.9], vec![0.4, 0.7, 1.0]])
-        .unwrap();
+    let a = SuccessMatrix::from_rows(&[
+        vec![0.8, 0.0, 0.0],
+        vec![0.6, 0.9, 0.0],
+        vec![0.4, 0.7, 1.0],
+    ])
+    .unwrap();
+    let b = SuccessMatrix::from_rows(&[
+        vec![0.8, 0.5, 0.3],
+        vec![0.6, 0.9, 0.9],
+        vec![0.4, 0.7, 1.0],
+    ])
+    .unwrap();
     assert_eq!(ClMetrics::from_matrix(&a), ClMetrics::from_matrix(&b));
 }
 

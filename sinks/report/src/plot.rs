@@ -1,0 +1,163 @@
+//! Pictures of a run: the success matrix as a heatmap and the success curve of every task.
+//!
+//! PNGs drawn with plotters and a bundled DejaVu Sans (no system fonts needed).
+
+use std::path::Path;
+use std::sync::Once;
+
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+
+use crate::error::{Error, Result};
+use crate::matrix::SuccessMatrix;
+
+static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+static REGISTER: Once = Once::new();
+
+fn register_font() {
+    REGISTER.call_once(|| {
+        // The bundled file is a valid TrueType font; failure would only drop the labels.
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+    });
+}
+
+fn plot_error(path: &Path, e: impl std::fmt::Display) -> Error {
+    Error::Matrix {
+        origin: path.display().to_string(),
+        message: format!("drawing the plot failed: {e}"),
+    }
+}
+
+/// White (0) to dark blue (1).
+fn shade(v: f64) -> RGBColor {
+    let t = v.clamp(0.0, 1.0);
+    let lerp = |a: f64, b: f64| (a + (b - a) * t).round() as u8;
+    RGBColor(lerp(247.0, 8.0), lerp(251.0, 48.0), lerp(255.0, 107.0))
+}
+
+/// Draws `R` as a heatmap, rows = learning stages, columns = tasks, with the value in each cell.
+pub fn plot_success_heatmap(r: &SuccessMatrix, title: &str, path: &Path) -> Result<()> {
+    register_font();
+    let m = r.tasks().len();
+    let stages = r.stages();
+    let cell = 60u32;
+    let width = 260 + cell * m as u32;
+    let height = 120 + cell * stages as u32;
+    let root = BitMapBackend::new(path, (width, height)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(10)
+        .x_label_area_size(40)
+        .y_label_area_size(180)
+        // A segmented range `0..n` has n + 1 segments, hence the `- 1`.
+        .build_cartesian_2d(
+            (0..m - 1).into_segmented(),
+            (0..stages - 1).into_segmented(),
+        )
+        .map_err(|e| plot_error(path, e))?;
+    let tasks = r.tasks().to_vec();
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_labels(m)
+        .y_labels(stages)
+        .x_label_formatter(&|v| match v {
+            SegmentValue::CenterOf(j) => format!("task {}", j + 1),
+            _ => String::new(),
+        })
+        .y_label_formatter(&|v| match v {
+            // The first stage is drawn at the top.
+            SegmentValue::CenterOf(y) if *y < stages => {
+                format!(
+                    "after {}",
+                    tasks.get(stages - 1 - y).cloned().unwrap_or_default()
+                )
+            }
+            _ => String::new(),
+        })
+        .x_desc("evaluated task")
+        .draw()
+        .map_err(|e| plot_error(path, e))?;
+    for i in 0..stages {
+        // Row 0 (first stage) at the top.
+        let y = stages - 1 - i;
+        for j in 0..m {
+            let value = r.get(i, j);
+            let colour = value.map_or(RGBColor(230, 230, 230), shade);
+            chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [
+                        (SegmentValue::Exact(j), SegmentValue::Exact(y)),
+                        (SegmentValue::Exact(j + 1), SegmentValue::Exact(y + 1)),
+                    ],
+                    colour.filled(),
+                )))
+                .map_err(|e| plot_error(path, e))?;
+            if let Some(v) = value {
+                let text_colour = if v > 0.5 { WHITE } else { BLACK };
+                chart
+                    .draw_series(std::iter::once(Text::new(
+                        format!("{:.0}", 100.0 * v),
+                        (SegmentValue::CenterOf(j), SegmentValue::CenterOf(y)),
+                        ("sans-serif", 16).into_font().color(&text_colour),
+                    )))
+                    .map_err(|e| plot_error(path, e))?;
+            }
+        }
+    }
+    root.present().map_err(|e| plot_error(path, e))?;
+    Ok(())
+}
+
+/// Draws one line per task: its success at every stage from the one it was learned in.
+pub fn plot_success_curves(r: &SuccessMatrix, title: &str, path: &Path) -> Result<()> {
+    register_font();
+    let stages = r.stages();
+    let root = BitMapBackend::new(path, (720, 420)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0.8f64..(stages as f64 + 0.2), 0.0f64..100.0)
+        .map_err(|e| plot_error(path, e))?;
+    chart
+        .configure_mesh()
+        .x_labels(stages.min(20))
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .x_desc("tasks learned")
+        .y_desc("success (%)")
+        .draw()
+        .map_err(|e| plot_error(path, e))?;
+    for (j, name) in r.tasks().iter().enumerate().take(stages) {
+        let colour = Palette99::pick(j).to_rgba();
+        let points: Vec<(f64, f64)> = (j..stages)
+            .filter_map(|i| r.get(i, j).map(|v| ((i + 1) as f64, 100.0 * v)))
+            .collect();
+        chart
+            .draw_series(LineSeries::new(points.clone(), colour.stroke_width(2)))
+            .map_err(|e| plot_error(path, e))?
+            .label(name.clone())
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2))
+            });
+        chart
+            .draw_series(
+                points
+                    .into_iter()
+                    .map(|p| Circle::new(p, 3, colour.filled())),
+            )
+            .map_err(|e| plot_error(path, e))?;
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::LowerLeft)
+        .draw()
+        .map_err(|e| plot_error(path, e))?;
+    root.present().map_err(|e| plot_error(path, e))?;
+    Ok(())
+}
