@@ -16,6 +16,14 @@ pub struct Cli {
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// The whole system on a small Meta-World sequence: export demos, train T-Stellar and ER, evaluate, report.
+    Demo(commands::demo::DemoArgs),
+    /// A continual-learning experiment on a recorded LeRobot dataset: train, evaluate closed loop, report.
+    Run(commands::run::RunArgs),
+    /// Export Meta-World scripted-expert demonstrations as a LeRobot v3.0 dataset (CW10 order by default).
+    Export(commands::export::ExportArgs),
+    /// Fit the knowledge space (DPMM or HDP, memoized VB with moves) to latents from a CSV or .npy file.
+    Knowledge(commands::knowledge::KnowledgeArgs),
     /// Continual-learning metrics (FWT, NBT, AUC, Final SR) from success-matrix CSV files, one file per seed.
     Metrics(commands::metrics::MetricsArgs),
     /// Print a resolved configuration (a preset, or a file over its preset), after validating it.
@@ -25,6 +33,10 @@ pub enum Command {
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Demo(args) => commands::demo::run(&args),
+        Command::Run(args) => commands::run::run(&args),
+        Command::Export(args) => commands::export::run(&args),
+        Command::Knowledge(args) => commands::knowledge::run(&args),
         Command::Metrics(args) => commands::metrics::run(&args),
         Command::Config(args) => commands::config::run(&args),
     }

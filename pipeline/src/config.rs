@@ -136,8 +136,14 @@ pub struct ModelConfig {
     pub decoder_layers: usize,
     /// Hidden layers of the router.
     pub router_hidden_layers: usize,
+    /// Width of the router's hidden layers.
+    pub router_hidden: usize,
     /// Hidden width of the action projection.
     pub action_hidden: usize,
+    /// Channels of each stage of the FiLM-ResNet (from scratch).
+    pub vision_channels: Vec<usize>,
+    /// Residual blocks per FiLM-ResNet stage.
+    pub vision_blocks_per_stage: usize,
     /// Visual tokens per camera.
     pub tokens_per_camera: usize,
     /// Side of the static camera's image.
@@ -148,6 +154,8 @@ pub struct ModelConfig {
     pub semantic_top_k: usize,
     /// Size of the learnable component-embedding table (the most components f_S can name).
     pub max_components: usize,
+    /// Width of a component embedding in f_S.
+    pub component_embed_dim: usize,
 }
 
 /// Which Dirichlet-process model the knowledge space is.
@@ -250,7 +258,7 @@ pub struct StellarConfig {
     pub variant: Variant,
     /// Routing features.
     pub routing: Routing,
-    /// `cpu`, `cuda` or `cuda:N`.
+    /// `cpu`, `cuda` or `auto` (CUDA when available).
     pub device: String,
     /// Seed of every random number generator.
     pub seed: u64,
@@ -374,7 +382,10 @@ impl StellarConfig {
             value,
             why: why.to_string(),
         };
-        let positive: [(&str, usize); 20] = [
+        let positive: [(&str, usize); 23] = [
+            ("model.router_hidden", self.model.router_hidden),
+            ("model.vision_blocks_per_stage", self.model.vision_blocks_per_stage),
+            ("model.component_embed_dim", self.model.component_embed_dim),
             ("model.width", self.model.width),
             ("model.layers", self.model.layers),
             ("model.heads", self.model.heads),
@@ -478,17 +489,18 @@ impl StellarConfig {
                 "T-Stellar uses the DP mixture; set variant = \"ts_stellar\" for the HDP",
             ));
         }
-        let device_ok = self.device == "cpu"
-            || self.device == "cuda"
-            || self
-                .device
-                .strip_prefix("cuda:")
-                .is_some_and(|n| n.parse::<usize>().is_ok());
-        if !device_ok {
+        if !matches!(self.device.as_str(), "cpu" | "cuda" | "auto") {
             return Err(bad(
                 "device",
                 format!("{:?}", self.device),
-                "must be \"cpu\", \"cuda\" or \"cuda:N\"",
+                "must be \"cpu\", \"cuda\" or \"auto\"",
+            ));
+        }
+        if self.model.vision_channels.is_empty() || self.model.vision_channels.contains(&0) {
+            return Err(bad(
+                "model.vision_channels",
+                format!("{:?}", self.model.vision_channels),
+                "needs at least one stage, each with at least 1 channel",
             ));
         }
         Ok(())

@@ -6,3 +6,6 @@ pub mod commands;
 pub mod config;
 pub mod dataflow;
 pub mod learner;
+pub mod learner_impl;
+pub mod run;
+pub mod setup;

@@ -1,4 +1,8 @@
 //! One module per subcommand: its clap arguments and a `run` function.
 
 pub mod config;
+pub mod demo;
+pub mod export;
+pub mod knowledge;
 pub mod metrics;
+pub mod run;

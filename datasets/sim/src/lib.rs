@@ -1,0 +1,18 @@
+//! Closed-loop simulators for Stellar behind a small versioned protocol (see `PROTOCOL.md`):
+//! a long-lived Python server (`python/stellar_sim_server.py`, Meta-World first) and its Rust
+//! client [`SimClient`], which implements [`stellar_data::Environment`]; plus the scripted-expert
+//! demonstration export to LeRobot v3.0 ([`export_demos`]).
+
+mod client;
+mod error;
+mod export;
+pub mod protocol;
+
+pub use client::{
+    ExpertRollout, SERVER_ENV, SimClient, SimConfig, VENV_ENV, default_python, default_script,
+};
+pub use error::{Error, Result};
+pub use export::{
+    CW10, EXPORT_REPORT_PATH, ExportConfig, ExportEvent, ExportReport, TaskExport, export_demos,
+    metaworld_action_names, metaworld_state_names,
+};

@@ -1,0 +1,141 @@
+//! Stellar's evaluation operator: closed-loop rollouts that fill one row of the success matrix.
+//!
+//! A policy acts in action chunks (the paper's chunk of 10): it sees an observation, proposes
+//! a chunk, the environment executes it (stopping early on success), and so on until success
+//! or the step limit. Evaluation episodes draw their configurations from seeds disjoint from
+//! the demonstrations' (see [`EVAL_SEED_OFFSET`]), so no policy is scored on a training scene.
+#![forbid(missing_docs)]
+
+use stellar_data::{Environment, Observation, ResetRequest, Task};
+
+/// Evaluation seeds start here. Demonstration exports draw `seed + 10^6 * task + attempt`,
+/// far below it, and the value stays under 2^32 (numpy seeds).
+pub const EVAL_SEED_OFFSET: u64 = 1_000_000_000;
+
+/// Errors of a rollout.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// The environment failed.
+    #[error("environment, task {task}")]
+    Environment {
+        /// Task name.
+        task: String,
+        /// The environment's error.
+        #[source]
+        source: stellar_data::Error,
+    },
+    /// The policy failed or produced an unusable chunk.
+    #[error("policy, task {task}: {message}")]
+    Policy {
+        /// Task name.
+        task: String,
+        /// What went wrong.
+        message: String,
+    },
+}
+
+/// Result alias of this crate.
+pub type Result<T> = std::result::Result<T, Error>;
+
+/// A policy as rollouts drive it: an observation in, a chunk of actions out.
+pub trait ChunkPolicy {
+    /// Called at the start of each episode.
+    fn reset(&mut self) {}
+    /// The next chunk of actions (each of the environment's action width) for `task`.
+    fn act(&mut self, task: &Task, observation: &Observation) -> std::result::Result<Vec<Vec<f32>>, String>;
+}
+
+/// The outcome of one rollout.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rollout {
+    /// Seed of the episode's configuration.
+    pub seed: u64,
+    /// Whether the task succeeded.
+    pub success: bool,
+    /// Environment steps taken.
+    pub steps: usize,
+}
+
+/// Runs one episode of `task` from `seed`, at most `max_steps` steps.
+pub fn rollout(
+    env: &mut dyn Environment,
+    policy: &mut dyn ChunkPolicy,
+    task: &Task,
+    seed: u64,
+    max_steps: usize,
+) -> Result<Rollout> {
+    // Datasets may carry only the instruction; the environment knows its tasks' names.
+    let name = task
+        .name
+        .clone()
+        .or_else(|| {
+            env.spec()
+                .tasks
+                .iter()
+                .find(|t| t.instruction == task.instruction)
+                .and_then(|t| t.name.clone())
+        })
+        .unwrap_or_else(|| task.instruction.clone());
+    let env_err = |source| Error::Environment {
+        task: name.clone(),
+        source,
+    };
+    let action_dim = env.spec().action_dim;
+    let start = env.reset(&ResetRequest::seeded(name.clone(), seed)).map_err(env_err)?;
+    policy.reset();
+    let mut observation = start.observation;
+    let mut steps = 0;
+    while steps < max_steps {
+        let mut chunk = policy.act(task, &observation).map_err(|message| Error::Policy {
+            task: name.clone(),
+            message,
+        })?;
+        if chunk.is_empty() {
+            return Err(Error::Policy {
+                task: name.clone(),
+                message: "returned an empty action chunk".into(),
+            });
+        }
+        if let Some(bad) = chunk.iter().find(|a| a.len() != action_dim || a.iter().any(|v| !v.is_finite())) {
+            return Err(Error::Policy {
+                task: name.clone(),
+                message: format!("returned action {bad:?}; the environment takes {action_dim} finite values"),
+            });
+        }
+        chunk.truncate(max_steps - steps);
+        let outcome = env.step_chunk(&chunk).map_err(env_err)?;
+        steps += outcome.executed.max(1);
+        if outcome.success {
+            return Ok(Rollout {
+                seed,
+                success: true,
+                steps,
+            });
+        }
+        if outcome.done {
+            break;
+        }
+        observation = outcome.observation;
+    }
+    Ok(Rollout {
+        seed,
+        success: false,
+        steps,
+    })
+}
+
+/// Success rate of `task` over `episodes` rollouts seeded `EVAL_SEED_OFFSET + 0, 1, ...`.
+pub fn success_rate(
+    env: &mut dyn Environment,
+    policy: &mut dyn ChunkPolicy,
+    task: &Task,
+    episodes: usize,
+    max_steps: usize,
+) -> Result<(f64, Vec<Rollout>)> {
+    let mut rollouts = Vec::with_capacity(episodes);
+    for i in 0..episodes {
+        rollouts.push(rollout(env, policy, task, EVAL_SEED_OFFSET + i as u64, max_steps)?);
+    }
+    let wins = rollouts.iter().filter(|r| r.success).count();
+    Ok((wins as f64 / episodes.max(1) as f64, rollouts))
+}

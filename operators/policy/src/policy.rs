@@ -1,0 +1,377 @@
+//! The policy surface: [`Batch`] and [`Observation`], the [`Policy`] trait (LeRobot's
+//! `forward -> (loss, loss_dict)`, `predict_action_chunk`, `select_action`, `reset`) and
+//! [`StellarPolicy`], which owns its var store and every network of the configured variant.
+
+use std::collections::{BTreeMap, VecDeque};
+
+use tch::{Device, Kind, Tensor, nn, nn::Module};
+
+use crate::config::{PolicyConfig, Variant};
+use crate::error::{Error, Result};
+use crate::knowledge_embed::KnowledgeEmbedding;
+use crate::loss::{LossDict, LossTerms, total_loss};
+use crate::prior::{KnowledgePrior, KnowledgeSnapshotTensors, check_prior};
+use crate::transformer::{Conditioning, DenoisingHead};
+use crate::vae::{HierVae, TaskVae, VaeInput, VaeOutput};
+use crate::vision::ObservationEncoder;
+
+/// Optimiser group of the encoders and the action head.
+pub const GROUP_HEAD: usize = 0;
+/// Optimiser group of the latent encoder/decoder (VAE) and the knowledge embedding.
+pub const GROUP_LATENT: usize = 1;
+
+/// What the policy sees at one step, batched.
+#[derive(Debug)]
+pub struct Observation {
+    /// Images `[B, 3, H, W]` (float, [0, 1]) keyed by camera name.
+    pub images: BTreeMap<String, Tensor>,
+    /// Proprioception `[B, P]`.
+    pub proprio: Tensor,
+    /// Frozen sentence embeddings of the instructions `[B, text.dim]` (see [`crate::text`]).
+    pub lang: Tensor,
+}
+
+/// A training batch: observations and the demonstrated action chunks.
+#[derive(Debug)]
+pub struct Batch {
+    /// The observations.
+    pub obs: Observation,
+    /// Demonstrated actions `[B, chunk, A]`.
+    pub actions: Tensor,
+}
+
+/// A policy as the trainer and the evaluator use it.
+pub trait Policy {
+    /// Training loss L_total and its terms on a batch (in the policy's current train/eval mode).
+    fn forward(&self, batch: &Batch) -> Result<(Tensor, LossDict)>;
+    /// A sampled action chunk `[B, chunk, A]` (evaluation mode, no gradient).
+    fn predict_action_chunk(&self, obs: &Observation) -> Result<Tensor>;
+    /// The next action `[B, A]`, sampling a new chunk when the queue of the last one is empty.
+    fn select_action(&mut self, obs: &Observation) -> Result<Tensor>;
+    /// Forgets queued actions (call at episode start).
+    fn reset(&mut self);
+}
+
+/// The token embeddings of an observation.
+#[derive(Debug)]
+pub struct Embeddings {
+    /// e_lang `[B, W]`.
+    pub lang: Tensor,
+    /// e_obs `[B, N_obs, W]`.
+    pub obs: Tensor,
+    /// e_proprio `[B, W]`.
+    pub proprio: Tensor,
+}
+
+#[derive(Debug)]
+enum LatentEncoder {
+    None,
+    Task(TaskVae),
+    Hier(HierVae),
+}
+
+/// Stellar's policy (or one of its ablations / the ER baseline), per [`PolicyConfig`].
+#[derive(Debug)]
+pub struct StellarPolicy {
+    cfg: PolicyConfig,
+    vs: nn::VarStore,
+    lang_proj: nn::Linear,
+    obs: ObservationEncoder,
+    latent: LatentEncoder,
+    know: Option<KnowledgeEmbedding>,
+    head: DenoisingHead,
+    task_prior: Box<dyn KnowledgePrior>,
+    skill_prior: Box<dyn KnowledgePrior>,
+    train: bool,
+    queue: VecDeque<Tensor>,
+}
+
+impl StellarPolicy {
+    /// Validates `cfg` and builds every network on `cfg.device`, initialised randomly; priors
+    /// start as N(0, I) until the knowledge space provides components. Starts in training mode.
+    pub fn new(cfg: PolicyConfig) -> Result<Self> {
+        cfg.validate()?;
+        let device = cfg.device.resolve()?;
+        let vs = nn::VarStore::new(device);
+        let root = vs.root();
+        let head_p = root.set_group(GROUP_HEAD);
+        let lat_p = root.set_group(GROUP_LATENT);
+        let lang_proj = nn::linear(
+            &head_p / "lang_proj",
+            cfg.text.dim,
+            cfg.width,
+            Default::default(),
+        );
+        let obs = ObservationEncoder::new(&(&head_p / "obs"), &cfg);
+        let (latent, levels) = match cfg.variant {
+            Variant::Er => (LatentEncoder::None, 0),
+            Variant::WoVae => (
+                LatentEncoder::Task(TaskVae::new(&(&lat_p / "vae"), &cfg, true)),
+                1,
+            ),
+            Variant::WoKs | Variant::TStellar => (
+                LatentEncoder::Task(TaskVae::new(&(&lat_p / "vae"), &cfg, false)),
+                1,
+            ),
+            Variant::TsStellar => (
+                LatentEncoder::Hier(HierVae::new(&(&lat_p / "hvae"), &cfg)),
+                2,
+            ),
+        };
+        let know = (levels > 0).then(|| KnowledgeEmbedding::new(&(&lat_p / "know"), &cfg, levels));
+        let head = DenoisingHead::new(&(&head_p / "head"), &cfg);
+        let d = cfg.vae.latent_dim;
+        Ok(StellarPolicy {
+            task_prior: Box::new(KnowledgeSnapshotTensors::standard_normal(d, device)?),
+            skill_prior: Box::new(KnowledgeSnapshotTensors::standard_normal(d, device)?),
+            cfg,
+            vs,
+            lang_proj,
+            obs,
+            latent,
+            know,
+            head,
+            train: true,
+            queue: VecDeque::new(),
+        })
+    }
+
+    /// The configuration it was built from.
+    pub fn config(&self) -> &PolicyConfig {
+        &self.cfg
+    }
+    /// Its parameters (build optimisers from this; groups [`GROUP_HEAD`], [`GROUP_LATENT`]).
+    pub fn var_store(&self) -> &nn::VarStore {
+        &self.vs
+    }
+    /// Mutable access to the parameters (loading, freezing).
+    pub fn var_store_mut(&mut self) -> &mut nn::VarStore {
+        &mut self.vs
+    }
+    /// The device it lives on.
+    pub fn device(&self) -> Device {
+        self.vs.device()
+    }
+    /// Number of scalar parameters.
+    pub fn num_parameters(&self) -> i64 {
+        self.vs
+            .trainable_variables()
+            .iter()
+            .map(|t| t.numel() as i64)
+            .sum()
+    }
+    /// Dropout and sampled routing on (`true`) or off.
+    pub fn set_training(&mut self, train: bool) {
+        self.train = train;
+    }
+    /// Whether it is in training mode.
+    pub fn is_training(&self) -> bool {
+        self.train
+    }
+
+    /// Installs the task-level knowledge space (DPMM components for T-Stellar, HDP task
+    /// components for TS-Stellar). "w/o KS" keeps N(0, I) and rejects this.
+    pub fn set_task_prior(&mut self, prior: Box<dyn KnowledgePrior>) -> Result<()> {
+        if self.cfg.variant == Variant::WoKs {
+            return Err(Error::config(
+                "variant",
+                "wo_ks",
+                "uses the N(0, I) prior; a knowledge-space prior cannot be set",
+            ));
+        }
+        check_prior(
+            prior.as_ref(),
+            self.cfg.vae.latent_dim,
+            self.cfg.knowledge.max_components,
+            self.device(),
+        )?;
+        self.task_prior = prior;
+        Ok(())
+    }
+
+    /// Installs the skill-level knowledge space (HDP skill components; TS-Stellar only).
+    pub fn set_skill_prior(&mut self, prior: Box<dyn KnowledgePrior>) -> Result<()> {
+        if self.cfg.variant != Variant::TsStellar {
+            return Err(Error::config(
+                "variant",
+                format!("{:?}", self.cfg.variant),
+                "has no skill level",
+            ));
+        }
+        check_prior(
+            prior.as_ref(),
+            self.cfg.vae.latent_dim,
+            self.cfg.knowledge.max_components,
+            self.device(),
+        )?;
+        self.skill_prior = prior;
+        Ok(())
+    }
+
+    /// e_lang, e_obs, e_proprio of an observation (checks its shapes).
+    pub fn embed(&self, obs: &Observation) -> Result<Embeddings> {
+        let dev = self.device();
+        let b = obs.lang.size().first().copied().unwrap_or(0);
+        if obs.lang.size() != [b, self.cfg.text.dim] || b == 0 {
+            return Err(Error::shape(
+                "lang",
+                format!("[B > 0, {}]", self.cfg.text.dim),
+                obs.lang.size(),
+            ));
+        }
+        let lang = self
+            .lang_proj
+            .forward(&obs.lang.to_device(dev).to_kind(Kind::Float));
+        let images: BTreeMap<String, Tensor> = obs
+            .images
+            .iter()
+            .map(|(k, v)| (k.clone(), v.to_device(dev)))
+            .collect();
+        let e_obs = self.obs.encode_images(&images, &lang)?;
+        let proprio = self.obs.encode_proprio(&obs.proprio.to_device(dev), b)?;
+        Ok(Embeddings {
+            lang,
+            obs: e_obs,
+            proprio,
+        })
+    }
+
+    /// The latent encoder's output (None for ER).
+    pub fn encode_latent(&self, e: &Embeddings, train: bool) -> Option<VaeOutput> {
+        let obs_flat = e.obs.flatten(1, 2);
+        let x = VaeInput {
+            lang: &e.lang,
+            obs: &obs_flat,
+            proprio: &e.proprio,
+        };
+        match &self.latent {
+            LatentEncoder::None => None,
+            LatentEncoder::Task(v) => Some(v.forward(&x, self.task_prior.as_ref(), train)),
+            LatentEncoder::Hier(v) => Some(v.forward(
+                &x,
+                self.task_prior.as_ref(),
+                self.skill_prior.as_ref(),
+                train,
+            )),
+        }
+    }
+
+    /// e_know `[B, W]` from the latent levels (None for ER).
+    pub fn knowledge_token(&self, vae: &VaeOutput) -> Option<Tensor> {
+        let know = self.know.as_ref()?;
+        let priors: [&dyn KnowledgePrior; 2] =
+            [self.task_prior.as_ref(), self.skill_prior.as_ref()];
+        let levels: Vec<(&Tensor, &dyn KnowledgePrior)> = vae
+            .levels
+            .iter()
+            .zip(priors)
+            .map(|(l, p)| (&l.z, p))
+            .collect();
+        Some(know.forward(&levels))
+    }
+
+    /// The latents of an observation for the knowledge space, one `[B, D]` tensor per level
+    /// (task, then skill): posterior samples when `sample`, posterior means otherwise. Empty
+    /// for ER. No gradient.
+    pub fn latents(&self, obs: &Observation, sample: bool) -> Result<Vec<Tensor>> {
+        tch::no_grad(|| {
+            let e = self.embed(obs)?;
+            Ok(self
+                .encode_latent(&e, sample)
+                .map(|v| v.levels.into_iter().map(|l| l.z).collect())
+                .unwrap_or_default())
+        })
+    }
+
+    /// Conditioning tokens and the latent encoder's output.
+    pub fn conditioning(
+        &self,
+        obs: &Observation,
+        train: bool,
+    ) -> Result<(Conditioning, Option<VaeOutput>)> {
+        let e = self.embed(obs)?;
+        let vae = self.encode_latent(&e, train);
+        let know = vae.as_ref().and_then(|v| self.knowledge_token(v));
+        Ok((
+            Conditioning {
+                know,
+                lang: e.lang,
+                obs: e.obs,
+                proprio: e.proprio,
+            },
+            vae,
+        ))
+    }
+
+    /// The denoising head (for analysis and benchmarks).
+    pub fn head(&self) -> &DenoisingHead {
+        &self.head
+    }
+
+    fn check_actions(&self, actions: &Tensor, b: i64) -> Result<()> {
+        let want = [b, self.cfg.chunk, self.cfg.data.action_dim];
+        if actions.size() != want {
+            return Err(Error::shape("actions", format!("{want:?}"), actions.size()));
+        }
+        Ok(())
+    }
+
+    /// L_total at given noise levels `sigma [B]` (tests and analysis; [`Policy::forward`] draws
+    /// them from the training distribution).
+    pub fn forward_at(&self, batch: &Batch, sigma: Option<&Tensor>) -> Result<(Tensor, LossDict)> {
+        let (cond, vae) = self.conditioning(&batch.obs, self.train)?;
+        let b = cond.lang.size()[0];
+        self.check_actions(&batch.actions, b)?;
+        let actions = batch.actions.to_device(self.device()).to_kind(Kind::Float);
+        let (sm, bal) = match sigma {
+            Some(s) => {
+                self.head
+                    .losses_at(&actions, &s.to_device(self.device()), &cond, self.train)
+            }
+            None => self.head.losses(&actions, &cond, self.train),
+        };
+        let zero = || Tensor::zeros([], (Kind::Float, self.device()));
+        let (recon_lang, recon_obs, kl) = match vae {
+            Some(v) => (v.recon_lang, v.recon_obs, v.kl),
+            None => (zero(), zero(), zero()),
+        };
+        Ok(total_loss(
+            &LossTerms {
+                sm,
+                bal,
+                recon_lang,
+                recon_obs,
+                kl,
+            },
+            &self.cfg.loss,
+        ))
+    }
+}
+
+impl Policy for StellarPolicy {
+    fn forward(&self, batch: &Batch) -> Result<(Tensor, LossDict)> {
+        self.forward_at(batch, None)
+    }
+
+    fn predict_action_chunk(&self, obs: &Observation) -> Result<Tensor> {
+        tch::no_grad(|| {
+            let (cond, _) = self.conditioning(obs, false)?;
+            Ok(self.head.sample(&cond))
+        })
+    }
+
+    fn select_action(&mut self, obs: &Observation) -> Result<Tensor> {
+        if self.queue.is_empty() {
+            let chunk = self.predict_action_chunk(obs)?;
+            self.queue
+                .extend((0..self.cfg.chunk).map(|t| chunk.select(1, t)));
+        }
+        self.queue
+            .pop_front()
+            .ok_or_else(|| Error::config("chunk", self.cfg.chunk, "produced no actions"))
+    }
+
+    fn reset(&mut self) {
+        self.queue.clear();
+    }
+}

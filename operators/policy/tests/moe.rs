@@ -1,0 +1,141 @@
+//! Router top-k and renormalisation, the load-balancing loss on hand cases, and that the
+//! router's input really contains the knowledge token.
+mod common;
+
+use stellar_policy::moe::{Routing, load_balancing_loss, route};
+use stellar_policy::{Policy, StellarPolicy, Variant};
+use tch::{Kind, Tensor};
+
+#[test]
+fn eval_routing_picks_top2_and_renormalises() {
+    let logits = Tensor::from_slice(&[1.0f32, 3.0, 2.0, 0.0, 0.5, 0.1, 0.2, 4.0]).view([2, 4]);
+    let r = route(&logits, 2, false);
+    let idx = Vec::<i64>::try_from(r.indices.flatten(0, -1)).expect("ints");
+    assert_eq!(idx, vec![1, 2, 3, 0]);
+    let p = Vec::<f32>::try_from(r.probs.flatten(0, -1)).expect("floats");
+    let g = Vec::<f32>::try_from(r.gates.flatten(0, -1)).expect("floats");
+    // Row 0: softmax, then experts 1 and 2 renormalised: e^3 / (e^3 + e^2), e^2 / (e^3 + e^2).
+    let e = |x: f32| x.exp();
+    let (g1, g2) = (e(3.0) / (e(3.0) + e(2.0)), e(2.0) / (e(3.0) + e(2.0)));
+    assert!((g[1] - g1).abs() < 1e-6 && (g[2] - g2).abs() < 1e-6 && g[0] == 0.0 && g[3] == 0.0);
+    let z0: f32 = [1.0f32, 3.0, 2.0, 0.0].iter().map(|&x| e(x)).sum();
+    assert!((p[0] - e(1.0) / z0).abs() < 1e-6);
+    // Row 1: experts 3 and 0.
+    assert!((g[7] - e(4.0) / (e(4.0) + e(0.5))).abs() < 1e-6 && g[5] == 0.0 && g[6] == 0.0);
+    let sums =
+        Vec::<f32>::try_from(r.gates.sum_dim_intlist(-1, false, Kind::Float)).expect("floats");
+    assert!(sums.iter().all(|s| (s - 1.0).abs() < 1e-6));
+}
+
+#[test]
+fn training_routing_samples_distinct_experts_by_probability() {
+    tch::manual_seed(3);
+    // Probabilities 0.6, 0.3, 0.1 (and ~0): top-2 sampled without replacement.
+    let p = Tensor::from_slice(&[0.6f32, 0.3, 0.1, 1e-9])
+        .log()
+        .unsqueeze(0)
+        .repeat([20_000, 1]);
+    let r = route(&p, 2, true);
+    let idx = r.indices;
+    assert!(
+        idx.select(1, 0)
+            .ne_tensor(&idx.select(1, 1))
+            .all()
+            .int64_value(&[])
+            == 1,
+        "distinct experts"
+    );
+    let counts = idx
+        .one_hot(4)
+        .sum_dim_intlist(1, false, Kind::Float)
+        .mean_dim(0, false, Kind::Float);
+    // P(i chosen in 2 draws without replacement) = p_i + sum_{j != i} p_j p_i / (1 - p_j).
+    let pr = [0.6f64, 0.3, 0.1];
+    for i in 0..3 {
+        let want = pr[i]
+            + (0..3)
+                .filter(|&j| j != i)
+                .map(|j| pr[j] * pr[i] / (1.0 - pr[j]))
+                .sum::<f64>();
+        let got = counts.double_value(&[i as i64]);
+        assert!((got - want).abs() < 0.015, "expert {i}: {got} vs {want}");
+    }
+    assert!(counts.double_value(&[3]) < 1e-3);
+    let sums = r.gates.sum_dim_intlist(-1, false, Kind::Float);
+    assert!((sums - 1.0).abs().max().double_value(&[]) < 1e-6);
+}
+
+#[test]
+fn load_balancing_loss_hand_cases() {
+    // Uniform router probabilities, every expert used equally: N_e * sum_i (1/4)(1/4) = 1.
+    let probs = Tensor::full([4, 4], 0.25, (Kind::Float, tch::Device::Cpu));
+    let indices = Tensor::from_slice(&[0i64, 1, 2, 3, 0, 1, 2, 3]).view([4, 2]);
+    let r = Routing {
+        gates: probs.copy(),
+        probs,
+        indices,
+    };
+    assert!((load_balancing_loss(&r).double_value(&[]) - 1.0).abs() < 1e-6);
+    // Hand case: B = 2, E = 4, k = 2.
+    let probs = Tensor::from_slice(&[0.7f32, 0.2, 0.1, 0.0, 0.5, 0.3, 0.1, 0.1]).view([2, 4]);
+    let indices = Tensor::from_slice(&[0i64, 1, 0, 1]).view([2, 2]);
+    // P = (0.6, 0.25, 0.1, 0.05), f = (0.5, 0.5, 0, 0): 4 * (0.3 + 0.125) = 1.7.
+    let r = Routing {
+        gates: probs.copy(),
+        probs,
+        indices,
+    };
+    assert!((load_balancing_loss(&r).double_value(&[]) - 1.7).abs() < 1e-6);
+}
+
+#[test]
+fn perturbing_the_knowledge_token_changes_routing() {
+    tch::manual_seed(4);
+    let cfg = common::tiny_cfg(Variant::TStellar);
+    let mut policy = StellarPolicy::new(cfg.clone()).expect("builds");
+    policy.set_training(false);
+    let obs = common::random_obs(&cfg, 4);
+    let (mut cond, _) = policy.conditioning(&obs, false).expect("conditioning");
+    let x = Tensor::randn(
+        [4, cfg.chunk, cfg.data.action_dim],
+        (Kind::Float, tch::Device::Cpu),
+    );
+    let c_noise = Tensor::full([4], 0.1, (Kind::Float, tch::Device::Cpu));
+    let head = policy.head();
+    let (out_a, ra) = tch::no_grad(|| head.network(&x, &c_noise, &cond, false));
+    let know = cond.know.take().expect("T-Stellar has e_know");
+    let f_ro = head.routing_features(
+        &stellar_policy::transformer::Conditioning {
+            know: Some(know.copy()),
+            ..cond_clone(&cond)
+        },
+        &head.noise_token(&c_noise),
+    );
+    // The knowledge token is the first W entries of the router input.
+    assert!(common::max_abs_diff(&f_ro.narrow(1, 0, cfg.width), &know) == 0.0);
+    cond.know = Some(&know + Tensor::randn_like(&know) * 2.0);
+    let (out_b, rb) = tch::no_grad(|| head.network(&x, &c_noise, &cond, false));
+    for (a, b) in ra.iter().zip(&rb) {
+        assert!(
+            common::max_abs_diff(&a.probs, &b.probs) > 1e-4,
+            "router probabilities must move with e_know"
+        );
+    }
+    assert!(common::max_abs_diff(&out_a, &out_b) > 1e-5);
+    // Same e_know, different action noise input: routing is per sample and ignores the action tokens.
+    cond.know = Some(know);
+    let (_, rc) = tch::no_grad(|| head.network(&(x.randn_like()), &c_noise, &cond, false));
+    assert!(common::max_abs_diff(&ra[0].probs, &rc[0].probs) < 1e-6);
+    let _ = policy.predict_action_chunk(&obs).expect("samples");
+}
+
+fn cond_clone(
+    c: &stellar_policy::transformer::Conditioning,
+) -> stellar_policy::transformer::Conditioning {
+    stellar_policy::transformer::Conditioning {
+        know: c.know.as_ref().map(|t| t.shallow_clone()),
+        lang: c.lang.shallow_clone(),
+        obs: c.obs.shallow_clone(),
+        proprio: c.proprio.shallow_clone(),
+    }
+}

@@ -1,0 +1,102 @@
+//! `stellar demo`: the whole system on a small Meta-World sequence, from nothing.
+
+use std::path::PathBuf;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use stellar_sim::{CW10, ExportConfig, ExportEvent, export_demos};
+
+use crate::config::{StellarConfig, Variant};
+use crate::run::{Experiment, run_experiment};
+
+/// Arguments of `stellar demo`.
+#[derive(Debug, clap::Args)]
+pub struct DemoArgs {
+    /// How many CW10 tasks, in Continual World's order.
+    #[arg(long, default_value_t = 3)]
+    pub tasks: usize,
+    /// Scripted-expert demonstrations per task.
+    #[arg(long, default_value_t = 10)]
+    pub episodes: usize,
+    /// Training steps per task (overrides the cpu-small preset).
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// Evaluation rollouts per task and stage (overrides the preset).
+    #[arg(long)]
+    pub eval_episodes: Option<usize>,
+    /// Report folder.
+    #[arg(long, default_value = "runs/demo")]
+    pub out: PathBuf,
+    /// Where the exported dataset is cached (default: $STELLAR_CACHE/datasets/...).
+    #[arg(long)]
+    pub dataset: Option<PathBuf>,
+    /// Timely worker threads.
+    #[arg(short = 'w', long, default_value_t = 1)]
+    pub workers: usize,
+}
+
+fn cache_dir() -> PathBuf {
+    std::env::var_os("STELLAR_CACHE")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/stellar")))
+        .unwrap_or_else(|| PathBuf::from(".stellar-cache"))
+}
+
+/// Runs `stellar demo`: export (once, cached), then T-Stellar and ER through the pipeline.
+pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
+    let n = args.tasks.clamp(1, CW10.len());
+    let dataset = args
+        .dataset
+        .clone()
+        .unwrap_or_else(|| cache_dir().join(format!("datasets/cw10-first{n}-{}eps-64px", args.episodes)));
+    if !dataset.join("meta/info.json").is_file() {
+        if dataset.exists() {
+            std::fs::remove_dir_all(&dataset)
+                .map_err(|e| anyhow::anyhow!("removing the incomplete export {}: {e}", dataset.display()))?;
+        }
+        let mut export = ExportConfig::cw10(&dataset, args.episodes);
+        export.tasks.truncate(n);
+        let pb = ProgressBar::new((n * args.episodes) as u64);
+        pb.set_style(
+            ProgressStyle::with_template("{prefix:>24} [{bar:30}] {pos}/{len} {msg} ({elapsed})")
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> "),
+        );
+        pb.set_prefix("export demos");
+        let report = export_demos(&export, &mut |event| match event {
+            ExportEvent::Attempt { task, success, .. } => {
+                if success {
+                    pb.inc(1);
+                }
+                pb.set_message(task.to_string());
+            }
+            ExportEvent::TaskDone(t) => pb.println(format!(
+                "  {}: {} demos, expert success {:.0}% over {} attempts",
+                t.task,
+                t.episodes,
+                100.0 * t.success_rate(),
+                t.attempts
+            )),
+        })?;
+        pb.finish_with_message(format!("{:.0} s", report.seconds));
+    }
+    let mut cfg = StellarConfig::preset("cpu-small")?;
+    if let Some(steps) = args.steps {
+        cfg.train.steps_per_task = steps;
+        cfg.train.n_max = steps;
+    }
+    if let Some(e) = args.eval_episodes {
+        cfg.eval.episodes_per_task = e;
+    }
+    let exp = Experiment {
+        dataset,
+        tasks: Vec::new(),
+        variants: vec![Variant::TStellar, Variant::Er],
+        seeds: vec![cfg.seed],
+        workers: args.workers.max(1),
+        out: args.out.clone(),
+    };
+    let results = run_experiment(&cfg, &exp)?;
+    crate::commands::run::print_results(&results);
+    println!("report: {}", args.out.join("metrics.md").display());
+    Ok(())
+}

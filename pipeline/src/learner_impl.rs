@@ -1,0 +1,117 @@
+//! The real learner of the pipeline: a [`ContinualTrainer`] evaluated in a simulator.
+
+use std::time::Duration;
+
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use stellar_data::{Environment, Task};
+use stellar_replay::ChunkSample;
+use stellar_trainer::{ContinualTrainer, TaskLog};
+
+use crate::learner::Learner;
+
+/// What the learner records per task, for reports and Rerun.
+#[derive(Debug, Clone)]
+pub struct TaskRecord {
+    /// The task.
+    pub task: Task,
+    /// The trainer's log of it.
+    pub log: TaskLog,
+    /// Evaluation wall time after it.
+    pub eval_time: Duration,
+}
+
+/// Trains with a [`ContinualTrainer`] and evaluates in an [`Environment`], showing progress.
+pub struct SimLearner<T: stellar_policy::TextEncoder, E: Environment> {
+    trainer: ContinualTrainer<T>,
+    env: E,
+    episodes: usize,
+    max_steps: usize,
+    bars: MultiProgress,
+    label: String,
+    records: std::sync::Arc<std::sync::Mutex<Vec<TaskRecord>>>,
+}
+
+impl<T: stellar_policy::TextEncoder, E: Environment> SimLearner<T, E> {
+    /// A learner; `records` receives one [`TaskRecord`] per learned task.
+    pub fn new(
+        trainer: ContinualTrainer<T>,
+        env: E,
+        episodes: usize,
+        max_steps: usize,
+        bars: MultiProgress,
+        label: String,
+        records: std::sync::Arc<std::sync::Mutex<Vec<TaskRecord>>>,
+    ) -> Self {
+        Self {
+            trainer,
+            env,
+            episodes,
+            max_steps,
+            bars,
+            label,
+            records,
+        }
+    }
+}
+
+fn bar(bars: &MultiProgress, len: u64, prefix: String) -> ProgressBar {
+    let pb = bars.add(ProgressBar::new(len));
+    pb.set_style(
+        ProgressStyle::with_template("{prefix:>24} [{bar:30}] {pos}/{len} {msg} ({elapsed})")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    pb.set_prefix(prefix);
+    pb
+}
+
+impl<T: stellar_policy::TextEncoder, E: Environment> Learner for SimLearner<T, E> {
+    fn learn_task(&mut self, task: &Task, samples: Vec<ChunkSample>) -> anyhow::Result<()> {
+        let name = task.name.clone().unwrap_or_else(|| format!("task {}", task.index));
+        let steps = self.trainer_steps();
+        let pb = bar(&self.bars, steps as u64, format!("{} train {name}", self.label));
+        let log = self.trainer.learn_task(task, &samples, &mut |s| {
+            pb.inc(1);
+            if s.step % 10 == 0 {
+                let k = s.components.map_or(String::new(), |k| format!(" K={k}"));
+                pb.set_message(format!("loss {:.3}{k}", s.loss.total));
+            }
+        })?;
+        pb.finish_with_message(format!("loss {:.3}", log.final_loss.total));
+        self.records
+            .lock()
+            .map_err(|_| anyhow::anyhow!("records poisoned"))?
+            .push(TaskRecord {
+                task: task.clone(),
+                log,
+                eval_time: Duration::ZERO,
+            });
+        Ok(())
+    }
+
+    fn evaluate(&mut self, tasks: &[Task]) -> anyhow::Result<Vec<f64>> {
+        let started = std::time::Instant::now();
+        let pb = bar(&self.bars, tasks.len() as u64, format!("{} eval", self.label));
+        let mut row = Vec::with_capacity(tasks.len());
+        for task in tasks {
+            let r = self
+                .trainer
+                .evaluate(&mut self.env, std::slice::from_ref(task), self.episodes, self.max_steps)?;
+            row.extend(r);
+            pb.inc(1);
+        }
+        pb.finish_with_message(format!("{:?}", row.iter().map(|v| (v * 100.0).round()).collect::<Vec<_>>()));
+        if let Ok(mut records) = self.records.lock()
+            && let Some(last) = records.last_mut()
+        {
+            last.eval_time = started.elapsed();
+        }
+        Ok(row)
+    }
+}
+
+impl<T: stellar_policy::TextEncoder, E: Environment> SimLearner<T, E> {
+    fn trainer_steps(&self) -> usize {
+        self.trainer.steps_per_task()
+    }
+}

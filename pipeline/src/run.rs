@@ -1,0 +1,259 @@
+//! A continual-learning experiment: every (variant, seed) through the dataflow, then the report.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use indicatif::MultiProgress;
+use stellar_data::Task;
+use stellar_lerobot::LeRobotDataset;
+use stellar_report::{
+    ClMetrics, MetricSummary, SuccessMatrix, matrix_markdown, metrics_csv, metrics_markdown, plot_success_curves,
+    plot_success_heatmap, write_csv,
+};
+use stellar_sim::{SimClient, SimConfig};
+use stellar_trainer::ContinualTrainer;
+
+use crate::config::{StellarConfig, Variant};
+use crate::dataflow::{TaskEpisodes, run_continual};
+use crate::learner_impl::{SimLearner, TaskRecord};
+use crate::setup::{data_spec, knowledge_config, policy_config, trainer_config};
+
+/// What to run.
+#[derive(Debug, Clone)]
+pub struct Experiment {
+    /// A LeRobot dataset holding the tasks' demonstrations.
+    pub dataset: PathBuf,
+    /// Task names (or instructions) in learning order; all of the dataset's tasks when empty.
+    pub tasks: Vec<String>,
+    /// Variants to compare (same data, same network sizes).
+    pub variants: Vec<Variant>,
+    /// Seeds per variant.
+    pub seeds: Vec<u64>,
+    /// Timely worker threads.
+    pub workers: usize,
+    /// Report folder.
+    pub out: PathBuf,
+}
+
+/// One finished run.
+#[derive(Debug, Clone)]
+pub struct RunResult {
+    /// Variant.
+    pub variant: Variant,
+    /// Seed.
+    pub seed: u64,
+    /// Its success matrix.
+    pub matrix: SuccessMatrix,
+    /// Its metrics.
+    pub metrics: ClMetrics,
+    /// Per-task training records.
+    pub records: Vec<TaskRecord>,
+    /// Wall time of the run.
+    pub seconds: f64,
+}
+
+fn variant_name(v: Variant) -> &'static str {
+    match v {
+        Variant::Er => "ER",
+        Variant::WoVae => "w/o VAE",
+        Variant::WoKs => "w/o KS",
+        Variant::TStellar => "T-Stellar",
+        Variant::TsStellar => "TS-Stellar",
+        Variant::Multitask => "Multitask",
+    }
+}
+
+fn variant_slug(v: Variant) -> &'static str {
+    match v {
+        Variant::Er => "er",
+        Variant::WoVae => "wo_vae",
+        Variant::WoKs => "wo_ks",
+        Variant::TStellar => "t_stellar",
+        Variant::TsStellar => "ts_stellar",
+        Variant::Multitask => "multitask",
+    }
+}
+
+/// The tasks to learn, in order, from the dataset's task table.
+pub fn select_tasks(all: &[Task], wanted: &[String], dataset: &Path) -> anyhow::Result<Vec<Task>> {
+    if wanted.is_empty() {
+        return Ok(all.to_vec());
+    }
+    wanted
+        .iter()
+        .map(|w| {
+            all.iter()
+                .find(|t| t.name.as_deref() == Some(w.as_str()) || t.instruction == *w)
+                .cloned()
+                .ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "{}: unknown task `{w}` (the dataset has: {})",
+                        dataset.display(),
+                        all.iter()
+                            .map(|t| t.name.clone().unwrap_or_else(|| t.instruction.clone()))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    )
+                })
+        })
+        .collect()
+}
+
+fn episodes_of(dataset: PathBuf) -> impl Fn(&Task, usize, usize) -> TaskEpisodes + Send + Sync + 'static {
+    move |task: &Task, worker: usize, workers: usize| -> TaskEpisodes {
+        let ds = match LeRobotDataset::open(&dataset) {
+            Ok(ds) => ds,
+            Err(e) => return Box::new(std::iter::once(Err(e.to_string()))),
+        };
+        let positions: Vec<usize> = ds
+            .episodes()
+            .iter()
+            .enumerate()
+            .filter(|(_, m)| m.tasks.iter().any(|t| *t == task.instruction))
+            .map(|(p, _)| p)
+            .filter(|p| p % workers == worker)
+            .collect();
+        Box::new(positions.into_iter().map(move |p| ds.read_episode(p).map_err(|e| e.to_string())))
+    }
+}
+
+/// Runs one (variant, seed) and returns its success matrix.
+pub fn run_one(
+    cfg: &StellarConfig,
+    exp: &Experiment,
+    tasks: &[Task],
+    bars: &MultiProgress,
+) -> anyhow::Result<RunResult> {
+    let started = Instant::now();
+    let ds = LeRobotDataset::open(&exp.dataset)?;
+    let data = data_spec(ds.spec())?;
+    let cameras: Vec<String> = data
+        .cameras
+        .iter()
+        .map(|c| c.name.clone())
+        .collect();
+    let image_size = data
+        .cameras
+        .first()
+        .map_or([64, 64], |c| [c.height as usize, c.width as usize]);
+    let policy_cfg = policy_config(cfg, data);
+    let knowledge_cfg = knowledge_config(cfg);
+    let trainer_cfg = trainer_config(cfg);
+    let (episodes, max_steps) = (cfg.eval.episodes_per_task, cfg.eval.max_steps);
+    let label = format!("{} s{}", variant_name(cfg.variant), cfg.seed);
+    let records = Arc::new(Mutex::new(Vec::new()));
+    let (bars_l, records_l, label_l) = (bars.clone(), Arc::clone(&records), label.clone());
+    let make_learner = move || -> anyhow::Result<_> {
+        let text = stellar_policy::MiniLm::from_dir(&stellar_policy::text::minilm_model_dir()?, tch::Device::Cpu)?;
+        let trainer = ContinualTrainer::new(policy_cfg.clone(), knowledge_cfg.clone(), text, trainer_cfg.clone())?;
+        let mut sim = SimConfig::metaworld();
+        sim.cameras = cameras.clone();
+        sim.image_size = image_size;
+        let env = SimClient::spawn(&sim)?;
+        Ok(SimLearner::new(trainer, env, episodes, max_steps, bars_l.clone(), label_l.clone(), Arc::clone(&records_l)))
+    };
+    let outcome = run_continual(
+        tasks.to_vec(),
+        cfg.model.chunk,
+        exp.workers,
+        episodes_of(exp.dataset.clone()),
+        make_learner,
+    )?;
+    for skipped in &outcome.skipped {
+        bars.println(format!("skipped a malformed episode: {skipped}"))?;
+    }
+    let names: Vec<String> = tasks
+        .iter()
+        .map(|t| t.name.clone().unwrap_or_else(|| t.instruction.clone()))
+        .collect();
+    let rows = outcome
+        .stages
+        .iter()
+        .map(|s| {
+            let mut row: Vec<Option<f64>> = s.row.iter().copied().map(Some).collect();
+            row.resize(names.len(), None);
+            row
+        })
+        .collect();
+    let matrix = SuccessMatrix::new(names, rows, &label)?;
+    let metrics = ClMetrics::from_matrix(&matrix);
+    let records = std::mem::take(&mut *records.lock().map_err(|_| anyhow::anyhow!("records poisoned"))?);
+    Ok(RunResult {
+        variant: cfg.variant,
+        seed: cfg.seed,
+        matrix,
+        metrics,
+        records,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// Runs every (variant, seed), writes the report folder and returns the results.
+pub fn run_experiment(base: &StellarConfig, exp: &Experiment) -> anyhow::Result<Vec<RunResult>> {
+    let ds = LeRobotDataset::open(&exp.dataset)?;
+    let tasks = select_tasks(&ds.spec().tasks, &exp.tasks, &exp.dataset)?;
+    drop(ds);
+    std::fs::create_dir_all(&exp.out).map_err(|e| anyhow::anyhow!("creating {}: {e}", exp.out.display()))?;
+    let bars = MultiProgress::new();
+    let mut results = Vec::new();
+    for &variant in &exp.variants {
+        for &seed in &exp.seeds {
+            let mut cfg = base.clone();
+            cfg.variant = variant;
+            cfg.seed = seed;
+            let result = run_one(&cfg, exp, &tasks, &bars)?;
+            let stem = format!("R_{}_seed{seed}", variant_slug(variant));
+            write_csv(&result.matrix, &exp.out.join(format!("{stem}.csv")))?;
+            plot_success_heatmap(
+                &result.matrix,
+                &format!("{}: success matrix (seed {seed})", variant_name(variant)),
+                &exp.out.join(format!("{stem}_heatmap.png")),
+            )?;
+            plot_success_curves(
+                &result.matrix,
+                &format!("{}: success per task (seed {seed})", variant_name(variant)),
+                &exp.out.join(format!("{stem}_curves.png")),
+            )?;
+            results.push(result);
+        }
+    }
+    let table = summary_rows(&results);
+    std::fs::write(exp.out.join("metrics.md"), report_markdown(&results, &table))?;
+    std::fs::write(exp.out.join("metrics.csv"), metrics_csv(&table))?;
+    Ok(results)
+}
+
+/// One metrics row per variant (mean and std over its seeds).
+pub fn summary_rows(results: &[RunResult]) -> Vec<(String, MetricSummary)> {
+    let mut variants: Vec<Variant> = Vec::new();
+    for r in results {
+        if !variants.contains(&r.variant) {
+            variants.push(r.variant);
+        }
+    }
+    variants
+        .into_iter()
+        .filter_map(|v| {
+            let m: Vec<ClMetrics> = results.iter().filter(|r| r.variant == v).map(|r| r.metrics).collect();
+            MetricSummary::over_seeds(&m).map(|s| (variant_name(v).to_string(), s))
+        })
+        .collect()
+}
+
+/// The report: every success matrix and the metrics table.
+pub fn report_markdown(results: &[RunResult], table: &[(String, MetricSummary)]) -> String {
+    let mut out = String::from("# Stellar continual-learning report\n\n## Metrics\n\n");
+    out.push_str(&metrics_markdown(table));
+    out.push_str("\n## Success matrices (%)\n\n");
+    for r in results {
+        out.push_str(&format!(
+            "### {} (seed {}, {:.0} s)\n\n{}\n",
+            variant_name(r.variant),
+            r.seed,
+            r.seconds,
+            matrix_markdown(&r.matrix)
+        ));
+    }
+    out
+}
