@@ -228,6 +228,9 @@ pub struct TrainConfig {
     pub n_max: usize,
     /// Latents sampled from the knowledge buffer per update.
     pub k_know: usize,
+    /// Torch intra-op threads (0: torch's default). On a 2-core machine shared with the
+    /// simulator, one thread is fastest.
+    pub torch_threads: usize,
 }
 
 /// The experience-replay buffer.
@@ -384,7 +387,10 @@ impl StellarConfig {
         };
         let positive: [(&str, usize); 23] = [
             ("model.router_hidden", self.model.router_hidden),
-            ("model.vision_blocks_per_stage", self.model.vision_blocks_per_stage),
+            (
+                "model.vision_blocks_per_stage",
+                self.model.vision_blocks_per_stage,
+            ),
             ("model.component_embed_dim", self.model.component_embed_dim),
             ("model.width", self.model.width),
             ("model.layers", self.model.layers),

@@ -54,6 +54,25 @@ impl<T: stellar_policy::TextEncoder, E: Environment> SimLearner<T, E> {
     }
 }
 
+/// Prints a line above the bars, or to stderr when the bars are hidden (not a terminal), so
+/// logs of unattended runs still show progress.
+pub fn say(bars: &MultiProgress, line: String) {
+    if bars.is_hidden() {
+        eprintln!("{line}");
+    } else {
+        let _ = bars.println(line);
+    }
+}
+
+/// [`say`] for a single bar.
+pub fn say_bar(pb: &ProgressBar, line: String) {
+    if pb.is_hidden() {
+        eprintln!("{line}");
+    } else {
+        pb.println(line);
+    }
+}
+
 fn bar(bars: &MultiProgress, len: u64, prefix: String) -> ProgressBar {
     let pb = bars.add(ProgressBar::new(len));
     pb.set_style(
@@ -67,9 +86,16 @@ fn bar(bars: &MultiProgress, len: u64, prefix: String) -> ProgressBar {
 
 impl<T: stellar_policy::TextEncoder, E: Environment> Learner for SimLearner<T, E> {
     fn learn_task(&mut self, task: &Task, samples: Vec<ChunkSample>) -> anyhow::Result<()> {
-        let name = task.name.clone().unwrap_or_else(|| format!("task {}", task.index));
+        let name = task
+            .name
+            .clone()
+            .unwrap_or_else(|| format!("task {}", task.index));
         let steps = self.trainer_steps();
-        let pb = bar(&self.bars, steps as u64, format!("{} train {name}", self.label));
+        let pb = bar(
+            &self.bars,
+            steps as u64,
+            format!("{} train {name}", self.label),
+        );
         let log = self.trainer.learn_task(task, &samples, &mut |s| {
             pb.inc(1);
             if s.step % 10 == 0 {
@@ -78,6 +104,19 @@ impl<T: stellar_policy::TextEncoder, E: Environment> Learner for SimLearner<T, E
             }
         })?;
         pb.finish_with_message(format!("loss {:.3}", log.final_loss.total));
+        let k = self.trainer.knowledge().map_or(String::new(), |ks| {
+            format!(", {} knowledge components", ks.k())
+        });
+        say(
+            &self.bars,
+            format!(
+                "{}: learned {name} in {:.0} s (loss {:.3}{k}, replay {} samples)",
+                self.label,
+                log.train_time.as_secs_f64(),
+                log.final_loss.total,
+                log.replay_len
+            ),
+        );
         self.records
             .lock()
             .map_err(|_| anyhow::anyhow!("records poisoned"))?
@@ -91,16 +130,34 @@ impl<T: stellar_policy::TextEncoder, E: Environment> Learner for SimLearner<T, E
 
     fn evaluate(&mut self, tasks: &[Task]) -> anyhow::Result<Vec<f64>> {
         let started = std::time::Instant::now();
-        let pb = bar(&self.bars, tasks.len() as u64, format!("{} eval", self.label));
+        let pb = bar(
+            &self.bars,
+            tasks.len() as u64,
+            format!("{} eval", self.label),
+        );
         let mut row = Vec::with_capacity(tasks.len());
         for task in tasks {
-            let r = self
-                .trainer
-                .evaluate(&mut self.env, std::slice::from_ref(task), self.episodes, self.max_steps)?;
+            let r = self.trainer.evaluate(
+                &mut self.env,
+                std::slice::from_ref(task),
+                self.episodes,
+                self.max_steps,
+            )?;
             row.extend(r);
             pb.inc(1);
         }
-        pb.finish_with_message(format!("{:?}", row.iter().map(|v| (v * 100.0).round()).collect::<Vec<_>>()));
+        let pct: Vec<String> = row.iter().map(|v| format!("{:.0}%", v * 100.0)).collect();
+        pb.finish_with_message(pct.join(" "));
+        say(
+            &self.bars,
+            format!(
+                "{}: success on the {} seen task(s): {} ({:.0} s)",
+                self.label,
+                tasks.len(),
+                pct.join(", "),
+                started.elapsed().as_secs_f64()
+            ),
+        );
         if let Ok(mut records) = self.records.lock()
             && let Some(last) = records.last_mut()
         {

@@ -8,8 +8,8 @@ use indicatif::MultiProgress;
 use stellar_data::Task;
 use stellar_lerobot::LeRobotDataset;
 use stellar_report::{
-    ClMetrics, MetricSummary, SuccessMatrix, matrix_markdown, metrics_csv, metrics_markdown, plot_success_curves,
-    plot_success_heatmap, write_csv,
+    ClMetrics, MetricSummary, SuccessMatrix, matrix_markdown, metrics_csv, metrics_markdown,
+    plot_success_curves, plot_success_heatmap, write_csv,
 };
 use stellar_sim::{SimClient, SimConfig};
 use stellar_trainer::ContinualTrainer;
@@ -100,7 +100,9 @@ pub fn select_tasks(all: &[Task], wanted: &[String], dataset: &Path) -> anyhow::
         .collect()
 }
 
-fn episodes_of(dataset: PathBuf) -> impl Fn(&Task, usize, usize) -> TaskEpisodes + Send + Sync + 'static {
+fn episodes_of(
+    dataset: PathBuf,
+) -> impl Fn(&Task, usize, usize) -> TaskEpisodes + Send + Sync + 'static {
     move |task: &Task, worker: usize, workers: usize| -> TaskEpisodes {
         let ds = match LeRobotDataset::open(&dataset) {
             Ok(ds) => ds,
@@ -110,11 +112,15 @@ fn episodes_of(dataset: PathBuf) -> impl Fn(&Task, usize, usize) -> TaskEpisodes
             .episodes()
             .iter()
             .enumerate()
-            .filter(|(_, m)| m.tasks.iter().any(|t| *t == task.instruction))
+            .filter(|(_, m)| m.tasks.contains(&task.instruction))
             .map(|(p, _)| p)
             .filter(|p| p % workers == worker)
             .collect();
-        Box::new(positions.into_iter().map(move |p| ds.read_episode(p).map_err(|e| e.to_string())))
+        Box::new(
+            positions
+                .into_iter()
+                .map(move |p| ds.read_episode(p).map_err(|e| e.to_string())),
+        )
     }
 }
 
@@ -126,13 +132,12 @@ pub fn run_one(
     bars: &MultiProgress,
 ) -> anyhow::Result<RunResult> {
     let started = Instant::now();
+    if cfg.train.torch_threads > 0 {
+        tch::set_num_threads(cfg.train.torch_threads as i32);
+    }
     let ds = LeRobotDataset::open(&exp.dataset)?;
     let data = data_spec(ds.spec())?;
-    let cameras: Vec<String> = data
-        .cameras
-        .iter()
-        .map(|c| c.name.clone())
-        .collect();
+    let cameras: Vec<String> = data.cameras.iter().map(|c| c.name.clone()).collect();
     let image_size = data
         .cameras
         .first()
@@ -145,13 +150,29 @@ pub fn run_one(
     let records = Arc::new(Mutex::new(Vec::new()));
     let (bars_l, records_l, label_l) = (bars.clone(), Arc::clone(&records), label.clone());
     let make_learner = move || -> anyhow::Result<_> {
-        let text = stellar_policy::MiniLm::from_dir(&stellar_policy::text::minilm_model_dir()?, tch::Device::Cpu)?;
-        let trainer = ContinualTrainer::new(policy_cfg.clone(), knowledge_cfg.clone(), text, trainer_cfg.clone())?;
+        let text = stellar_policy::MiniLm::from_dir(
+            &stellar_policy::text::minilm_model_dir()?,
+            tch::Device::Cpu,
+        )?;
+        let trainer = ContinualTrainer::new(
+            policy_cfg.clone(),
+            knowledge_cfg.clone(),
+            text,
+            trainer_cfg.clone(),
+        )?;
         let mut sim = SimConfig::metaworld();
         sim.cameras = cameras.clone();
         sim.image_size = image_size;
         let env = SimClient::spawn(&sim)?;
-        Ok(SimLearner::new(trainer, env, episodes, max_steps, bars_l.clone(), label_l.clone(), Arc::clone(&records_l)))
+        Ok(SimLearner::new(
+            trainer,
+            env,
+            episodes,
+            max_steps,
+            bars_l.clone(),
+            label_l.clone(),
+            Arc::clone(&records_l),
+        ))
     };
     let outcome = run_continual(
         tasks.to_vec(),
@@ -161,7 +182,7 @@ pub fn run_one(
         make_learner,
     )?;
     for skipped in &outcome.skipped {
-        bars.println(format!("skipped a malformed episode: {skipped}"))?;
+        crate::learner_impl::say(bars, format!("skipped a malformed episode: {skipped}"));
     }
     let names: Vec<String> = tasks
         .iter()
@@ -178,7 +199,11 @@ pub fn run_one(
         .collect();
     let matrix = SuccessMatrix::new(names, rows, &label)?;
     let metrics = ClMetrics::from_matrix(&matrix);
-    let records = std::mem::take(&mut *records.lock().map_err(|_| anyhow::anyhow!("records poisoned"))?);
+    let records = std::mem::take(
+        &mut *records
+            .lock()
+            .map_err(|_| anyhow::anyhow!("records poisoned"))?,
+    );
     Ok(RunResult {
         variant: cfg.variant,
         seed: cfg.seed,
@@ -194,7 +219,8 @@ pub fn run_experiment(base: &StellarConfig, exp: &Experiment) -> anyhow::Result<
     let ds = LeRobotDataset::open(&exp.dataset)?;
     let tasks = select_tasks(&ds.spec().tasks, &exp.tasks, &exp.dataset)?;
     drop(ds);
-    std::fs::create_dir_all(&exp.out).map_err(|e| anyhow::anyhow!("creating {}: {e}", exp.out.display()))?;
+    std::fs::create_dir_all(&exp.out)
+        .map_err(|e| anyhow::anyhow!("creating {}: {e}", exp.out.display()))?;
     let bars = MultiProgress::new();
     let mut results = Vec::new();
     for &variant in &exp.variants {
@@ -219,7 +245,10 @@ pub fn run_experiment(base: &StellarConfig, exp: &Experiment) -> anyhow::Result<
         }
     }
     let table = summary_rows(&results);
-    std::fs::write(exp.out.join("metrics.md"), report_markdown(&results, &table))?;
+    std::fs::write(
+        exp.out.join("metrics.md"),
+        report_markdown(&results, &table),
+    )?;
     std::fs::write(exp.out.join("metrics.csv"), metrics_csv(&table))?;
     Ok(results)
 }
@@ -235,7 +264,11 @@ pub fn summary_rows(results: &[RunResult]) -> Vec<(String, MetricSummary)> {
     variants
         .into_iter()
         .filter_map(|v| {
-            let m: Vec<ClMetrics> = results.iter().filter(|r| r.variant == v).map(|r| r.metrics).collect();
+            let m: Vec<ClMetrics> = results
+                .iter()
+                .filter(|r| r.variant == v)
+                .map(|r| r.metrics)
+                .collect();
             MetricSummary::over_seeds(&m).map(|s| (variant_name(v).to_string(), s))
         })
         .collect()

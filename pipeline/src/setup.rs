@@ -1,7 +1,9 @@
 //! From the file form of the configuration to each operator's runtime configuration.
 
 use stellar_data::{DType, DatasetSpec};
-use stellar_policy::{CameraConfig, CameraKind, DataSpec, DeviceSpec, PolicyConfig, RoutingAblation};
+use stellar_policy::{
+    CameraConfig, CameraKind, DataSpec, DeviceSpec, PolicyConfig, RoutingAblation,
+};
 use stellar_trainer::TrainerConfig;
 
 /// Prefix of camera features in LeRobot datasets (`observation.images.<camera>`).
@@ -29,13 +31,23 @@ pub fn data_spec(spec: &DatasetSpec) -> anyhow::Result<DataSpec> {
         .map(|f| -> anyhow::Result<CameraConfig> {
             let (h, w) = match f.shape.as_slice() {
                 [h, w, _] => (*h as i64, *w as i64),
-                other => anyhow::bail!("camera `{}` has shape {other:?}, expected [H, W, C]", f.key),
+                other => {
+                    anyhow::bail!("camera `{}` has shape {other:?}, expected [H, W, C]", f.key)
+                }
             };
             // Frames and environments key images by the bare camera name.
-            let name = f.key.strip_prefix(IMAGE_PREFIX).unwrap_or(&f.key).to_string();
+            let name = f
+                .key
+                .strip_prefix(IMAGE_PREFIX)
+                .unwrap_or(&f.key)
+                .to_string();
             Ok(CameraConfig {
                 name,
-                kind: if is_wrist(&f.key) { CameraKind::Wrist } else { CameraKind::Static },
+                kind: if is_wrist(&f.key) {
+                    CameraKind::Wrist
+                } else {
+                    CameraKind::Static
+                },
                 height: h,
                 width: w,
             })

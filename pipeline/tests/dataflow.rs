@@ -10,10 +10,13 @@ use stellar::learner::Learner;
 use stellar_data::{Episode, Frame, Task};
 use stellar_replay::ChunkSample;
 
+/// (episode, frame, actions) of every sample a task was learned from, per task.
+type Log = Vec<(usize, Vec<(usize, usize, Vec<f32>)>)>;
+
 /// Records what it was given; "success" on task j is the share of samples of task j it saw
 /// in its last task's batch plus a mark per task, so rows depend on the data that arrived.
 struct Recorder {
-    log: Arc<Mutex<Vec<(usize, Vec<(usize, usize, Vec<f32>)>)>>>,
+    log: Arc<Mutex<Log>>,
 }
 
 impl Learner for Recorder {
@@ -74,13 +77,7 @@ fn source(t: &Task, worker: usize, workers: usize) -> TaskEpisodes {
     )
 }
 
-fn run(
-    workers: usize,
-    tasks: Vec<Task>,
-) -> (
-    anyhow::Result<stellar::dataflow::RunOutcome>,
-    Vec<(usize, Vec<(usize, usize, Vec<f32>)>)>,
-) {
+fn run(workers: usize, tasks: Vec<Task>) -> (anyhow::Result<stellar::dataflow::RunOutcome>, Log) {
     let log = Arc::new(Mutex::new(Vec::new()));
     let log_l = Arc::clone(&log);
     let outcome = run_continual(tasks, 2, workers, source, move || {

@@ -42,7 +42,11 @@ pub trait ChunkPolicy {
     /// Called at the start of each episode.
     fn reset(&mut self) {}
     /// The next chunk of actions (each of the environment's action width) for `task`.
-    fn act(&mut self, task: &Task, observation: &Observation) -> std::result::Result<Vec<Vec<f32>>, String>;
+    fn act(
+        &mut self,
+        task: &Task,
+        observation: &Observation,
+    ) -> std::result::Result<Vec<Vec<f32>>, String>;
 }
 
 /// The outcome of one rollout.
@@ -81,25 +85,34 @@ pub fn rollout(
         source,
     };
     let action_dim = env.spec().action_dim;
-    let start = env.reset(&ResetRequest::seeded(name.clone(), seed)).map_err(env_err)?;
+    let start = env
+        .reset(&ResetRequest::seeded(name.clone(), seed))
+        .map_err(env_err)?;
     policy.reset();
     let mut observation = start.observation;
     let mut steps = 0;
     while steps < max_steps {
-        let mut chunk = policy.act(task, &observation).map_err(|message| Error::Policy {
-            task: name.clone(),
-            message,
-        })?;
+        let mut chunk = policy
+            .act(task, &observation)
+            .map_err(|message| Error::Policy {
+                task: name.clone(),
+                message,
+            })?;
         if chunk.is_empty() {
             return Err(Error::Policy {
                 task: name.clone(),
                 message: "returned an empty action chunk".into(),
             });
         }
-        if let Some(bad) = chunk.iter().find(|a| a.len() != action_dim || a.iter().any(|v| !v.is_finite())) {
+        if let Some(bad) = chunk
+            .iter()
+            .find(|a| a.len() != action_dim || a.iter().any(|v| !v.is_finite()))
+        {
             return Err(Error::Policy {
                 task: name.clone(),
-                message: format!("returned action {bad:?}; the environment takes {action_dim} finite values"),
+                message: format!(
+                    "returned action {bad:?}; the environment takes {action_dim} finite values"
+                ),
             });
         }
         chunk.truncate(max_steps - steps);
@@ -134,7 +147,13 @@ pub fn success_rate(
 ) -> Result<(f64, Vec<Rollout>)> {
     let mut rollouts = Vec::with_capacity(episodes);
     for i in 0..episodes {
-        rollouts.push(rollout(env, policy, task, EVAL_SEED_OFFSET + i as u64, max_steps)?);
+        rollouts.push(rollout(
+            env,
+            policy,
+            task,
+            EVAL_SEED_OFFSET + i as u64,
+            max_steps,
+        )?);
     }
     let wins = rollouts.iter().filter(|r| r.success).count();
     Ok((wins as f64 / episodes.max(1) as f64, rollouts))

@@ -9,6 +9,8 @@
 //!
 //! Run: `source scripts/env.sh && cargo run --release -p stellar-policy --example bench_policy [threads] [steps]`
 //! (needs the project venv for the PyTorch column; without it that column is skipped).
+//! Defaults: 1 thread (on the shared 2-core machine 2 OpenMP threads were 2-3x slower under
+//! contention), 10 timed steps, 2 alternating rounds.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -151,7 +153,7 @@ fn torch_train_ms(
 
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().collect();
-    let threads: i32 = args.get(1).map(|s| s.parse()).transpose()?.unwrap_or(2);
+    let threads: i32 = args.get(1).map(|s| s.parse()).transpose()?.unwrap_or(1);
     let steps: usize = args.get(2).map(|s| s.parse()).transpose()?.unwrap_or(10);
     let rounds: usize = args.get(3).map(|s| s.parse()).transpose()?.unwrap_or(2);
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();

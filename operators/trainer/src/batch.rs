@@ -76,8 +76,13 @@ pub fn observation<E: TextEncoder>(
         }
         state.extend_from_slice(&s.state);
     }
-    let proprio = Tensor::from_slice(&state).view([b as i64, p as i64]).to_device(device);
-    let instructions: Vec<&str> = samples.iter().map(|s| s.task.instruction.as_str()).collect();
+    let proprio = Tensor::from_slice(&state)
+        .view([b as i64, p as i64])
+        .to_device(device);
+    let instructions: Vec<&str> = samples
+        .iter()
+        .map(|s| s.task.instruction.as_str())
+        .collect();
     let lang = text.embed_batch(&instructions)?.to_device(device);
     Ok(Observation {
         images,

@@ -9,8 +9,8 @@ use stellar_data::{Environment, Observation as EnvObservation, Task};
 use stellar_eval::{ChunkPolicy, success_rate};
 use stellar_knowledge::{KnowledgeSnapshot, MemoVb};
 use stellar_policy::{
-    CachedTextEncoder, KnowledgeSnapshotTensors, LossDict, Policy, PolicyConfig, StellarPolicy, TextEncoder,
-    Variant,
+    CachedTextEncoder, KnowledgeSnapshotTensors, LossDict, Policy, PolicyConfig, StellarPolicy,
+    TextEncoder, Variant,
 };
 use stellar_replay::{BatchMixer, ChunkSample, KnowledgeBuffer, ReplayBuffer};
 use tch::nn::{self, OptimizerConfig};
@@ -130,7 +130,14 @@ impl<E: TextEncoder> ContinualTrainer<E> {
                 "TS-Stellar's HDP knowledge updates are not wired into the trainer yet; use t_stellar".into(),
             ));
         }
-        let cameras = policy_cfg.data.cameras.iter().map(|c| c.name.clone()).collect();
+        // Initialisation, noise levels and sampling all draw from torch's generator.
+        tch::manual_seed(cfg.seed as i64);
+        let cameras = policy_cfg
+            .data
+            .cameras
+            .iter()
+            .map(|c| c.name.clone())
+            .collect();
         let latent_dim = policy_cfg.vae.latent_dim as usize;
         let policy = StellarPolicy::new(policy_cfg)?;
         let device = policy.device();
@@ -288,12 +295,18 @@ impl<E: TextEncoder> ContinualTrainer<E> {
         } else {
             ks.replace_batches(task_batches, x.view())?;
         }
-        let snapshot = ks
-            .snapshot()
-            .ok_or_else(|| Error::Data("the knowledge space has no components after an update".into()))?;
+        let snapshot = ks.snapshot().ok_or_else(|| {
+            Error::Data("the knowledge space has no components after an update".into())
+        })?;
         let means: Vec<f64> = snapshot.means.iter().flatten().copied().collect();
         let variances: Vec<f64> = snapshot.variances.iter().flatten().copied().collect();
-        let prior = KnowledgeSnapshotTensors::new(&snapshot.weights, &means, &variances, d as i64, self.device)?;
+        let prior = KnowledgeSnapshotTensors::new(
+            &snapshot.weights,
+            &means,
+            &variances,
+            d as i64,
+            self.device,
+        )?;
         self.policy.set_task_prior(Box::new(prior))?;
         Ok(KnowledgeUpdate {
             task: task.index,
@@ -337,7 +350,10 @@ impl<E: TextEncoder> ContinualTrainer<E> {
         };
         let o = observation(&[&sample], &self.cameras, &mut self.text, self.device)?;
         let chunk: Tensor = tch::no_grad(|| self.policy.predict_action_chunk(&o))?;
-        let chunk = chunk.squeeze_dim(0).to_device(Device::Cpu).to_kind(tch::Kind::Float);
+        let chunk = chunk
+            .squeeze_dim(0)
+            .to_device(Device::Cpu)
+            .to_kind(tch::Kind::Float);
         let a = chunk.size()[1] as usize;
         let flat: Vec<f32> = Vec::<f32>::try_from(chunk.contiguous().view([-1]))?;
         Ok(flat.chunks(a).map(<[f32]>::to_vec).collect())
@@ -349,8 +365,14 @@ struct Actor<'a, E: TextEncoder> {
 }
 
 impl<E: TextEncoder> ChunkPolicy for Actor<'_, E> {
-    fn act(&mut self, task: &Task, observation: &EnvObservation) -> std::result::Result<Vec<Vec<f32>>, String> {
-        self.trainer.act(task, observation).map_err(|e| e.to_string())
+    fn act(
+        &mut self,
+        task: &Task,
+        observation: &EnvObservation,
+    ) -> std::result::Result<Vec<Vec<f32>>, String> {
+        self.trainer
+            .act(task, observation)
+            .map_err(|e| e.to_string())
     }
 }
 

@@ -44,14 +44,14 @@ fn cache_dir() -> PathBuf {
 /// Runs `stellar demo`: export (once, cached), then T-Stellar and ER through the pipeline.
 pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     let n = args.tasks.clamp(1, CW10.len());
-    let dataset = args
-        .dataset
-        .clone()
-        .unwrap_or_else(|| cache_dir().join(format!("datasets/cw10-first{n}-{}eps-64px", args.episodes)));
+    let dataset = args.dataset.clone().unwrap_or_else(|| {
+        cache_dir().join(format!("datasets/cw10-first{n}-{}eps-64px", args.episodes))
+    });
     if !dataset.join("meta/info.json").is_file() {
         if dataset.exists() {
-            std::fs::remove_dir_all(&dataset)
-                .map_err(|e| anyhow::anyhow!("removing the incomplete export {}: {e}", dataset.display()))?;
+            std::fs::remove_dir_all(&dataset).map_err(|e| {
+                anyhow::anyhow!("removing the incomplete export {}: {e}", dataset.display())
+            })?;
         }
         let mut export = ExportConfig::cw10(&dataset, args.episodes);
         export.tasks.truncate(n);
@@ -69,15 +69,22 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
                 }
                 pb.set_message(task.to_string());
             }
-            ExportEvent::TaskDone(t) => pb.println(format!(
-                "  {}: {} demos, expert success {:.0}% over {} attempts",
-                t.task,
-                t.episodes,
-                100.0 * t.success_rate(),
-                t.attempts
-            )),
+            ExportEvent::TaskDone(t) => crate::learner_impl::say_bar(
+                &pb,
+                format!(
+                    "  {}: {} demos, expert success {:.0}% over {} attempts",
+                    t.task,
+                    t.episodes,
+                    100.0 * t.success_rate(),
+                    t.attempts
+                ),
+            ),
         })?;
         pb.finish_with_message(format!("{:.0} s", report.seconds));
+        crate::learner_impl::say_bar(
+            &pb,
+            format!("exported {} in {:.0} s", dataset.display(), report.seconds),
+        );
     }
     let mut cfg = StellarConfig::preset("cpu-small")?;
     if let Some(steps) = args.steps {

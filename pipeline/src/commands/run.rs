@@ -43,15 +43,26 @@ pub fn parse_variant(s: &str) -> Result<Variant, String> {
     }
     toml::from_str::<V>(&quoted)
         .map(|v| v.variant)
-        .map_err(|_| format!("unknown variant `{s}` (er, wo_vae, wo_ks, t_stellar, ts_stellar, multitask)"))
+        .map_err(|_| {
+            format!("unknown variant `{s}` (er, wo_vae, wo_ks, t_stellar, ts_stellar, multitask)")
+        })
 }
 
 /// Prints every success matrix and the metrics side by side.
 pub fn print_results(results: &[RunResult]) {
     for r in results {
-        println!("\nR, {:?} seed {} ({:.0} s):\n{}", r.variant, r.seed, r.seconds, stellar_report::matrix_markdown(&r.matrix));
+        println!(
+            "\nR, {:?} seed {} ({:.0} s):\n{}",
+            r.variant,
+            r.seed,
+            r.seconds,
+            stellar_report::matrix_markdown(&r.matrix)
+        );
     }
-    println!("{}", stellar_report::metrics_markdown(&summary_rows(results)));
+    println!(
+        "{}",
+        stellar_report::metrics_markdown(&summary_rows(results))
+    );
 }
 
 /// Runs `stellar run`.
@@ -63,8 +74,16 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     let exp = Experiment {
         dataset: args.dataset.clone(),
         tasks: args.tasks.clone(),
-        variants: if args.variants.is_empty() { vec![cfg.variant] } else { args.variants.clone() },
-        seeds: if args.seeds.is_empty() { vec![cfg.seed] } else { args.seeds.clone() },
+        variants: if args.variants.is_empty() {
+            vec![cfg.variant]
+        } else {
+            args.variants.clone()
+        },
+        seeds: if args.seeds.is_empty() {
+            vec![cfg.seed]
+        } else {
+            args.seeds.clone()
+        },
         workers: args.workers.max(1),
         out: args.out.clone(),
     };
