@@ -28,6 +28,15 @@ fn plot_error(path: &Path, e: impl std::fmt::Display) -> Error {
     }
 }
 
+/// `text` cut to `max` characters with an ellipsis (instructions make long labels).
+fn short(text: &str, max: usize) -> String {
+    if text.chars().count() <= max {
+        text.to_string()
+    } else {
+        format!("{}…", text.chars().take(max - 1).collect::<String>())
+    }
+}
+
 /// White (0) to dark blue (1).
 fn shade(v: f64) -> RGBColor {
     let t = v.clamp(0.0, 1.0);
@@ -41,7 +50,7 @@ pub fn plot_success_heatmap(r: &SuccessMatrix, title: &str, path: &Path) -> Resu
     let m = r.tasks().len();
     let stages = r.stages();
     let cell = 60u32;
-    let width = 260 + cell * m as u32;
+    let width = 330 + cell * m as u32;
     let height = 120 + cell * stages as u32;
     let root = BitMapBackend::new(path, (width, height)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
@@ -49,7 +58,7 @@ pub fn plot_success_heatmap(r: &SuccessMatrix, title: &str, path: &Path) -> Resu
         .caption(title, ("sans-serif", 20))
         .margin(10)
         .x_label_area_size(40)
-        .y_label_area_size(180)
+        .y_label_area_size(250)
         // A segmented range `0..n` has n + 1 segments, hence the `- 1`.
         .build_cartesian_2d(
             (0..m - 1).into_segmented(),
@@ -139,7 +148,7 @@ pub fn plot_success_curves(r: &SuccessMatrix, title: &str, path: &Path) -> Resul
         chart
             .draw_series(LineSeries::new(points.clone(), colour.stroke_width(2)))
             .map_err(|e| plot_error(path, e))?
-            .label(name.clone())
+            .label(short(name, 40))
             .legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2))
             });

@@ -23,7 +23,7 @@ fn heatmap_and_curves_are_pngs() {
     let heat = dir.path().join("R.png");
     plot_success_heatmap(&r, "success matrix", &heat).unwrap();
     let bytes = std::fs::read(&heat).unwrap();
-    assert_eq!(png_size(&bytes), (260 + 60 * 3, 120 + 60 * 3));
+    assert_eq!(png_size(&bytes), (330 + 60 * 3, 120 + 60 * 3));
     let curves = dir.path().join("curves.png");
     plot_success_curves(&r, "success curves", &curves).unwrap();
     assert_eq!(png_size(&std::fs::read(&curves).unwrap()), (720, 420));
