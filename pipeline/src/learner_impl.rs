@@ -89,7 +89,7 @@ impl<T: stellar_policy::TextEncoder, E: Environment> Learner for SimLearner<T, E
         let name = task
             .name
             .clone()
-            .unwrap_or_else(|| format!("task {}", task.index));
+            .unwrap_or_else(|| format!("\"{}\"", task.instruction));
         let steps = self.trainer_steps();
         let pb = bar(
             &self.bars,
