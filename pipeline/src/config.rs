@@ -86,6 +86,32 @@ pub enum Variant {
     Multitask,
 }
 
+impl Variant {
+    /// The name reports use ("T-Stellar", "ER", ...).
+    pub fn label(self) -> &'static str {
+        match self {
+            Variant::Er => "ER",
+            Variant::WoVae => "w/o VAE",
+            Variant::WoKs => "w/o KS",
+            Variant::TStellar => "T-Stellar",
+            Variant::TsStellar => "TS-Stellar",
+            Variant::Multitask => "Multitask",
+        }
+    }
+
+    /// The configuration's spelling (`t_stellar`, ...), used in file names.
+    pub fn slug(self) -> &'static str {
+        match self {
+            Variant::Er => "er",
+            Variant::WoVae => "wo_vae",
+            Variant::WoKs => "wo_ks",
+            Variant::TStellar => "t_stellar",
+            Variant::TsStellar => "ts_stellar",
+            Variant::Multitask => "multitask",
+        }
+    }
+}
+
 /// Which knowledge features reach the router (the paper's routing ablation).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

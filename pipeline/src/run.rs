@@ -53,28 +53,6 @@ pub struct RunResult {
     pub seconds: f64,
 }
 
-fn variant_name(v: Variant) -> &'static str {
-    match v {
-        Variant::Er => "ER",
-        Variant::WoVae => "w/o VAE",
-        Variant::WoKs => "w/o KS",
-        Variant::TStellar => "T-Stellar",
-        Variant::TsStellar => "TS-Stellar",
-        Variant::Multitask => "Multitask",
-    }
-}
-
-fn variant_slug(v: Variant) -> &'static str {
-    match v {
-        Variant::Er => "er",
-        Variant::WoVae => "wo_vae",
-        Variant::WoKs => "wo_ks",
-        Variant::TStellar => "t_stellar",
-        Variant::TsStellar => "ts_stellar",
-        Variant::Multitask => "multitask",
-    }
-}
-
 /// The tasks to learn, in order, from the dataset's task table.
 pub fn select_tasks(all: &[Task], wanted: &[String], dataset: &Path) -> anyhow::Result<Vec<Task>> {
     if wanted.is_empty() {
@@ -146,7 +124,7 @@ pub fn run_one(
     let knowledge_cfg = knowledge_config(cfg);
     let trainer_cfg = trainer_config(cfg);
     let (episodes, max_steps) = (cfg.eval.episodes_per_task, cfg.eval.max_steps);
-    let label = format!("{} s{}", variant_name(cfg.variant), cfg.seed);
+    let label = format!("{} s{}", cfg.variant.label(), cfg.seed);
     let records = Arc::new(Mutex::new(Vec::new()));
     let (bars_l, records_l, label_l) = (bars.clone(), Arc::clone(&records), label.clone());
     let make_learner = move || -> anyhow::Result<_> {
@@ -229,16 +207,16 @@ pub fn run_experiment(base: &StellarConfig, exp: &Experiment) -> anyhow::Result<
             cfg.variant = variant;
             cfg.seed = seed;
             let result = run_one(&cfg, exp, &tasks, &bars)?;
-            let stem = format!("R_{}_seed{seed}", variant_slug(variant));
+            let stem = format!("R_{}_seed{seed}", variant.slug());
             write_csv(&result.matrix, &exp.out.join(format!("{stem}.csv")))?;
             plot_success_heatmap(
                 &result.matrix,
-                &format!("{}: success matrix (seed {seed})", variant_name(variant)),
+                &format!("{}: success matrix (seed {seed})", variant.label()),
                 &exp.out.join(format!("{stem}_heatmap.png")),
             )?;
             plot_success_curves(
                 &result.matrix,
-                &format!("{}: success per task (seed {seed})", variant_name(variant)),
+                &format!("{}: success per task (seed {seed})", variant.label()),
                 &exp.out.join(format!("{stem}_curves.png")),
             )?;
             results.push(result);
@@ -269,7 +247,7 @@ pub fn summary_rows(results: &[RunResult]) -> Vec<(String, MetricSummary)> {
                 .filter(|r| r.variant == v)
                 .map(|r| r.metrics)
                 .collect();
-            MetricSummary::over_seeds(&m).map(|s| (variant_name(v).to_string(), s))
+            MetricSummary::over_seeds(&m).map(|s| (v.label().to_string(), s))
         })
         .collect()
 }
@@ -282,7 +260,7 @@ pub fn report_markdown(results: &[RunResult], table: &[(String, MetricSummary)])
     for r in results {
         out.push_str(&format!(
             "### {} (seed {}, {:.0} s)\n\n{}\n",
-            variant_name(r.variant),
+            r.variant.label(),
             r.seed,
             r.seconds,
             matrix_markdown(&r.matrix)

@@ -1,13 +1,11 @@
 //! From the file form of the configuration to each operator's runtime configuration.
 
 use stellar_data::{DType, DatasetSpec};
+use stellar_lerobot::keys;
 use stellar_policy::{
     CameraConfig, CameraKind, DataSpec, DeviceSpec, PolicyConfig, RoutingAblation,
 };
 use stellar_trainer::TrainerConfig;
-
-/// Prefix of camera features in LeRobot datasets (`observation.images.<camera>`).
-pub const IMAGE_PREFIX: &str = "observation.images.";
 
 use crate::config::{KnowledgeModel, ObsModel, Routing, StellarConfig, Variant};
 
@@ -38,7 +36,7 @@ pub fn data_spec(spec: &DatasetSpec) -> anyhow::Result<DataSpec> {
             // Frames and environments key images by the bare camera name.
             let name = f
                 .key
-                .strip_prefix(IMAGE_PREFIX)
+                .strip_prefix(keys::IMAGES_PREFIX)
                 .unwrap_or(&f.key)
                 .to_string();
             Ok(CameraConfig {
@@ -54,8 +52,8 @@ pub fn data_spec(spec: &DatasetSpec) -> anyhow::Result<DataSpec> {
         })
         .collect::<anyhow::Result<Vec<_>>>()?;
     Ok(DataSpec {
-        action_dim: width("action")?,
-        proprio_dim: width("observation.state")?,
+        action_dim: width(keys::ACTION)?,
+        proprio_dim: width(keys::STATE)?,
         cameras,
     })
 }
