@@ -8,6 +8,9 @@ export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$STELLAR_CACHE/target}"
 export LIBTORCH_USE_PYTORCH=1
 export PYTHON_SYS_EXECUTABLE="$STELLAR_VENV/bin/python"
 export PATH="$STELLAR_VENV/bin:$PATH"
+# The Meta-World server script of this checkout (binaries may outlive the checkout they were built in).
+STELLAR_ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+export STELLAR_SIM_SERVER="${STELLAR_SIM_SERVER:-$STELLAR_ROOT/datasets/sim/python/stellar_sim_server.py}"
 # Headless rerun and MuJoCo: no analytics, no display.
 export XDG_CONFIG_HOME="${XDG_CONFIG_HOME:-$STELLAR_CACHE/config}"
 export MUJOCO_GL="${MUJOCO_GL:-egl}"

@@ -72,16 +72,31 @@ pub fn default_python() -> PathBuf {
         .unwrap_or_else(|| PathBuf::from("python3"))
 }
 
-/// `$STELLAR_SIM_SERVER`, or the script shipped in this crate's `python/` folder.
+/// `$STELLAR_SIM_SERVER`, else the script shipped in this crate's `python/` folder, else
+/// `datasets/sim/python/stellar_sim_server.py` under the current directory or an ancestor.
+///
+/// The compile-time path alone is not enough: a shared target directory may hand a binary
+/// built in one checkout to another, whose first checkout has since moved or gone.
 pub fn default_script() -> PathBuf {
-    std::env::var_os(SERVER_ENV)
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(concat!(
-                env!("CARGO_MANIFEST_DIR"),
-                "/python/stellar_sim_server.py"
-            ))
+    const IN_REPO: &str = "datasets/sim/python/stellar_sim_server.py";
+    let built = PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/python/stellar_sim_server.py"
+    ));
+    if let Some(v) = std::env::var_os(SERVER_ENV) {
+        return PathBuf::from(v);
+    }
+    if built.is_file() {
+        return built;
+    }
+    std::env::current_dir()
+        .ok()
+        .and_then(|dir| {
+            dir.ancestors()
+                .map(|a| a.join(IN_REPO))
+                .find(|p| p.is_file())
         })
+        .unwrap_or(built)
 }
 
 /// One scripted-expert demonstration as returned by the server.
