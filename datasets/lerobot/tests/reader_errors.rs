@@ -1,11 +1,24 @@
 //! Bad input is an error naming the file and the field, never a panic.
 
 use std::path::Path;
+use std::path::PathBuf;
 
 use anyhow::Result;
 use stellar_lerobot::LeRobotDataset;
 
-const SAMPLE: &str = "/work/shared/data/lerobot_v3_sample";
+/// The real LeRobot v3.0 sample in the project's `shared/` folder beside the checkout
+/// (`$STELLAR_LEROBOT_SAMPLE` overrides). The manifest directory is read at run time: a shared
+/// target directory may run a test binary built in another checkout.
+fn sample() -> PathBuf {
+    std::env::var_os("STELLAR_LEROBOT_SAMPLE")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            std::env::var_os("CARGO_MANIFEST_DIR")
+                .map(PathBuf::from)
+                .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")))
+                .join("../../../shared/data/lerobot_v3_sample")
+        })
+}
 
 fn copy_dir(from: &Path, to: &Path) -> Result<()> {
     std::fs::create_dir_all(to)?;
@@ -23,7 +36,7 @@ fn copy_dir(from: &Path, to: &Path) -> Result<()> {
 
 fn sample_copy() -> Result<tempfile::TempDir> {
     let dir = tempfile::tempdir()?;
-    copy_dir(Path::new(SAMPLE), dir.path())?;
+    copy_dir(&sample(), dir.path())?;
     Ok(dir)
 }
 

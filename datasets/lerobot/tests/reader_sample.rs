@@ -1,4 +1,4 @@
-//! The reader on the real LeRobot v3.0 sample (`/work/shared/data/lerobot_v3_sample`, or
+//! The reader on the real LeRobot v3.0 sample (`shared/data/lerobot_v3_sample` beside the checkout, or
 //! `$STELLAR_LEROBOT_SAMPLE`), checked against values pyarrow read from the same files
 //! (`tests/data/sample_expected.json`, made by `python/sample_expected.py`).
 
@@ -9,17 +9,25 @@ use serde_json::Value;
 use stellar_data::EpisodeSource;
 use stellar_lerobot::{LeRobotDataset, Version};
 
+/// The real LeRobot v3.0 sample in the project's `shared/` folder beside the checkout
+/// (`$STELLAR_LEROBOT_SAMPLE` overrides). The manifest directory is read at run time: a shared
+/// target directory may run a test binary built in another checkout.
 fn sample() -> PathBuf {
     std::env::var_os("STELLAR_LEROBOT_SAMPLE")
         .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from("/work/shared/data/lerobot_v3_sample"))
+        .unwrap_or_else(|| {
+            std::env::var_os("CARGO_MANIFEST_DIR")
+                .map(PathBuf::from)
+                .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")))
+                .join("../../../shared/data/lerobot_v3_sample")
+        })
 }
 
 fn expected() -> Result<Value> {
-    let p = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/data/sample_expected.json"
-    );
+    let p = std::env::var_os("CARGO_MANIFEST_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")))
+        .join("tests/data/sample_expected.json");
     Ok(serde_json::from_str(&std::fs::read_to_string(p)?)?)
 }
 

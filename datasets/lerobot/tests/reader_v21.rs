@@ -3,6 +3,7 @@
 
 use std::fs::File;
 use std::path::Path;
+use std::path::PathBuf;
 
 use anyhow::Result;
 use arrow::array::RecordBatch;
@@ -12,11 +13,23 @@ use serde_json::json;
 use stellar_data::Episode;
 use stellar_lerobot::{LeRobotDataset, Version};
 
-const SAMPLE: &str = "/work/shared/data/lerobot_v3_sample";
+/// The real LeRobot v3.0 sample in the project's `shared/` folder beside the checkout
+/// (`$STELLAR_LEROBOT_SAMPLE` overrides). The manifest directory is read at run time: a shared
+/// target directory may run a test binary built in another checkout.
+fn sample() -> PathBuf {
+    std::env::var_os("STELLAR_LEROBOT_SAMPLE")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            std::env::var_os("CARGO_MANIFEST_DIR")
+                .map(PathBuf::from)
+                .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")))
+                .join("../../../shared/data/lerobot_v3_sample")
+        })
+}
 
 fn to_v21(dst: &Path) -> Result<()> {
-    let v3 = LeRobotDataset::open(SAMPLE)?;
-    let src = Path::new(SAMPLE).join("data/chunk-000/file-000.parquet");
+    let v3 = LeRobotDataset::open(sample())?;
+    let src = sample().join("data/chunk-000/file-000.parquet");
     let batches: Vec<RecordBatch> = ParquetRecordBatchReaderBuilder::try_new(File::open(&src)?)?
         .build()?
         .collect::<Result<_, _>>()?;
@@ -52,9 +65,8 @@ fn to_v21(dst: &Path) -> Result<()> {
         })
         .collect();
     std::fs::write(dst.join("meta/tasks.jsonl"), tasks)?;
-    let mut info: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(
-        Path::new(SAMPLE).join("meta/info.json"),
-    )?)?;
+    let mut info: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(sample().join("meta/info.json"))?)?;
     info["codebase_version"] = json!("v2.1");
     info["total_chunks"] = json!(1);
     info["data_path"] = json!("data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet");
@@ -82,7 +94,7 @@ fn v21_layout_reads_the_same_episodes_as_v30() -> Result<()> {
         v21.warnings()
     );
     let a: Vec<Episode> = v21.stream().collect::<stellar_data::Result<_>>()?;
-    let b: Vec<Episode> = LeRobotDataset::open(SAMPLE)?
+    let b: Vec<Episode> = LeRobotDataset::open(sample())?
         .stream()
         .collect::<stellar_data::Result<_>>()?;
     assert_eq!(a.len(), 4);

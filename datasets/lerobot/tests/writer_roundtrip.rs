@@ -121,7 +121,10 @@ fn python_reads_the_documented_v3_schema() -> Result<()> {
     let dir = tempfile::tempdir()?;
     let eps = episodes()?;
     write(dir.path(), &eps, 100)?;
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/python/check_v3.py");
+    let script = std::env::var_os("CARGO_MANIFEST_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")))
+        .join("python/check_v3.py");
     let out = Command::new(&py).arg(script).arg(dir.path()).output()?;
     let stdout = String::from_utf8_lossy(&out.stdout);
     if !out.status.success() {

@@ -8,6 +8,7 @@
 //! second, Rust vs pyarrow + PIL (`datasets/lerobot/python/bench_read.py`) on the same files.
 
 use std::path::Path;
+use std::path::PathBuf;
 use std::process::Command;
 use std::time::Instant;
 
@@ -81,10 +82,10 @@ fn rust_read(root: &Path) -> Result<f64> {
 
 fn python_read(root: &Path) -> Result<f64> {
     let py = stellar_sim::default_python();
-    let script = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../lerobot/python/bench_read.py"
-    );
+    let script = std::env::var_os("CARGO_MANIFEST_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")))
+        .join("../lerobot/python/bench_read.py");
     let out = Command::new(py).arg(script).arg(root).output()?;
     let v: serde_json::Value = serde_json::from_slice(&out.stdout)
         .with_context(|| format!("bench_read.py: {}", String::from_utf8_lossy(&out.stderr)))?;

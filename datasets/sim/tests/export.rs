@@ -3,6 +3,7 @@
 
 mod common;
 
+use std::path::PathBuf;
 use std::process::Command;
 
 use anyhow::{Context, Result, bail};
@@ -69,7 +70,10 @@ fn two_tasks_export_read_back_and_replay_to_success() -> Result<()> {
 
     // Python reads it against LeRobot's documented schema.
     let py = cfg.sim.python.clone();
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../lerobot/python/check_v3.py");
+    let script = std::env::var_os("CARGO_MANIFEST_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")))
+        .join("../lerobot/python/check_v3.py");
     let o = Command::new(&py).arg(script).arg(&out).output()?;
     if !o.status.success() {
         bail!(

@@ -17,7 +17,9 @@ fn reference_path() -> PathBuf {
     if let Ok(p) = std::env::var("STELLAR_SHARED") {
         return PathBuf::from(p).join("reference/bnpy_dpmm_reference.json");
     }
-    let manifest = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let manifest = std::env::var_os("CARGO_MANIFEST_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")));
     let root = std::fs::canonicalize(&manifest).unwrap_or(manifest);
     root.join("../../../shared/reference/bnpy_dpmm_reference.json")
 }

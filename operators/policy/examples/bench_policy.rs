@@ -117,7 +117,9 @@ fn torch_train_ms(
     let dir = tempfile::tempdir()?;
     let cfg_path = dir.path().join("policy.json");
     std::fs::write(&cfg_path, serde_json::to_string(cfg)?)?;
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+    let script = std::env::var_os("CARGO_MANIFEST_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")))
         .join("../../scripts/python/bench_policy_torch.py");
     let out = Command::new(python)
         .arg(&script)

@@ -29,8 +29,10 @@ struct Reference {
 fn sentence_embeddings_match_sentence_transformers() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("minilm_reference.json");
-    let script =
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../scripts/python/minilm_reference.py");
+    let script = std::env::var_os("CARGO_MANIFEST_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")))
+        .join("../../scripts/python/minilm_reference.py");
     let status = Command::new(python())
         .arg(&script)
         .arg(&out)
