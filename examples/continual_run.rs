@@ -10,6 +10,7 @@ use std::path::PathBuf;
 
 use stellar::config::{StellarConfig, Variant};
 use stellar::run::{Experiment, run_experiment, summary_rows};
+use stellar_rerun::SinkTarget;
 
 fn main() -> anyhow::Result<()> {
     let mut args = std::env::args().skip(1);
@@ -27,7 +28,8 @@ fn main() -> anyhow::Result<()> {
         variants: vec![Variant::TStellar, Variant::Er],
         seeds: vec![0],
         workers: 1,
-        out: PathBuf::from("runs/example"),
+        out: PathBuf::from("runs/example"), // One recording per run: runs/example/stellar_<variant>_seed0.rrd.
+        rerun: Some(SinkTarget::File(PathBuf::from("runs/example/stellar.rrd"))),
     };
     let results = run_experiment(&cfg, &exp)?;
     for r in &results {

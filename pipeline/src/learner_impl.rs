@@ -8,6 +8,7 @@ use stellar_replay::ChunkSample;
 use stellar_trainer::{ContinualTrainer, TaskLog};
 
 use crate::learner::Learner;
+use crate::rerun_log::{INSPECTED_SAMPLES, SharedRunLog, with_log};
 
 /// What the learner records per task, for reports and Rerun.
 #[derive(Debug, Clone)]
@@ -29,6 +30,7 @@ pub struct SimLearner<T: stellar_policy::TextEncoder, E: Environment> {
     bars: MultiProgress,
     label: String,
     records: std::sync::Arc<std::sync::Mutex<Vec<TaskRecord>>>,
+    rerun: Option<SharedRunLog>,
 }
 
 impl<T: stellar_policy::TextEncoder, E: Environment> SimLearner<T, E> {
@@ -50,6 +52,32 @@ impl<T: stellar_policy::TextEncoder, E: Environment> SimLearner<T, E> {
             bars,
             label,
             records,
+            rerun: None,
+        }
+    }
+
+    /// Logs training, the knowledge space, inspections and evaluations to `log` too.
+    pub fn with_rerun(mut self, log: Option<SharedRunLog>) -> Self {
+        self.rerun = log;
+        self
+    }
+
+    /// At a task's end: its knowledge updates, then expert usage and predicted vs
+    /// demonstrated chunks on a few evenly spaced samples (only when Rerun is on).
+    fn log_task_end(&mut self, task: &Task, samples: &[ChunkSample], log: &TaskLog) {
+        if self.rerun.is_none() || samples.is_empty() {
+            return;
+        }
+        with_log(self.rerun.as_ref(), &self.bars, |r| {
+            log.knowledge.iter().try_for_each(|u| r.knowledge(u))
+        });
+        let n = INSPECTED_SAMPLES.min(samples.len());
+        let picked: Vec<&ChunkSample> = (0..n).map(|i| &samples[i * samples.len() / n]).collect();
+        match self.trainer.inspect(&picked, task.index as u64) {
+            Ok(ins) => with_log(self.rerun.as_ref(), &self.bars, |r| {
+                r.inspection(task, &ins)
+            }),
+            Err(e) => say(&self.bars, format!("inspecting {}: {e}", task.instruction)),
         }
     }
 }
@@ -96,7 +124,9 @@ impl<T: stellar_policy::TextEncoder, E: Environment> Learner for SimLearner<T, E
             steps as u64,
             format!("{} train {name}", self.label),
         );
+        let (rerun, bars) = (self.rerun.as_ref(), &self.bars);
         let log = self.trainer.learn_task(task, &samples, &mut |s| {
+            with_log(rerun, bars, |r| r.step(&s));
             pb.inc(1);
             if s.step % 10 == 0 {
                 let k = s.components.map_or(String::new(), |k| format!(" K={k}"));
@@ -104,6 +134,7 @@ impl<T: stellar_policy::TextEncoder, E: Environment> Learner for SimLearner<T, E
             }
         })?;
         pb.finish_with_message(format!("loss {:.3}", log.final_loss.total));
+        self.log_task_end(task, &samples, &log);
         let k = self.trainer.knowledge().map_or(String::new(), |ks| {
             format!(", {} knowledge components", ks.k())
         });
@@ -148,6 +179,7 @@ impl<T: stellar_policy::TextEncoder, E: Environment> Learner for SimLearner<T, E
         }
         let pct: Vec<String> = row.iter().map(|v| format!("{:.0}%", v * 100.0)).collect();
         pb.finish_with_message(pct.join(" "));
+        with_log(self.rerun.as_ref(), &self.bars, |r| r.evaluation(&row));
         say(
             &self.bars,
             format!(

@@ -8,5 +8,6 @@ pub mod config;
 pub mod dataflow;
 pub mod learner;
 pub mod learner_impl;
+pub mod rerun_log;
 pub mod run;
 pub mod setup;

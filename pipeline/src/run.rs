@@ -11,6 +11,7 @@ use stellar_report::{
     ClMetrics, MetricSummary, SuccessMatrix, matrix_markdown, metrics_csv, metrics_markdown,
     plot_success_curves, plot_success_heatmap, write_csv,
 };
+use stellar_rerun::SinkTarget;
 use stellar_sim::{SimClient, SimConfig};
 use stellar_trainer::ContinualTrainer;
 
@@ -20,7 +21,8 @@ use crate::dataflow::{
     AfterStage, Continuation, RunOutcome, StageResult, TaskEpisodes, run_continual_from,
     run_multitask,
 };
-use crate::learner_impl::{SimLearner, TaskRecord};
+use crate::learner_impl::{SimLearner, TaskRecord, say};
+use crate::rerun_log::{RunLog, SharedRunLog, run_target};
 use crate::setup::{
     data_spec, knowledge_config, multitask_schedule, policy_config, trainer_config,
 };
@@ -40,6 +42,9 @@ pub struct Experiment {
     pub workers: usize,
     /// Report folder.
     pub out: PathBuf,
+    /// Where each run is recorded for Rerun (a `.rrd` file or a live viewer); `None` records
+    /// nothing. With several runs a file target becomes one file per run ([`run_target`]).
+    pub rerun: Option<SinkTarget>,
 }
 
 /// One finished run.
@@ -127,6 +132,7 @@ pub fn run_one(
     tasks: &[Task],
     bars: &MultiProgress,
     resume: bool,
+    rerun: Option<&SinkTarget>,
 ) -> anyhow::Result<RunResult> {
     let started = Instant::now();
     if cfg.train.torch_threads > 0 {
@@ -170,9 +176,11 @@ pub fn run_one(
                 checkpoints.dir().display()
             ),
         };
-        crate::learner_impl::say(bars, line);
+        say(bars, line);
     }
     let resume_dir = resume_from.as_ref().map(|r| r.dir.clone());
+    let run_log = open_run_log(rerun, &label, tasks, trainer_cfg.steps_per_task, bars);
+    let run_log_l = run_log.clone();
     let (bars_l, records_l, label_l) = (bars.clone(), Arc::clone(&records), label.clone());
     let make_learner = move || -> anyhow::Result<_> {
         let text = stellar_policy::MiniLm::from_dir(
@@ -200,7 +208,8 @@ pub fn run_one(
             bars_l.clone(),
             label_l.clone(),
             Arc::clone(&records_l),
-        ))
+        )
+        .with_rerun(run_log_l.clone()))
     };
     let done = resume_from.map(|r| r.stages).unwrap_or_default();
     let outcome = if multitask {
@@ -231,8 +240,9 @@ pub fn run_one(
             },
         )?
     };
+    close_run_log(run_log, bars);
     for skipped in &outcome.skipped {
-        crate::learner_impl::say(bars, format!("skipped a malformed episode: {skipped}"));
+        say(bars, format!("skipped a malformed episode: {skipped}"));
     }
     let names: Vec<String> = tasks
         .iter()
@@ -275,6 +285,43 @@ pub fn run_one(
     })
 }
 
+/// Opens the run's recording; a target that cannot be opened is reported and the run goes on
+/// without it (Rerun is a view of the experiment, not its result).
+fn open_run_log(
+    target: Option<&SinkTarget>,
+    label: &str,
+    tasks: &[Task],
+    steps_per_task: usize,
+    bars: &MultiProgress,
+) -> Option<SharedRunLog> {
+    let target = target?;
+    match RunLog::open(target, label, tasks, steps_per_task) {
+        Ok(log) => {
+            say(bars, format!("{label}: recording to {target}"));
+            Some(Arc::new(Mutex::new(log)))
+        }
+        Err(e) => {
+            say(
+                bars,
+                format!("{label}: {e}; running without a Rerun recording"),
+            );
+            None
+        }
+    }
+}
+
+/// Flushes and closes the run's recording; a failure (a viewer that went away) only warns.
+fn close_run_log(log: Option<SharedRunLog>, bars: &MultiProgress) {
+    let Some(log) = log else { return };
+    let closed = match log.lock() {
+        Ok(mut log) => log.close(),
+        Err(_) => return,
+    };
+    if let Err(e) = closed {
+        say(bars, format!("closing the Rerun recording: {e}"));
+    }
+}
+
 /// Runs every (variant, seed), writes the report folder and returns the results.
 pub fn run_experiment(base: &StellarConfig, exp: &Experiment) -> anyhow::Result<Vec<RunResult>> {
     run_experiment_with(base, exp, false)
@@ -299,7 +346,12 @@ pub fn run_experiment_with(
             let mut cfg = base.clone();
             cfg.variant = variant;
             cfg.seed = seed;
-            let result = run_one(&cfg, exp, &tasks, &bars, resume)?;
+            let several = exp.variants.len() * exp.seeds.len() > 1;
+            let target = exp
+                .rerun
+                .as_ref()
+                .map(|t| run_target(t, variant.slug(), seed, several));
+            let result = run_one(&cfg, exp, &tasks, &bars, resume, target.as_ref())?;
             let stem = format!("R_{}_seed{seed}", variant.slug());
             write_csv(&result.matrix, &exp.out.join(format!("{stem}.csv")))?;
             plot_success_heatmap(

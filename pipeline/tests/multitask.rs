@@ -125,6 +125,7 @@ fn multitask_bound_runs_and_reports_a_joint_evaluation() {
         seeds: vec![0],
         workers: 2,
         out: dir.path().join("lib"),
+        rerun: None,
     };
     let results =
         run_experiment(&StellarConfig::from_toml(TINY, "tiny.toml").unwrap(), &exp).unwrap();

@@ -4,11 +4,20 @@
 #![allow(clippy::unwrap_used)]
 
 use std::path::Path;
+use std::time::{Duration, Instant};
 
 use stellar::config::{StellarConfig, Variant};
 use stellar::run::{Experiment, RunResult, run_experiment};
 use stellar_report::{ClMetrics, read_csv};
+use stellar_rerun::SinkTarget;
+use stellar_rerun::cli::{Entities, RerunCli, free_port};
 use stellar_sim::{CW10, ExportConfig, export_demos};
+
+/// The instructions of the first two CW10 tasks (Meta-World's), in the exported task table.
+const INSTRUCTIONS: [&str; 2] = [
+    "Hammer a screw on the wall.",
+    "Bypass a wall and push a puck to a goal.",
+];
 
 fn export(dir: &Path) {
     let mut cfg = ExportConfig::cw10(dir, 2);
@@ -35,7 +44,7 @@ fn tiny_config() -> StellarConfig {
     .unwrap()
 }
 
-fn run(dataset: &Path, out: &Path, workers: usize) -> Vec<RunResult> {
+fn run(dataset: &Path, out: &Path, workers: usize, rerun: Option<SinkTarget>) -> Vec<RunResult> {
     let exp = Experiment {
         dataset: dataset.to_path_buf(),
         tasks: Vec::new(),
@@ -43,6 +52,7 @@ fn run(dataset: &Path, out: &Path, workers: usize) -> Vec<RunResult> {
         seeds: vec![0],
         workers,
         out: out.to_path_buf(),
+        rerun,
     };
     run_experiment(&tiny_config(), &exp).unwrap()
 }
@@ -53,7 +63,8 @@ fn two_tasks_through_the_whole_pipeline() {
     let data = dir.path().join("cw2");
     export(&data);
     let out1 = dir.path().join("run1");
-    let results = run(&data, &out1, 1);
+    let rrd = out1.join("stellar.rrd");
+    let results = run(&data, &out1, 1, Some(SinkTarget::File(rrd.clone())));
     assert_eq!(results.len(), 1);
     let r = &results[0];
 
@@ -114,11 +125,79 @@ fn two_tasks_through_the_whole_pipeline() {
     );
     assert!(r.records[1].log.replay_len > r.records[0].log.replay_len);
 
-    // Two timely workers: the same samples in the same order, hence the same run.
-    let two = run(&data, &dir.path().join("run2"), 2);
+    // The recording: verified by the real `rerun` and holding every view of the run.
+    let rerun = RerunCli::from_venv(dir.path().join("rerun-config")).unwrap();
+    rerun.verify(&rrd).unwrap();
+    assert_recorded(&rerun.entities(&rrd).unwrap());
+
+    // Two timely workers: the same samples in the same order, hence the same run; streamed
+    // live to a headless receiver on loopback this time.
+    let received = dir.path().join("received.rrd");
+    let receiver = rerun
+        .serve_grpc(free_port().unwrap(), &received, Duration::from_secs(60))
+        .unwrap();
+    let live = SinkTarget::parse(&receiver.url()).unwrap();
+    let two = run(&data, &dir.path().join("run2"), 2, Some(live));
+    // The receiver saves what it gets as it gets it: poll until the last entity arrives.
+    let until = Instant::now() + Duration::from_secs(60);
+    while !rerun
+        .entities(&received)
+        .unwrap()
+        .get(&format!(
+            "/eval/success/{}",
+            INSTRUCTIONS[1].replace(' ', "_")
+        ))
+        .is_some_and(|e| e.rows == 1)
+    {
+        assert!(Instant::now() < until, "the live stream did not arrive");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    assert_recorded(&rerun.entities(&received).unwrap());
+    drop(receiver);
     assert_eq!(two[0].matrix, r.matrix);
     assert_eq!(
         two[0].records[1].log.final_loss,
         r.records[1].log.final_loss
+    );
+}
+
+/// Every view of a two-task, 12-steps-per-task T-Stellar run is in the recording. Tasks are
+/// named by their instructions (a LeRobot task table has no other name).
+fn assert_recorded(found: &Entities) {
+    let names = found.keys().collect::<Vec<_>>();
+    let rows = |path: &str| {
+        found
+            .get(path)
+            .unwrap_or_else(|| panic!("{path} missing from {names:?}"))
+            .rows
+    };
+    // Every training step, on both tasks.
+    assert_eq!(rows("/train/loss/total"), 24);
+    assert_eq!(rows("/train/loss/kl"), 24);
+    assert_eq!(rows("/knowledge/num_components"), 24);
+    // Three knowledge updates per task (steps 0, 5, 10).
+    assert_eq!(rows("/knowledge/latents"), 6);
+    assert_eq!(rows("/knowledge/components"), 6);
+    for task in INSTRUCTIONS {
+        let task = task.replace(' ', "_");
+        assert_eq!(rows(&format!("/experts/usage/{task}")), 1);
+        assert_eq!(rows(&format!("/actions/{task}/predicted")), 1);
+        assert_eq!(rows(&format!("/actions/{task}/demonstrated")), 1);
+    }
+    // One success row per stage; task 1 evaluated twice, task 2 once.
+    assert_eq!(rows("/eval/success_matrix"), 2);
+    assert_eq!(
+        rows(&format!(
+            "/eval/success/{}",
+            INSTRUCTIONS[0].replace(' ', "_")
+        )),
+        2
+    );
+    assert_eq!(
+        rows(&format!(
+            "/eval/success/{}",
+            INSTRUCTIONS[1].replace(' ', "_")
+        )),
+        1
     );
 }

@@ -40,6 +40,7 @@ fn components_are_born_as_tasks_arrive() {
         seeds: vec![0],
         workers: 1,
         out: dir.path().join("run"),
+        rerun: None,
     };
     let results = run_experiment(&cfg, &exp).unwrap();
     let records = &results[0].records;

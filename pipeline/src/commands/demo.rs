@@ -32,6 +32,11 @@ pub struct DemoArgs {
     /// Timely worker threads.
     #[arg(short = 'w', long, default_value_t = 1)]
     pub workers: usize,
+    /// Rerun recording: an `.rrd` path, a live viewer (`rerun+http://127.0.0.1:9876/proxy`,
+    /// start one with `rerun`), or `none`; default `<out>/stellar.rrd` (one file per run when
+    /// several run).
+    #[arg(long, value_name = "PATH_OR_URL")]
+    pub rerun: Option<String>,
 }
 
 fn cache_dir() -> PathBuf {
@@ -101,6 +106,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         seeds: vec![cfg.seed],
         workers: args.workers.max(1),
         out: args.out.clone(),
+        rerun: crate::rerun_log::rerun_arg(args.rerun.as_deref(), &args.out)?,
     };
     let results = run_experiment(&cfg, &exp)?;
     crate::commands::run::print_results(&results);

@@ -37,6 +37,11 @@ pub struct RunArgs {
     /// starting over; the configuration, dataset and tasks must be the same.
     #[arg(long)]
     pub resume: bool,
+    /// Rerun recording: an `.rrd` path, a live viewer (`rerun+http://127.0.0.1:9876/proxy`,
+    /// start one with `rerun`), or `none`; default `<out>/stellar.rrd` (one file per run when
+    /// several run).
+    #[arg(long, value_name = "PATH_OR_URL")]
+    pub rerun: Option<String>,
 }
 
 /// Parses a variant name as the configuration spells it.
@@ -91,6 +96,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         },
         workers: args.workers.max(1),
         out: args.out.clone(),
+        rerun: crate::rerun_log::rerun_arg(args.rerun.as_deref(), &args.out)?,
     };
     let results = run_experiment_with(&cfg, &exp, args.resume)?;
     print_results(&results);

@@ -49,6 +49,14 @@ pub enum Error {
         #[source]
         source: Box<rerun::sink::SinkFlushError>,
     },
+    /// The `rerun` command-line tool failed or is missing ([`crate::cli`]).
+    #[error("{what}: {reason}")]
+    Cli {
+        /// The command (or executable) concerned.
+        what: String,
+        /// What went wrong, with the tool's own output.
+        reason: String,
+    },
     /// Data handed to the sink that cannot be logged (wrong shape, non-finite values).
     #[error("rerun: {field}: {reason}")]
     Input {

@@ -8,9 +8,12 @@
 //! `actions/<task>/{predicted,demonstrated}` (line strips); `eval/success_matrix` (tensor) and
 //! `eval/success/<task>`. To an `.rrd` file or live to a viewer over gRPC ([`SinkTarget`]).
 //!
+//! [`cli`] drives the real `rerun` tool (verify, read back, headless receiver) for tests.
+//!
 //! It takes plain data (slices, [`KnowledgeSnapshot`](stellar_knowledge::KnowledgeSnapshot),
 //! [`SuccessMatrix`](stellar_report::SuccessMatrix)): no torch, no timely.
 
+pub mod cli;
 pub mod ellipsoid;
 pub mod entity;
 pub mod error;

@@ -4,64 +4,10 @@
 
 mod common;
 
-use std::net::{TcpListener, TcpStream};
-use std::os::unix::process::CommandExt;
-use std::path::Path;
-use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
+use stellar_rerun::cli::free_port;
 use stellar_rerun::{RerunSink, SinkTarget};
-
-/// The receiver process group, ended (TERM, then KILL) however the test exits: the venv's
-/// `rerun` is a Python launcher with the real binary as its child.
-struct Receiver {
-    child: Child,
-}
-
-impl Receiver {
-    fn start(rerun: &Path, config: &Path, port: u16, save: &Path) -> Self {
-        let child = common::cli(rerun, config)
-            .args(["--serve-grpc", "--bind", "127.0.0.1", "--port"])
-            .arg(port.to_string())
-            .arg("--save")
-            .arg(save)
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .process_group(0)
-            .spawn()
-            .unwrap();
-        Self { child }
-    }
-
-    fn signal(&self, sig: &str) {
-        let _ = std::process::Command::new("kill")
-            .args([sig, "--", &format!("-{}", self.child.id())])
-            .status();
-    }
-}
-
-impl Drop for Receiver {
-    fn drop(&mut self) {
-        self.signal("-TERM");
-        let until = Instant::now() + Duration::from_secs(5);
-        while Instant::now() < until {
-            if let Ok(Some(_)) = self.child.try_wait() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
-        self.signal("-KILL");
-        let _ = self.child.wait();
-    }
-}
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 fn wait_until(what: &str, timeout: Duration, mut ok: impl FnMut() -> bool) {
     let until = Instant::now() + timeout;
@@ -73,18 +19,13 @@ fn wait_until(what: &str, timeout: Duration, mut ok: impl FnMut() -> bool) {
 
 #[test]
 fn a_headless_receiver_gets_the_live_stream() {
-    let Some(rerun) = common::rerun_cli() else {
-        return;
-    };
     let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("config");
+    let rerun = common::rerun_cli(&dir.path().join("config"));
     let received = dir.path().join("received.rrd");
-    let port = free_port();
-    let receiver = Receiver::start(&rerun, &config, port, &received);
-    wait_until("the receiver to listen", Duration::from_secs(60), || {
-        TcpStream::connect(("127.0.0.1", port)).is_ok()
-    });
-    let url = format!("rerun+http://127.0.0.1:{port}/proxy");
+    let receiver = rerun
+        .serve_grpc(free_port().unwrap(), &received, Duration::from_secs(60))
+        .unwrap();
+    let url = receiver.url();
     let target = SinkTarget::parse(&url).unwrap();
     assert_eq!(target, SinkTarget::Grpc(url.clone()));
     let sink = RerunSink::open(&target, "live test").unwrap();
@@ -96,7 +37,7 @@ fn a_headless_receiver_gets_the_live_stream() {
         "the receiver to save every entity",
         Duration::from_secs(60),
         || {
-            found = common::entities(&rerun, &config, &received);
+            found = rerun.entities(&received).unwrap();
             common::all_present(&found, &expected)
         },
     );
@@ -104,16 +45,9 @@ fn a_headless_receiver_gets_the_live_stream() {
     drop(receiver);
     // A receiver killed mid-stream leaves no footer; re-encoding its file must verify.
     let merged = dir.path().join("merged.rrd");
-    let status = common::cli(&rerun, &config)
-        .args(["rrd", "merge", "-o"])
-        .arg(&merged)
-        .arg(&received)
-        .stderr(Stdio::null())
-        .status()
-        .unwrap();
-    assert!(status.success());
-    common::verify(&rerun, &config, &merged);
-    let timelines = common::timelines(&rerun, &config, &merged);
+    rerun.merge(&received, &merged).unwrap();
+    rerun.verify(&merged).unwrap();
+    let timelines = rerun.timelines(&merged).unwrap();
     assert!(
         timelines.contains("step") && timelines.contains("task"),
         "{timelines:?}"
@@ -122,7 +56,7 @@ fn a_headless_receiver_gets_the_live_stream() {
 
 #[test]
 fn closing_without_a_receiver_is_an_error_naming_the_url() {
-    let port = free_port();
+    let port = free_port().unwrap();
     let url = format!("rerun+http://127.0.0.1:{port}/proxy");
     let sink = RerunSink::open(&SinkTarget::parse(&url).unwrap(), "nobody").unwrap();
     sink.log_component_count(stellar_rerun::At { step: 0, task: 0 }, 1)

@@ -7,21 +7,18 @@ use stellar_rerun::{RerunSink, SinkTarget};
 
 #[test]
 fn an_rrd_file_holds_every_entity_and_verifies() {
-    let Some(rerun) = common::rerun_cli() else {
-        return;
-    };
     let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("config");
+    let rerun = common::rerun_cli(&dir.path().join("config"));
     // A folder that does not exist yet: the sink creates it.
     let file = dir.path().join("run/stellar.rrd");
     let target = SinkTarget::parse(file.to_str().unwrap()).unwrap();
     let sink = RerunSink::open(&target, "test run").unwrap();
     let expected = common::log_run(&sink);
     sink.close().unwrap();
-    common::verify(&rerun, &config, &file);
-    let found = common::entities(&rerun, &config, &file);
+    rerun.verify(&file).unwrap();
+    let found = rerun.entities(&file).unwrap();
     common::assert_logged(&found, &expected);
-    let timelines = common::timelines(&rerun, &config, &file);
+    let timelines = rerun.timelines(&file).unwrap();
     for t in ["step", "task"] {
         assert!(timelines.contains(t), "timeline {t} missing: {timelines:?}");
     }

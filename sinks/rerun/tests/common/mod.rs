@@ -2,107 +2,17 @@
 //! it, and one run's worth of logging that touches every entity.
 #![allow(clippy::unwrap_used, dead_code)]
 
-use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::path::Path;
 
 use ndarray::Array2;
 use stellar_knowledge::{KnowledgeSnapshot, ModelKind, ObsKind};
 use stellar_report::SuccessMatrix;
+use stellar_rerun::cli::{Entities, RerunCli};
 use stellar_rerun::{At, RerunSink};
 
-/// The venv's `rerun` (rerun-sdk 0.36.3), or None (with the reason printed) when absent.
-pub fn rerun_cli() -> Option<PathBuf> {
-    let venv = std::env::var_os("STELLAR_VENV")
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/stellar/venv")));
-    let cli = venv.map(|v| v.join("bin/rerun")).filter(|p| p.is_file());
-    if cli.is_none() {
-        eprintln!(
-            "SKIPPED: no rerun CLI at $STELLAR_VENV/bin/rerun (run scripts/bootstrap.sh to install rerun-sdk)"
-        );
-    }
-    cli
-}
-
-/// A `rerun` command that keeps its config (analytics prompt) out of $HOME.
-pub fn cli(rerun: &Path, config: &Path) -> Command {
-    let mut c = Command::new(rerun);
-    c.env("XDG_CONFIG_HOME", config)
-        .env("RERUN_ANALYTICS", "0")
-        .env_remove("RERUN");
-    c
-}
-
-/// `rerun rrd verify FILE` succeeds.
-pub fn verify(rerun: &Path, config: &Path, file: &Path) {
-    let out = cli(rerun, config)
-        .args(["rrd", "verify"])
-        .arg(file)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "rerun rrd verify {}: {}{}",
-        file.display(),
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
-/// What `rerun rrd print` lists: entity path -> (rows, data columns).
-pub fn entities(
-    rerun: &Path,
-    config: &Path,
-    file: &Path,
-) -> BTreeMap<String, (u64, BTreeSet<String>)> {
-    let out = cli(rerun, config)
-        .args(["rrd", "print", "--continue-on-error=true"])
-        .arg(file)
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&out.stdout);
-    let mut map: BTreeMap<String, (u64, BTreeSet<String>)> = BTreeMap::new();
-    // Chunk(chunk_…) with 3 rows (1.1 KiB) - /train/loss/total - data columns: [Scalars:scalars]
-    for line in text.lines().filter(|l| l.starts_with("Chunk(")) {
-        let rows: u64 = line
-            .split(" with ")
-            .nth(1)
-            .and_then(|s| s.split(' ').next())
-            .and_then(|n| n.parse().ok())
-            .unwrap();
-        let mut parts = line.split(" - ");
-        let (Some(_), Some(path), Some(cols)) = (parts.next(), parts.next(), parts.next()) else {
-            panic!("unexpected rrd print line: {line}");
-        };
-        let cols = cols
-            .trim_start_matches("data columns: [")
-            .trim_end_matches(']')
-            .split_whitespace()
-            .map(str::to_string);
-        let e = map.entry(path.to_string()).or_default();
-        e.0 += rows;
-        e.1.extend(cols);
-    }
-    map
-}
-
-/// The timelines (indexes) `rerun rrd stats` finds.
-pub fn timelines(rerun: &Path, config: &Path, file: &Path) -> BTreeSet<String> {
-    let out = cli(rerun, config)
-        .args(["rrd", "stats"])
-        .arg(file)
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&out.stdout);
-    text.split("Num chunks per index")
-        .nth(1)
-        .unwrap_or("")
-        .lines()
-        .skip(2)
-        .take_while(|l| !l.trim().is_empty())
-        .filter_map(|l| l.split(':').next().map(|s| s.trim().to_string()))
-        .collect()
+/// The venv's real `rerun` (rerun-sdk 0.36.3) with its config under `config`.
+pub fn rerun_cli(config: &Path) -> RerunCli {
+    RerunCli::from_venv(config).unwrap()
 }
 
 pub const TASKS: [&str; 2] = ["hammer-v3", "push wall"];
@@ -225,30 +135,28 @@ pub fn log_run(sink: &RerunSink) -> Vec<(String, &'static str, u64)> {
 }
 
 /// Every expected entity is in `found` with its column and its number of rows.
-pub fn assert_logged(
-    found: &BTreeMap<String, (u64, BTreeSet<String>)>,
-    expected: &[(String, &'static str, u64)],
-) {
+pub fn assert_logged(found: &Entities, expected: &[(String, &'static str, u64)]) {
     for (path, col, rows) in expected {
-        let Some((n, cols)) = found.get(path) else {
+        let Some(e) = found.get(path) else {
             panic!(
                 "{path} missing; the recording has {:?}",
                 found.keys().collect::<Vec<_>>()
             );
         };
-        assert!(cols.contains(*col), "{path}: no {col} in {cols:?}");
-        assert_eq!(n, rows, "{path}: rows");
+        assert!(
+            e.columns.contains(*col),
+            "{path}: no {col} in {:?}",
+            e.columns
+        );
+        assert_eq!(e.rows, *rows, "{path}: rows");
     }
 }
 
 /// Every expected entity is present (for polling a live receiver).
-pub fn all_present(
-    found: &BTreeMap<String, (u64, BTreeSet<String>)>,
-    expected: &[(String, &'static str, u64)],
-) -> bool {
+pub fn all_present(found: &Entities, expected: &[(String, &'static str, u64)]) -> bool {
     expected.iter().all(|(p, c, rows)| {
         found
             .get(p)
-            .is_some_and(|(n, cols)| cols.contains(*c) && n == rows)
+            .is_some_and(|e| e.columns.contains(*c) && e.rows == *rows)
     })
 }

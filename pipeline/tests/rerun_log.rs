@@ -2,7 +2,6 @@
 //! The pipeline's Rerun log: trainer records in, a recording the real `rerun` CLI reads out.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::time::Duration;
 
 use stellar::rerun_log::{RunLog, rerun_arg, run_target};
@@ -10,6 +9,7 @@ use stellar_data::Task;
 use stellar_knowledge::{KnowledgeSnapshot, ModelKind, ObsKind};
 use stellar_policy::LossDict;
 use stellar_rerun::SinkTarget;
+use stellar_rerun::cli::RerunCli;
 use stellar_trainer::{Inspection, KnowledgeUpdate, StepLog};
 
 #[test]
@@ -40,17 +40,6 @@ fn several_runs_get_one_file_each_and_share_a_live_viewer() {
     assert_eq!(run_target(&live, "er", 0, true), live);
 }
 
-fn rerun_cli() -> Option<PathBuf> {
-    let venv = std::env::var_os("STELLAR_VENV")
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/stellar/venv")));
-    let cli = venv.map(|v| v.join("bin/rerun")).filter(|p| p.is_file());
-    if cli.is_none() {
-        eprintln!("SKIPPED: no rerun CLI at $STELLAR_VENV/bin/rerun");
-    }
-    cli
-}
-
 fn snapshot(d: usize) -> KnowledgeSnapshot {
     KnowledgeSnapshot {
         format: stellar_knowledge::snapshot::SNAPSHOT_FORMAT,
@@ -70,8 +59,8 @@ fn snapshot(d: usize) -> KnowledgeSnapshot {
 
 #[test]
 fn a_run_log_records_steps_knowledge_inspections_and_evaluations() {
-    let Some(rerun) = rerun_cli() else { return };
     let dir = tempfile::tempdir().unwrap();
+    let rerun = RerunCli::from_venv(dir.path().join("config")).unwrap();
     let file = dir.path().join("stellar.rrd");
     // Dataset task indices differ from the learning order: the log maps them to stages.
     let tasks = vec![
@@ -126,25 +115,8 @@ fn a_run_log_records_steps_knowledge_inspections_and_evaluations() {
     let err = log.evaluation(&[0.1, 0.2, 0.3]).unwrap_err();
     assert!(err.to_string().contains("evaluation row"), "{err}");
     log.close().unwrap();
-    let config = dir.path().join("config");
-    let verify = Command::new(&rerun)
-        .env("XDG_CONFIG_HOME", &config)
-        .args(["rrd", "verify"])
-        .arg(&file)
-        .output()
-        .unwrap();
-    assert!(
-        verify.status.success(),
-        "{}",
-        String::from_utf8_lossy(&verify.stderr)
-    );
-    let print = Command::new(&rerun)
-        .env("XDG_CONFIG_HOME", &config)
-        .args(["rrd", "print"])
-        .arg(&file)
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&print.stdout);
+    rerun.verify(&file).unwrap();
+    let found = rerun.entities(&file).unwrap();
     for entity in [
         "/train/loss/total",
         "/train/loss/kl",
@@ -161,8 +133,16 @@ fn a_run_log_records_steps_knowledge_inspections_and_evaluations() {
         "/eval/success/push",
     ] {
         assert!(
-            text.contains(&format!(" - {entity} - ")),
-            "{entity} missing from:\n{text}"
+            found.contains_key(entity),
+            "{entity} missing from {:?}",
+            found.keys().collect::<Vec<_>>()
         );
     }
+    // One row per step, per knowledge update, per evaluation (the refused row is not logged).
+    assert_eq!(found["/train/loss/total"].rows, 20);
+    assert_eq!(found["/knowledge/num_components"].rows, 20);
+    assert_eq!(found["/knowledge/latents"].rows, 2);
+    assert_eq!(found["/eval/success_matrix"].rows, 2);
+    assert_eq!(found["/eval/success/hammer-v3"].rows, 2);
+    assert_eq!(found["/eval/success/push"].rows, 1);
 }
