@@ -7,6 +7,7 @@
 //!   task_<m>/manifest.json       this format: identity of the run, rows of R so far, file sizes
 //!   task_<m>/policy.safetensors  the policy's parameters (stellar-policy's checkpoint format)
 //!   task_<m>/knowledge.json      memoVB's complete state (variants with a knowledge space)
+//!   task_<m>/skills.json         TS-Stellar: every task's skill latents (the HDP is refitted)
 //!   task_<m>/replay.safetensors  the replay buffer, images included (stellar-replay's format)
 //!   latest                       one line: the name of the last complete `task_<m>` folder
 //! ```
@@ -26,7 +27,7 @@ use serde::{Deserialize, Serialize};
 use stellar_data::Task;
 use stellar_knowledge::MemoVb;
 use stellar_policy::TextEncoder;
-use stellar_trainer::ContinualTrainer;
+use stellar_trainer::{ContinualTrainer, SkillKnowledge};
 
 use crate::config::StellarConfig;
 use crate::dataflow::StageResult;
@@ -39,6 +40,8 @@ pub const MANIFEST: &str = "manifest.json";
 pub const POLICY: &str = "policy.safetensors";
 /// The knowledge space's file name.
 pub const KNOWLEDGE: &str = "knowledge.json";
+/// TS-Stellar's skill space in a checkpoint folder.
+pub const SKILLS: &str = "skills.json";
 /// The replay buffer's file name.
 pub const REPLAY: &str = "replay.safetensors";
 /// The pointer to the last complete checkpoint.
@@ -246,6 +249,11 @@ impl Checkpointer {
             ks.save_state(&path)?;
             files.insert(KNOWLEDGE.to_string(), entry_of(&path)?);
         }
+        if let Some(skills) = trainer.skills() {
+            let path = tmp.join(SKILLS);
+            skills.save_state(&path)?;
+            files.insert(SKILLS.to_string(), entry_of(&path)?);
+        }
         let replay = tmp.join(REPLAY);
         stellar_replay::save_replay(trainer.replay(), &replay)?;
         files.insert(REPLAY.to_string(), entry_of(&replay)?);
@@ -394,8 +402,14 @@ pub fn restore_trainer<E: TextEncoder>(
     } else {
         None
     };
+    let skills_path = dir.join(SKILLS);
+    let skills = if skills_path.exists() {
+        Some(SkillKnowledge::load_state(&skills_path)?)
+    } else {
+        None
+    };
     let replay = stellar_replay::load_replay(&dir.join(REPLAY))?;
     trainer
-        .restore_state(policy, knowledge, replay)
+        .restore_state(policy, knowledge, skills, replay)
         .map_err(|e| anyhow::anyhow!("restoring {}: {e}", dir.display()))
 }

@@ -145,7 +145,7 @@ impl RunLog {
     pub fn knowledge(&mut self, u: &KnowledgeUpdate) -> Result<(), stellar_rerun::Error> {
         let at = self.at(u.task, u.step);
         let d = u.snapshot.d;
-        let n = if d == 0 { 0 } else { u.latents.len() / d };
+        let n = u.latents.len().checked_div(d).unwrap_or(0);
         let current = Array2::from_shape_vec((n, d), u.latents.clone()).map_err(|e| {
             stellar_rerun::Error::input(
                 "knowledge update latents",

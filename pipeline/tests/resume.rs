@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use stellar::checkpoint::{KNOWLEDGE, LATEST, MANIFEST, Manifest, POLICY, REPLAY};
+use stellar::checkpoint::{KNOWLEDGE, LATEST, MANIFEST, Manifest, POLICY, REPLAY, SKILLS};
 use stellar_report::read_csv;
 use stellar_sim::{CW10, ExportConfig, export_demos};
 
@@ -41,6 +41,10 @@ fn stellar() -> Command {
 }
 
 fn run_args(data: &Path, config: &Path, out: &Path) -> Vec<String> {
+    variant_args(data, config, out, "t_stellar")
+}
+
+fn variant_args(data: &Path, config: &Path, out: &Path, variant: &str) -> Vec<String> {
     [
         "run",
         "--dataset",
@@ -48,11 +52,13 @@ fn run_args(data: &Path, config: &Path, out: &Path) -> Vec<String> {
         "--config",
         &config.display().to_string(),
         "--variants",
-        "t_stellar",
+        variant,
         "--seeds",
         "0",
         "--out",
         &out.display().to_string(),
+        "--rerun",
+        "none",
     ]
     .iter()
     .map(|s| s.to_string())
@@ -106,13 +112,17 @@ fn copy_dir(from: &Path, to: &Path) {
     }
 }
 
+fn export_two_tasks(data: &Path) {
+    let mut export = ExportConfig::cw10(data, 2);
+    export.tasks = CW10[..2].iter().map(|s| s.to_string()).collect();
+    export_demos(&export, &mut |_| {}).unwrap();
+}
+
 #[test]
 fn a_killed_run_resumes_to_the_same_results() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("cw2");
-    let mut export = ExportConfig::cw10(&data, 2);
-    export.tasks = CW10[..2].iter().map(|s| s.to_string()).collect();
-    export_demos(&export, &mut |_| {}).unwrap();
+    export_two_tasks(&data);
     let config = dir.path().join("tiny.toml");
     std::fs::write(&config, tiny_config(16)).unwrap();
     let ckpt = |out: &Path| out.join("checkpoints").join("t_stellar_seed0");
@@ -231,4 +241,69 @@ fn a_killed_run_resumes_to_the_same_results() {
     let log = text(&out);
     assert!(!out.status.success(), "{log}");
     assert!(log.contains(LATEST) && log.contains("garbage"), "{log}");
+}
+
+#[test]
+fn ts_stellar_resumes_with_its_skill_space() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("cw2");
+    export_two_tasks(&data);
+    let config = dir.path().join("tiny.toml");
+    std::fs::write(&config, tiny_config(12)).unwrap();
+    let ckpt = |out: &Path| out.join("checkpoints").join("ts_stellar_seed0");
+
+    let full = dir.path().join("full");
+    let out = run(&variant_args(&data, &config, &full, "ts_stellar"), &[]);
+    assert!(out.status.success(), "{}", text(&out));
+    // Task 2's checkpoint holds both tasks' skill groups.
+    let skills: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(ckpt(&full).join("task_1").join(SKILLS)).unwrap())
+            .unwrap();
+    let groups = skills["groups"].as_array().unwrap();
+    assert_eq!(groups.len(), 2, "{skills}");
+
+    // The state after task 1 only, as a run stopped at that boundary leaves it.
+    let part = dir.path().join("part");
+    std::fs::create_dir_all(ckpt(&part)).unwrap();
+    copy_dir(&ckpt(&full).join("task_0"), &ckpt(&part).join("task_0"));
+    std::fs::write(ckpt(&part).join(LATEST), "task_0\n").unwrap();
+    let out = run(
+        &variant_args(&data, &config, &part, "ts_stellar"),
+        &["--resume"],
+    );
+    let log = text(&out);
+    assert!(out.status.success(), "{log}");
+    assert!(log.contains("1 of 2 tasks done"), "{log}");
+    assert_eq!(
+        read_csv(&part.join("R_ts_stellar_seed0.csv")).unwrap(),
+        read_csv(&full.join("R_ts_stellar_seed0.csv")).unwrap()
+    );
+    let (a, b) = (ckpt(&full).join("task_1"), ckpt(&part).join("task_1"));
+    assert!(
+        same_parameters(&a.join(POLICY), &b.join(POLICY)),
+        "policy differs"
+    );
+    for file in [KNOWLEDGE, SKILLS, REPLAY] {
+        assert!(
+            std::fs::read(a.join(file)).unwrap() == std::fs::read(b.join(file)).unwrap(),
+            "task_1/{file} differs between the full and the resumed run"
+        );
+    }
+
+    // A truncated skill state is refused before anything is learned, naming the file.
+    let broken = dir.path().join("broken");
+    std::fs::create_dir_all(ckpt(&broken)).unwrap();
+    copy_dir(&ckpt(&full).join("task_0"), &ckpt(&broken).join("task_0"));
+    std::fs::write(ckpt(&broken).join(LATEST), "task_0\n").unwrap();
+    let skills_file = ckpt(&broken).join("task_0").join(SKILLS);
+    let bytes = std::fs::read(&skills_file).unwrap();
+    std::fs::write(&skills_file, &bytes[..bytes.len() / 2]).unwrap();
+    let out = run(
+        &variant_args(&data, &config, &broken, "ts_stellar"),
+        &["--resume"],
+    );
+    let log = text(&out);
+    assert!(!out.status.success(), "{log}");
+    assert!(log.contains(SKILLS) && log.contains("truncated"), "{log}");
+    assert!(!broken.join("R_ts_stellar_seed0.csv").exists());
 }

@@ -140,14 +140,14 @@ fn two_tasks_through_the_whole_pipeline() {
     let two = run(&data, &dir.path().join("run2"), 2, Some(live));
     // The receiver saves what it gets as it gets it: poll until the last entity arrives.
     let until = Instant::now() + Duration::from_secs(60);
-    while !rerun
+    while rerun
         .entities(&received)
         .unwrap()
         .get(&format!(
             "/eval/success/{}",
             INSTRUCTIONS[1].replace(' ', "_")
         ))
-        .is_some_and(|e| e.rows == 1)
+        .is_none_or(|e| e.rows != 1)
     {
         assert!(Instant::now() < until, "the live stream did not arrive");
         std::thread::sleep(Duration::from_millis(200));

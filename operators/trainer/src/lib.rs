@@ -11,7 +11,7 @@ mod trainer;
 
 pub use crate::batch::{image_tensor, observation, training_batch};
 pub use crate::error::{Error, Result};
-pub use crate::skills::{SkillKnowledge, prior_tensors};
+pub use crate::skills::{SkillKnowledge, SkillState, prior_tensors};
 pub use crate::trainer::{
     ContinualTrainer, Inspection, KnowledgeUpdate, StepLog, TaskLog, TrainerConfig,
 };

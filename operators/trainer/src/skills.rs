@@ -5,7 +5,10 @@
 //! and refits the HDP on all groups. The maths is `stellar_knowledge::hdp`; this only keeps the
 //! groups and converts the task-specific mixture into the policy's prior.
 
+use std::path::Path;
+
 use ndarray::{Array2, concatenate};
+use serde::{Deserialize, Serialize};
 use stellar_knowledge::hdp::{HdpModel, fit_hdp};
 use stellar_knowledge::{KnowledgeConfig, KnowledgeSnapshot, ModelKind};
 use stellar_policy::KnowledgeSnapshotTensors;
@@ -67,13 +70,7 @@ impl SkillKnowledge {
         let views: Vec<_> = self.groups.iter().map(|(_, x)| x.view()).collect();
         let x = concatenate(ndarray::Axis(0), &views)
             .map_err(|e| Error::Data(format!("skill latents: {e}")))?;
-        let ids: Vec<usize> = self
-            .groups
-            .iter()
-            .enumerate()
-            .flat_map(|(g, (_, x))| std::iter::repeat_n(g, x.nrows()))
-            .collect();
-        let model = fit_hdp(&self.cfg, x.view(), &ids)?;
+        let model = fit_hdp(&self.cfg, x.view(), &group_ids(&self.groups))?;
         self.version += 1;
         self.training = Some(task);
         Ok(self.model.insert(model))
@@ -123,6 +120,111 @@ impl SkillKnowledge {
     }
 }
 
+/// The format of [`SkillState`] files.
+pub const SKILL_STATE_FORMAT: u32 = 1;
+
+/// What a checkpoint keeps of the skill space: every task's group of skill latents, the task
+/// being trained and the version. The HDP itself is refitted from them on restore (its fit is
+/// deterministic: no random moves), so the restored space is the saved one.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SkillState {
+    /// [`SKILL_STATE_FORMAT`].
+    pub format: u32,
+    /// Updates so far (the snapshots' version).
+    pub version: u64,
+    /// The task of the latest update.
+    pub training: Option<usize>,
+    /// (task index, its skill latents `n x D`), in group order.
+    pub groups: Vec<(usize, Array2<f64>)>,
+}
+
+impl SkillKnowledge {
+    /// What a checkpoint keeps (see [`SkillState`]).
+    pub fn state(&self) -> SkillState {
+        SkillState {
+            format: SKILL_STATE_FORMAT,
+            version: self.version,
+            training: self.training,
+            groups: self.groups.clone(),
+        }
+    }
+
+    /// Writes [`Self::state`] as JSON to `path`.
+    pub fn save_state(&self, path: &Path) -> Result<()> {
+        let json = serde_json::to_vec(&self.state()).map_err(|e| {
+            Error::Data(format!("{}: encoding the skill state: {e}", path.display()))
+        })?;
+        std::fs::write(path, json)
+            .map_err(|e| Error::Data(format!("{}: writing: {e}", path.display())))
+    }
+
+    /// Reads a state written by [`Self::save_state`]; errors name the file and the field.
+    pub fn load_state(path: &Path) -> Result<SkillState> {
+        let bytes = std::fs::read(path)
+            .map_err(|e| Error::Data(format!("{}: reading: {e}", path.display())))?;
+        let mut de = serde_json::Deserializer::from_slice(&bytes);
+        let state: SkillState = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+            Error::Data(format!(
+                "{}: not a skill state (field `{}`): {}",
+                path.display(),
+                e.path(),
+                e.inner()
+            ))
+        })?;
+        if state.format != SKILL_STATE_FORMAT {
+            return Err(Error::Data(format!(
+                "{}: field `format`: {} (this build reads {SKILL_STATE_FORMAT})",
+                path.display(),
+                state.format
+            )));
+        }
+        Ok(state)
+    }
+
+    /// Replaces this space by `state` and refits the HDP on its groups.
+    pub fn restore(&mut self, state: SkillState) -> Result<()> {
+        let cols = state.groups.first().map(|(_, x)| x.ncols());
+        for (task, x) in &state.groups {
+            if x.nrows() == 0 || Some(x.ncols()) != cols || x.iter().any(|v| !v.is_finite()) {
+                return Err(Error::Data(format!(
+                    "skill state: group of task {task} ({} x {}) is empty, ragged or not finite",
+                    x.nrows(),
+                    x.ncols()
+                )));
+            }
+        }
+        if let Some(t) = state.training
+            && !state.groups.iter().any(|(g, _)| *g == t)
+        {
+            return Err(Error::Data(format!(
+                "skill state: training task {t} has no group"
+            )));
+        }
+        let model = if state.groups.is_empty() {
+            None
+        } else {
+            let views: Vec<_> = state.groups.iter().map(|(_, x)| x.view()).collect();
+            let x = concatenate(ndarray::Axis(0), &views)
+                .map_err(|e| Error::Data(format!("skill latents: {e}")))?;
+            Some(fit_hdp(&self.cfg, x.view(), &group_ids(&state.groups))?)
+        };
+        self.groups = state.groups;
+        self.training = state.training;
+        self.version = state.version;
+        self.model = model;
+        Ok(())
+    }
+}
+
+/// The HDP group of every row of `groups` stacked.
+fn group_ids(groups: &[(usize, Array2<f64>)]) -> Vec<usize> {
+    groups
+        .iter()
+        .enumerate()
+        .flat_map(|(g, (_, x))| std::iter::repeat_n(g, x.nrows()))
+        .collect()
+}
+
 /// A knowledge snapshot as the policy's prior tensors on `device`: its `max_components`
 /// heaviest components (the policy's component slots; see [`KnowledgeSnapshot::heaviest`]).
 pub fn prior_tensors(
@@ -140,4 +242,60 @@ pub fn prior_tensors(
         snapshot.d as i64,
         device,
     )?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::Array2;
+
+    fn latents(n: usize, offset: f64) -> Array2<f64> {
+        Array2::from_shape_fn((n, 3), |(i, j)| offset + 0.01 * ((i * 3 + j) % 7) as f64)
+    }
+
+    #[test]
+    fn a_saved_skill_space_restores_to_the_same_mixtures() {
+        let cfg = KnowledgeConfig::default();
+        let mut space = SkillKnowledge::new(cfg.clone()).unwrap_or_else(|e| panic!("{e}"));
+        space
+            .update(4, latents(20, -1.0))
+            .unwrap_or_else(|e| panic!("{e}"));
+        space
+            .update(7, latents(20, 1.0))
+            .unwrap_or_else(|e| panic!("{e}"));
+        let dir = std::env::temp_dir().join(format!("stellar-skills-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{e}"));
+        let path = dir.join("skills.json");
+        space.save_state(&path).unwrap_or_else(|e| panic!("{e}"));
+        let state = SkillKnowledge::load_state(&path).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(state, space.state(), "the JSON round trip is exact");
+        let mut restored = SkillKnowledge::new(cfg).unwrap_or_else(|e| panic!("{e}"));
+        restored.restore(state).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(restored.tasks(), vec![4, 7]);
+        assert_eq!(restored.training_task(), Some(7));
+        for task in [4, 7, 9] {
+            assert_eq!(
+                restored
+                    .snapshot_for(task)
+                    .unwrap_or_else(|e| panic!("{e}")),
+                space.snapshot_for(task).unwrap_or_else(|e| panic!("{e}")),
+                "task {task}"
+            );
+        }
+        // A wrong field is an error naming the file and the field.
+        std::fs::write(
+            &path,
+            r#"{"format":1,"version":"two","training":null,"groups":[]}"#,
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        let err = SkillKnowledge::load_state(&path)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(
+            err.contains("skills.json") && err.contains("`version`"),
+            "{err}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

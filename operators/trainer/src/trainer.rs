@@ -17,7 +17,7 @@ use tch::{Device, Tensor};
 
 use crate::batch::{observation, training_batch};
 use crate::error::{Error, Result};
-use crate::skills::{SkillKnowledge, prior_tensors};
+use crate::skills::{SkillKnowledge, SkillState, prior_tensors};
 
 /// The trainer's schedule (paper Algorithm 2 and its hyperparameter table).
 #[derive(Debug, Clone, PartialEq)]
@@ -262,21 +262,27 @@ impl<E: TextEncoder> ContinualTrainer<E> {
     }
 
     /// Installs state saved at a task boundary (a checkpoint): the policy's parameters, the
-    /// knowledge space (its snapshot becomes the policy's prior again) and the replay buffer.
+    /// knowledge space (its snapshot becomes the policy's prior again), TS-Stellar's skill
+    /// space (its training task's mixture becomes the skill prior again) and the replay buffer.
     /// The next [`ContinualTrainer::learn_task`] then runs exactly as it would have without
     /// the interruption.
     pub fn restore_state(
         &mut self,
         policy: StellarPolicy,
         knowledge: Option<MemoVb>,
+        skills: Option<SkillState>,
         replay: ReplayBuffer,
     ) -> Result<()> {
-        // A checkpoint does not hold TS-Stellar's per-task skill latents yet: resuming would
-        // silently drop the old tasks' HDP groups.
-        if self.skills.is_some() {
-            return Err(Error::Data(
-                "resuming TS-Stellar is not supported yet: the checkpoint lacks the skill HDP's per-task latents".into(),
-            ));
+        if skills.is_some() != self.skills.is_some() {
+            return Err(Error::Data(format!(
+                "the checkpoint {} a skill space, this variant {}",
+                if skills.is_some() { "has" } else { "has no" },
+                if self.skills.is_some() {
+                    "(TS-Stellar) needs one"
+                } else {
+                    "has none"
+                }
+            )));
         }
         if policy.config() != self.policy.config() {
             return Err(Error::Data(
@@ -311,6 +317,12 @@ impl<E: TextEncoder> ContinualTrainer<E> {
             )?))?;
         }
         self.knowledge = knowledge;
+        if let (Some(space), Some(state)) = (self.skills.as_mut(), skills) {
+            space.restore(state)?;
+            if let Some(t) = space.training_task() {
+                self.use_skill_prior_of(t)?;
+            }
+        }
         self.replay = replay;
         self.opt = build_optimizer(&self.policy, &self.cfg)?;
         Ok(())
