@@ -15,9 +15,16 @@ pub struct DemoArgs {
     #[arg(long, default_value_t = 3)]
     pub tasks: usize,
     /// Scripted-expert demonstrations per task.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 50)]
     pub episodes: usize,
-    /// Training steps per task (overrides the cpu-small preset).
+    /// Shipped preset: `cw10-cpu` (the CW10 benchmark's, sized for 2 cores) or `cpu-small`.
+    #[arg(long, default_value = "cw10-cpu")]
+    pub preset: String,
+    /// Record and learn from two 64x64 cameras too (about 4x slower on CPU; the default is the
+    /// state-only benchmark setting, docs/RESULTS.md).
+    #[arg(long)]
+    pub images: bool,
+    /// Training steps per task (overrides the preset).
     #[arg(long)]
     pub steps: Option<usize>,
     /// Evaluation rollouts per task and stage (overrides the preset).
@@ -49,8 +56,12 @@ fn cache_dir() -> PathBuf {
 /// Runs `stellar demo`: export (once, cached), then T-Stellar and ER through the pipeline.
 pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     let n = args.tasks.clamp(1, CW10.len());
+    let observation = if args.images { "64px" } else { "state" };
     let dataset = args.dataset.clone().unwrap_or_else(|| {
-        cache_dir().join(format!("datasets/cw10-first{n}-{}eps-64px", args.episodes))
+        cache_dir().join(format!(
+            "datasets/cw10-first{n}-{}eps-{observation}",
+            args.episodes
+        ))
     });
     if !dataset.join("meta/info.json").is_file() {
         if dataset.exists() {
@@ -60,6 +71,9 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         }
         let mut export = ExportConfig::cw10(&dataset, args.episodes);
         export.tasks.truncate(n);
+        if !args.images {
+            export.sim.cameras.clear();
+        }
         let pb = ProgressBar::new((n * args.episodes) as u64);
         pb.set_style(
             ProgressStyle::with_template("{prefix:>24} [{bar:30}] {pos}/{len} {msg} ({elapsed})")
@@ -91,7 +105,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
             format!("exported {} in {:.0} s", dataset.display(), report.seconds),
         );
     }
-    let mut cfg = StellarConfig::preset("cpu-small")?;
+    let mut cfg = StellarConfig::preset(&args.preset)?;
     if let Some(steps) = args.steps {
         cfg.train.steps_per_task = steps;
         cfg.train.n_max = steps;

@@ -62,8 +62,8 @@ pub fn parse_variant(s: &str) -> Result<Variant, String> {
 pub fn print_results(results: &[RunResult]) {
     for r in results {
         println!(
-            "\nR, {:?} seed {} ({:.0} s):\n{}",
-            r.variant,
+            "\nR, {} seed {} ({:.0} s):\n{}",
+            r.variant.label(),
             r.seed,
             r.seconds,
             stellar_report::matrix_markdown(&r.matrix)
