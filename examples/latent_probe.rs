@@ -7,7 +7,9 @@
 //!   latents of all seen tasks with the same hyperparameters (K and purity w.r.t. tasks).
 //!
 //! - the mean router probability of each expert per task, and the mean total-variation distance
-//!   between two tasks' expert usage (0: routing ignores the task; 1: disjoint experts).
+//!   between two tasks' expert usage (0: routing ignores the task; 1: disjoint experts);
+//! - how far the routing moves when a sample's e_know, or its e_lang, is replaced by another
+//!   task's (mean TV distance): whether the router uses the knowledge token at all.
 //!
 //! This is the tool behind docs/RESULTS.md's collapse analysis.
 //!
@@ -99,13 +101,38 @@ fn main() -> anyhow::Result<()> {
             .collect();
         let labels: Vec<usize> = probe.iter().map(|s| s.task.index).collect();
         let mut usages: Vec<Vec<f64>> = Vec::new();
-        for samples in &per_task {
-            let few: Vec<&ChunkSample> = samples
-                .iter()
-                .step_by((samples.len() / 64).max(1))
-                .take(64)
-                .collect();
-            usages.push(trainer.inspect(&few, 0)?.expert_usage);
+        let few: Vec<Vec<&ChunkSample>> = per_task
+            .iter()
+            .map(|samples| {
+                samples
+                    .iter()
+                    .step_by((samples.len() / 64).max(1))
+                    .take(64)
+                    .collect()
+            })
+            .collect();
+        for samples in &few {
+            usages.push(trainer.inspect(samples, 0)?.expert_usage);
+        }
+        // Does the router use e_know, or is the instruction enough? Swap each token between
+        // every ordered pair of seen tasks and see how far the routing moves.
+        let (mut by_know, mut by_lang, mut pairs) = (0.0, 0.0, 0.0);
+        for a in 0..few.len() {
+            for b in (0..few.len()).filter(|&b| b != a) {
+                let n = few[a].len().min(few[b].len());
+                if let Some(r) = trainer.routing_sensitivity(&few[a][..n], &few[b][..n])? {
+                    by_know += r.know;
+                    by_lang += r.lang;
+                    pairs += 1.0;
+                }
+            }
+        }
+        if pairs > 0.0 {
+            println!(
+                "routing moves (mean TV over {pairs} task pairs) when e_know is swapped: {:.3}, when e_lang is swapped: {:.3}",
+                by_know / pairs,
+                by_lang / pairs
+            );
         }
         let shown: Vec<String> = usages
             .iter()

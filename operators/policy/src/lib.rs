@@ -29,7 +29,9 @@ pub use config::{
 };
 pub use error::{Error, Result};
 pub use loss::LossDict;
-pub use policy::{Batch, GROUP_HEAD, GROUP_LATENT, Observation, Policy, StellarPolicy};
+pub use policy::{
+    Batch, GROUP_HEAD, GROUP_LATENT, Observation, Policy, RoutingSensitivity, StellarPolicy,
+};
 pub use prior::{KnowledgePrior, KnowledgeSnapshotTensors};
 pub use text::{CachedTextEncoder, MiniLm, TextEncoder};
 

@@ -312,6 +312,55 @@ impl StellarPolicy {
         &self.head
     }
 
+    /// How much the routers listen to e_know and to e_lang. For paired batches `a` and `b` of
+    /// the same size (e.g. samples of two tasks), the mean total-variation distance between
+    /// `a`'s routing distributions and those with `b`'s e_know put in (`know`), or `b`'s e_lang
+    /// put in (`lang`), everything else `a`'s; averaged over the samples, the blocks and the
+    /// sampling noise levels. 0: the router ignores that token; 1: it picks disjoint experts.
+    /// Evaluation-mode conditioning, no random numbers, no gradient. None for ER (no e_know).
+    pub fn routing_sensitivity(
+        &self,
+        a: &Observation,
+        b: &Observation,
+    ) -> Result<Option<RoutingSensitivity>> {
+        tch::no_grad(|| {
+            let (ca, _) = self.conditioning(a, false)?;
+            let (cb, _) = self.conditioning(b, false)?;
+            let (Some(know_a), Some(know_b)) = (&ca.know, &cb.know) else {
+                return Ok(None);
+            };
+            if ca.lang.size() != cb.lang.size() {
+                return Err(Error::shape(
+                    "routing_sensitivity: batch b",
+                    format!("{:?}", ca.lang.size()),
+                    cb.lang.size(),
+                ));
+            }
+            let with = |know: &Tensor, lang: &Tensor| Conditioning {
+                know: Some(know.shallow_clone()),
+                lang: lang.shallow_clone(),
+                obs: ca.obs.shallow_clone(),
+                proprio: ca.proprio.shallow_clone(),
+            };
+            let (know_swapped, lang_swapped) = (with(know_b, &ca.lang), with(know_a, &cb.lang));
+            let (mut know, mut lang, mut n) = (0.0, 0.0, 0.0);
+            for sigma in self.head.sampling_sigmas() {
+                let base = self.head.routing_probs(&ca, sigma);
+                let by_know = self.head.routing_probs(&know_swapped, sigma);
+                let by_lang = self.head.routing_probs(&lang_swapped, sigma);
+                for ((p, q), r) in base.iter().zip(&by_know).zip(&by_lang) {
+                    know += total_variation(p, q)?;
+                    lang += total_variation(p, r)?;
+                    n += 1.0;
+                }
+            }
+            Ok(Some(RoutingSensitivity {
+                know: know / f64::max(n, 1.0),
+                lang: lang / f64::max(n, 1.0),
+            }))
+        })
+    }
+
     /// Mean router probability of each expert for an observation batch (length E, sums to
     /// one): averaged over the samples, the transformer blocks and the sampling noise levels,
     /// with evaluation-mode conditioning. Draws no random numbers. No gradient.
@@ -411,4 +460,20 @@ impl Policy for StellarPolicy {
     fn reset(&mut self) {
         self.queue.clear();
     }
+}
+
+/// What [`StellarPolicy::routing_sensitivity`] measures: mean total-variation distances of the
+/// routing when e_know or e_lang is taken from another batch.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RoutingSensitivity {
+    /// Swapping e_know.
+    pub know: f64,
+    /// Swapping e_lang.
+    pub lang: f64,
+}
+
+/// Mean over rows of 0.5 * sum |p - q| for routing distributions `[B, E]`.
+fn total_variation(p: &Tensor, q: &Tensor) -> Result<f64> {
+    let tv = (p - q).abs().sum_dim_intlist(-1, false, Kind::Double).mean(Kind::Double) * 0.5;
+    Ok(f64::try_from(&tv)?)
 }

@@ -139,3 +139,73 @@ fn cond_clone(
         proprio: c.proprio.shallow_clone(),
     }
 }
+
+/// Routing sensitivity by hand: the routing distributions with e_know (or e_lang) of another
+/// batch put in, against the original, as mean total-variation distances.
+#[test]
+fn routing_sensitivity_matches_swapped_routing_by_hand() {
+    use stellar_policy::transformer::Conditioning;
+    tch::manual_seed(7);
+    let cfg = common::tiny_cfg(Variant::TStellar);
+    let policy = StellarPolicy::new(cfg.clone()).expect("policy");
+    let (a, b) = (common::random_obs(&cfg, 3), common::random_obs(&cfg, 3));
+    let got = policy
+        .routing_sensitivity(&a, &b)
+        .expect("sensitivity")
+        .expect("T-Stellar has e_know");
+    let (ca, _) = policy.conditioning(&a, false).expect("conditioning");
+    let (cb, _) = policy.conditioning(&b, false).expect("conditioning");
+    let swap = |know: &Tensor, lang: &Tensor| Conditioning {
+        know: Some(know.shallow_clone()),
+        lang: lang.shallow_clone(),
+        obs: ca.obs.shallow_clone(),
+        proprio: ca.proprio.shallow_clone(),
+    };
+    let (ka, kb) = (ca.know.as_ref().expect("know"), cb.know.as_ref().expect("know"));
+    let rows = |t: &Tensor| -> Vec<Vec<f64>> {
+        let t = t.to_kind(Kind::Double);
+        (0..t.size()[0])
+            .map(|i| Vec::<f64>::try_from(t.get(i)).expect("row"))
+            .collect()
+    };
+    let tv = |p: &Tensor, q: &Tensor| -> f64 {
+        let (p, q) = (rows(p), rows(q));
+        p.iter()
+            .zip(&q)
+            .map(|(x, y)| 0.5 * x.iter().zip(y).map(|(u, v)| (u - v).abs()).sum::<f64>())
+            .sum::<f64>()
+            / p.len() as f64
+    };
+    let (mut know, mut lang, mut n) = (0.0, 0.0, 0.0);
+    tch::no_grad(|| {
+        for sigma in policy.head().sampling_sigmas() {
+            let base = policy.head().routing_probs(&ca, sigma);
+            let k = policy.head().routing_probs(&swap(kb, &ca.lang), sigma);
+            let l = policy.head().routing_probs(&swap(ka, &cb.lang), sigma);
+            for i in 0..base.len() {
+                know += tv(&base[i], &k[i]);
+                lang += tv(&base[i], &l[i]);
+                n += 1.0;
+            }
+        }
+    });
+    assert!((got.know - know / n).abs() < 1e-6, "{} vs {}", got.know, know / n);
+    assert!((got.lang - lang / n).abs() < 1e-6, "{} vs {}", got.lang, lang / n);
+    assert!(got.know > 0.0 && got.lang > 0.0 && got.know <= 1.0 && got.lang <= 1.0);
+    // A batch against itself moves nothing; ER has no e_know to swap.
+    let same = policy
+        .routing_sensitivity(&a, &common::copy_obs(&a))
+        .expect("sensitivity")
+        .expect("know");
+    assert_eq!((same.know, same.lang), (0.0, 0.0));
+    let er_cfg = common::tiny_cfg(Variant::Er);
+    let er = StellarPolicy::new(er_cfg.clone()).expect("policy");
+    let (ea, eb) = (common::random_obs(&er_cfg, 2), common::random_obs(&er_cfg, 2));
+    assert!(er.routing_sensitivity(&ea, &eb).expect("er").is_none());
+    // Batches of different sizes are refused.
+    assert!(
+        policy
+            .routing_sensitivity(&a, &common::random_obs(&cfg, 2))
+            .is_err()
+    );
+}

@@ -9,7 +9,8 @@ use stellar_data::{Environment, Observation as EnvObservation, Task};
 use stellar_eval::{ChunkPolicy, success_rate};
 use stellar_knowledge::{KnowledgeSnapshot, MemoVb};
 use stellar_policy::{
-    CachedTextEncoder, LossDict, Policy, PolicyConfig, StellarPolicy, TextEncoder, Variant,
+    CachedTextEncoder, LossDict, Policy, PolicyConfig, RoutingSensitivity, StellarPolicy,
+    TextEncoder, Variant,
 };
 use stellar_replay::{BatchMixer, ChunkSample, KnowledgeBuffer, ReplayBuffer};
 use tch::nn::{self, OptimizerConfig};
@@ -545,6 +546,26 @@ impl<E: TextEncoder> ContinualTrainer<E> {
             predicted,
             demonstrated,
         })
+    }
+
+    /// How much the routers listen to e_know versus e_lang, on paired samples `a` and `b` (the
+    /// same number; typically of two tasks): see [`StellarPolicy::routing_sensitivity`]. None
+    /// for ER.
+    pub fn routing_sensitivity(
+        &mut self,
+        a: &[&ChunkSample],
+        b: &[&ChunkSample],
+    ) -> Result<Option<RoutingSensitivity>> {
+        if a.is_empty() || a.len() != b.len() {
+            return Err(Error::Data(format!(
+                "routing_sensitivity: {} and {} samples; give the same number, at least one",
+                a.len(),
+                b.len()
+            )));
+        }
+        let oa = observation(a, &self.cameras, &mut self.text, self.device)?;
+        let ob = observation(b, &self.cameras, &mut self.text, self.device)?;
+        Ok(self.policy.routing_sensitivity(&oa, &ob)?)
     }
 
     /// One action chunk for an environment observation of `task`.
