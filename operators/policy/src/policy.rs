@@ -474,6 +474,10 @@ pub struct RoutingSensitivity {
 
 /// Mean over rows of 0.5 * sum |p - q| for routing distributions `[B, E]`.
 fn total_variation(p: &Tensor, q: &Tensor) -> Result<f64> {
-    let tv = (p - q).abs().sum_dim_intlist(-1, false, Kind::Double).mean(Kind::Double) * 0.5;
+    let tv = (p - q)
+        .abs()
+        .sum_dim_intlist(-1, false, Kind::Double)
+        .mean(Kind::Double)
+        * 0.5;
     Ok(f64::try_from(&tv)?)
 }

@@ -161,7 +161,10 @@ fn routing_sensitivity_matches_swapped_routing_by_hand() {
         obs: ca.obs.shallow_clone(),
         proprio: ca.proprio.shallow_clone(),
     };
-    let (ka, kb) = (ca.know.as_ref().expect("know"), cb.know.as_ref().expect("know"));
+    let (ka, kb) = (
+        ca.know.as_ref().expect("know"),
+        cb.know.as_ref().expect("know"),
+    );
     let rows = |t: &Tensor| -> Vec<Vec<f64>> {
         let t = t.to_kind(Kind::Double);
         (0..t.size()[0])
@@ -189,8 +192,18 @@ fn routing_sensitivity_matches_swapped_routing_by_hand() {
             }
         }
     });
-    assert!((got.know - know / n).abs() < 1e-6, "{} vs {}", got.know, know / n);
-    assert!((got.lang - lang / n).abs() < 1e-6, "{} vs {}", got.lang, lang / n);
+    assert!(
+        (got.know - know / n).abs() < 1e-6,
+        "{} vs {}",
+        got.know,
+        know / n
+    );
+    assert!(
+        (got.lang - lang / n).abs() < 1e-6,
+        "{} vs {}",
+        got.lang,
+        lang / n
+    );
     assert!(got.know > 0.0 && got.lang > 0.0 && got.know <= 1.0 && got.lang <= 1.0);
     // A batch against itself moves nothing; ER has no e_know to swap.
     let same = policy
@@ -200,7 +213,10 @@ fn routing_sensitivity_matches_swapped_routing_by_hand() {
     assert_eq!((same.know, same.lang), (0.0, 0.0));
     let er_cfg = common::tiny_cfg(Variant::Er);
     let er = StellarPolicy::new(er_cfg.clone()).expect("policy");
-    let (ea, eb) = (common::random_obs(&er_cfg, 2), common::random_obs(&er_cfg, 2));
+    let (ea, eb) = (
+        common::random_obs(&er_cfg, 2),
+        common::random_obs(&er_cfg, 2),
+    );
     assert!(er.routing_sensitivity(&ea, &eb).expect("er").is_none());
     // Batches of different sizes are refused.
     assert!(
