@@ -116,22 +116,24 @@ fn main() -> anyhow::Result<()> {
         }
         // Does the router use e_know, or is the instruction enough? Swap each token between
         // every ordered pair of seen tasks and see how far the routing moves.
-        let (mut by_know, mut by_lang, mut pairs) = (0.0, 0.0, 0.0);
+        let (mut by_know, mut by_lang, mut by_noise, mut pairs) = (0.0, 0.0, 0.0, 0.0);
         for a in 0..few.len() {
             for b in (0..few.len()).filter(|&b| b != a) {
                 let n = few[a].len().min(few[b].len());
                 if let Some(r) = trainer.routing_sensitivity(&few[a][..n], &few[b][..n])? {
                     by_know += r.know;
                     by_lang += r.lang;
+                    by_noise += r.noise;
                     pairs += 1.0;
                 }
             }
         }
         if pairs > 0.0 {
             println!(
-                "routing moves (mean TV over {pairs} task pairs) when e_know is swapped: {:.3}, when e_lang is swapped: {:.3}",
+                "routing moves (mean TV over {pairs} task pairs) when e_know is swapped: {:.3}, when e_lang is swapped: {:.3}; between two noise levels: {:.3}",
                 by_know / pairs,
-                by_lang / pairs
+                by_lang / pairs,
+                by_noise / pairs
             );
         }
         let shown: Vec<String> = usages

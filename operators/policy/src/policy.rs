@@ -317,6 +317,7 @@ impl StellarPolicy {
     /// `a`'s routing distributions and those with `b`'s e_know put in (`know`), or `b`'s e_lang
     /// put in (`lang`), everything else `a`'s; averaged over the samples, the blocks and the
     /// sampling noise levels. 0: the router ignores that token; 1: it picks disjoint experts.
+    /// For scale, `noise` is the same distance between two noise levels of one sample.
     /// Evaluation-mode conditioning, no random numbers, no gradient. None for ER (no e_know).
     pub fn routing_sensitivity(
         &self,
@@ -344,6 +345,7 @@ impl StellarPolicy {
             };
             let (know_swapped, lang_swapped) = (with(know_b, &ca.lang), with(know_a, &cb.lang));
             let (mut know, mut lang, mut n) = (0.0, 0.0, 0.0);
+            let mut per_sigma: Vec<Vec<Tensor>> = Vec::new();
             for sigma in self.head.sampling_sigmas() {
                 let base = self.head.routing_probs(&ca, sigma);
                 let by_know = self.head.routing_probs(&know_swapped, sigma);
@@ -353,10 +355,21 @@ impl StellarPolicy {
                     lang += total_variation(p, r)?;
                     n += 1.0;
                 }
+                per_sigma.push(base);
+            }
+            let (mut noise, mut pairs) = (0.0, 0.0);
+            for (i, p) in per_sigma.iter().enumerate() {
+                for q in &per_sigma[i + 1..] {
+                    for (pb, qb) in p.iter().zip(q) {
+                        noise += total_variation(pb, qb)?;
+                        pairs += 1.0;
+                    }
+                }
             }
             Ok(Some(RoutingSensitivity {
                 know: know / f64::max(n, 1.0),
                 lang: lang / f64::max(n, 1.0),
+                noise: noise / f64::max(pairs, 1.0),
             }))
         })
     }
@@ -470,6 +483,9 @@ pub struct RoutingSensitivity {
     pub know: f64,
     /// Swapping e_lang.
     pub lang: f64,
+    /// The same sample at two different sampling noise levels (mean over all pairs of levels):
+    /// how much the routing follows the noise level instead.
+    pub noise: f64,
 }
 
 /// Mean over rows of 0.5 * sum |p - q| for routing distributions `[B, E]`.

@@ -180,6 +180,7 @@ fn routing_sensitivity_matches_swapped_routing_by_hand() {
             / p.len() as f64
     };
     let (mut know, mut lang, mut n) = (0.0, 0.0, 0.0);
+    let mut bases = Vec::new();
     tch::no_grad(|| {
         for sigma in policy.head().sampling_sigmas() {
             let base = policy.head().routing_probs(&ca, sigma);
@@ -190,8 +191,25 @@ fn routing_sensitivity_matches_swapped_routing_by_hand() {
                 lang += tv(&base[i], &l[i]);
                 n += 1.0;
             }
+            bases.push(base);
         }
     });
+    let (mut noise, mut pairs) = (0.0, 0.0);
+    for i in 0..bases.len() {
+        for j in i + 1..bases.len() {
+            for blk in 0..bases[i].len() {
+                noise += tv(&bases[i][blk], &bases[j][blk]);
+                pairs += 1.0;
+            }
+        }
+    }
+    assert!(pairs > 0.0);
+    assert!(
+        (got.noise - noise / pairs).abs() < 1e-6,
+        "{} vs {}",
+        got.noise,
+        noise / pairs
+    );
     assert!(
         (got.know - know / n).abs() < 1e-6,
         "{} vs {}",
@@ -211,6 +229,10 @@ fn routing_sensitivity_matches_swapped_routing_by_hand() {
         .expect("sensitivity")
         .expect("know");
     assert_eq!((same.know, same.lang), (0.0, 0.0));
+    assert_eq!(
+        same.noise, got.noise,
+        "the noise term depends on batch a only"
+    );
     let er_cfg = common::tiny_cfg(Variant::Er);
     let er = StellarPolicy::new(er_cfg.clone()).expect("policy");
     let (ea, eb) = (
