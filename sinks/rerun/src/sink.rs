@@ -23,6 +23,8 @@ pub const TASK_TIMELINE: &str = "task";
 pub const N_SIGMA: f64 = 2.0;
 /// How long closing waits for a live receiver to take the last messages.
 const GRPC_FLUSH_TIMEOUT: Duration = Duration::from_secs(30);
+/// How long dropping an unclosed live sink waits.
+const GRPC_DROP_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// When something is logged: the global training step and the learning stage.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -281,12 +283,39 @@ impl RerunSink {
         })
     }
 
-    /// Flushes and closes the recording (an `.rrd` file gets its footer and is complete).
-    pub fn close(self) -> Result<()> {
+    /// Flushes and closes the recording (an `.rrd` file gets its footer and is complete). A
+    /// live receiver that is gone is an error naming the URL, after at most 30 s.
+    pub fn close(mut self) -> Result<()> {
         let flushed = self.flush();
-        // Swapping the sink out drops it: the file sink writes its footer, the gRPC one hangs up.
-        self.rec.disconnect();
+        if flushed.is_err() && matches!(self.target, SinkTarget::Grpc(_)) {
+            self.abandon();
+        } else {
+            // Swapping the sink out drops it: the file sink writes its footer, the gRPC one
+            // hangs up.
+            self.rec.disconnect();
+        }
         flushed
+    }
+
+    /// Leaves a gRPC stream that cannot deliver to the process's exit: disconnecting or
+    /// dropping it would wait forever for a receiver that is not there.
+    fn abandon(&mut self) {
+        std::mem::forget(std::mem::replace(
+            &mut self.rec,
+            RecordingStream::disabled(),
+        ));
+    }
+}
+
+impl Drop for RerunSink {
+    /// A sink dropped without [`RerunSink::close`] (a run that failed) must not hang the
+    /// process on a receiver that went away.
+    fn drop(&mut self) {
+        if matches!(self.target, SinkTarget::Grpc(_))
+            && self.rec.flush_with_timeout(GRPC_DROP_TIMEOUT).is_err()
+        {
+            self.abandon();
+        }
     }
 }
 

@@ -59,8 +59,37 @@ fn closing_without_a_receiver_is_an_error_naming_the_url() {
     let port = free_port().unwrap();
     let url = format!("rerun+http://127.0.0.1:{port}/proxy");
     let sink = RerunSink::open(&SinkTarget::parse(&url).unwrap(), "nobody").unwrap();
-    sink.log_component_count(stellar_rerun::At { step: 0, task: 0 }, 1)
-        .unwrap();
-    let err = sink.close().unwrap_err();
+    // Messages spread over time as a run logs them (each its own chunk): more than the gRPC
+    // client buffers, so that a close waiting for delivery would never return.
+    for step in 0..300 {
+        let at = stellar_rerun::At { step, task: 0 };
+        sink.log_losses(at, &[("total", 1.0), ("sm", 0.5), ("kl", 0.1)])
+            .unwrap();
+        sink.log_component_count(at, 1).unwrap();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let (done, closed) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let _ = done.send(sink.close());
+    });
+    let err = closed
+        .recv_timeout(Duration::from_secs(120))
+        .expect("close returned")
+        .unwrap_err();
     assert!(err.to_string().contains(&url), "{err}");
+    // Dropping an unclosed live sink does not hang either.
+    let sink = RerunSink::open(&SinkTarget::parse(&url).unwrap(), "dropped").unwrap();
+    for step in 0..300 {
+        sink.log_component_count(stellar_rerun::At { step, task: 0 }, 1)
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let (done, dropped) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        drop(sink);
+        let _ = done.send(());
+    });
+    dropped
+        .recv_timeout(Duration::from_secs(120))
+        .expect("drop returned");
 }
