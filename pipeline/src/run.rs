@@ -295,6 +295,15 @@ fn open_run_log(
     bars: &MultiProgress,
 ) -> Option<SharedRunLog> {
     let target = target?;
+    if !target.reachable(std::time::Duration::from_secs(2)) {
+        say(
+            bars,
+            format!(
+                "{label}: no Rerun viewer is listening at {target} (start one with `rerun`); \
+                 logging anyway, the run does not wait for it"
+            ),
+        );
+    }
     match RunLog::open(target, label, tasks, steps_per_task) {
         Ok(log) => {
             say(bars, format!("{label}: recording to {target}"));

@@ -50,6 +50,36 @@ impl SinkTarget {
         }
         Ok(Self::File(path))
     }
+
+    /// For a live target, whether something accepts connections at its host and port within
+    /// `timeout` (a viewer that is not running shows up here, before the run, rather than as a
+    /// flush error at its end). Files are always reachable.
+    pub fn reachable(&self, timeout: std::time::Duration) -> bool {
+        let Self::Grpc(url) = self else { return true };
+        let authority = url
+            .split_once("://")
+            .map_or(url.as_str(), |(_, rest)| rest)
+            .split('/')
+            .next()
+            .unwrap_or_default();
+        let default_port = if url.starts_with("rerun+https://") {
+            443
+        } else {
+            9876
+        };
+        let with_port = if authority
+            .rsplit_once(':')
+            .is_some_and(|(_, p)| p.parse::<u16>().is_ok())
+        {
+            authority.to_string()
+        } else {
+            format!("{authority}:{default_port}")
+        };
+        use std::net::ToSocketAddrs;
+        with_port.to_socket_addrs().is_ok_and(|mut addrs| {
+            addrs.any(|a| std::net::TcpStream::connect_timeout(&a, timeout).is_ok())
+        })
+    }
 }
 
 impl fmt::Display for SinkTarget {

@@ -26,6 +26,11 @@ fn a_headless_receiver_gets_the_live_stream() {
         .serve_grpc(free_port().unwrap(), &received, Duration::from_secs(60))
         .unwrap();
     let url = receiver.url();
+    assert!(
+        SinkTarget::parse(&url)
+            .unwrap()
+            .reachable(Duration::from_secs(5))
+    );
     let target = SinkTarget::parse(&url).unwrap();
     assert_eq!(target, SinkTarget::Grpc(url.clone()));
     let sink = RerunSink::open(&target, "live test").unwrap();
@@ -58,6 +63,11 @@ fn a_headless_receiver_gets_the_live_stream() {
 fn closing_without_a_receiver_is_an_error_naming_the_url() {
     let port = free_port().unwrap();
     let url = format!("rerun+http://127.0.0.1:{port}/proxy");
+    assert!(
+        !SinkTarget::parse(&url)
+            .unwrap()
+            .reachable(Duration::from_secs(1))
+    );
     let sink = RerunSink::open(&SinkTarget::parse(&url).unwrap(), "nobody").unwrap();
     // Messages spread over time as a run logs them (each its own chunk): more than the gRPC
     // client buffers, so that a close waiting for delivery would never return.
