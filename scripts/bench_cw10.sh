@@ -6,7 +6,8 @@
 #
 #   scripts/bench_cw10.sh [OUT=runs/cw10] [VARIANTS=er,wo_ks,t_stellar,ts_stellar,multitask] [SEEDS=0,1] [JOBS=2]
 #
-# Logs: OUT/<variant>_seed<s>/log.txt; summary: OUT/summary.md.
+# Logs: OUT/<variant>_seed<s>/log.txt; summary: OUT/summary.md and OUT/plots/ (metrics.png,
+# every run's heatmap and curves).
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 OUT="${1:-runs/cw10}"
@@ -43,13 +44,9 @@ printf '%s\n' "${jobs_list[@]}" | xargs -P "$JOBS" -L 1 bash -c '
   fi'
 echo "all runs: $(( $(date +%s) - started )) s wall with $JOBS jobs"
 {
-  echo "# CW10 (cw10-cpu preset, seeds $SEEDS)"
+  echo "# CW10 (cw10-cpu preset)"
   echo
-  for v in ${VARIANTS//,/ }; do
-    files=$(ls "$OUT"/"${v}"_seed*/R_*_seed*.csv 2>/dev/null || true)
-    [ -n "$files" ] || continue
-    # shellcheck disable=SC2086
-    "$STELLAR" metrics --method "$v" $files
-    echo
-  done
+  # Every R file under OUT, one row per variant over its seeds; plots/metrics.png compares them.
+  # shellcheck disable=SC2046
+  "$STELLAR" metrics --by-variant $(ls "$OUT"/*_seed*/R_*_seed*.csv) --plot "$OUT/plots"
 } | tee "$OUT/summary.md"

@@ -9,7 +9,7 @@ use stellar_data::Task;
 use stellar_lerobot::LeRobotDataset;
 use stellar_report::{
     ClMetrics, MetricSummary, SuccessMatrix, matrix_markdown, metrics_csv, metrics_markdown,
-    plot_success_curves, plot_success_heatmap, write_csv,
+    plot_metric_bars, plot_success_curves, plot_success_heatmap, write_csv,
 };
 use stellar_rerun::SinkTarget;
 use stellar_sim::{SimClient, SimConfig};
@@ -385,6 +385,11 @@ pub fn run_experiment_with(
         report_markdown(&results, &table),
     )?;
     std::fs::write(exp.out.join("metrics.csv"), metrics_csv(&table))?;
+    plot_metric_bars(
+        &table,
+        "metrics: mean ± std over seeds",
+        &exp.out.join("metrics.png"),
+    )?;
     Ok(results)
 }
 

@@ -78,6 +78,64 @@ fn metrics_of_two_seeds() {
 }
 
 #[test]
+fn metrics_by_variant_groups_run_files_and_draws_the_comparison() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |name: &str| dir.path().join(name);
+    // Two T-Stellar seeds as in `metrics_of_two_seeds`, one ER seed, a joint multitask bound.
+    std::fs::write(
+        p("R_t_stellar_seed0.csv"),
+        "stage,t1,t2,t3\n1,0.8,,\n2,0.6,0.9,\n3,0.4,0.7,1.0\n",
+    )
+    .unwrap();
+    std::fs::write(
+        p("R_t_stellar_seed1.csv"),
+        "stage,t1,t2,t3\n1,1,,\n2,1,1,\n3,1,1,1\n",
+    )
+    .unwrap();
+    std::fs::write(
+        p("R_er_seed0.csv"),
+        "stage,t1,t2,t3\n1,1,,\n2,1,1,\n3,1,1,1\n",
+    )
+    .unwrap();
+    let files = [
+        "R_t_stellar_seed0.csv",
+        "R_er_seed0.csv",
+        "R_t_stellar_seed1.csv",
+    ];
+    let mut args: Vec<String> = vec!["metrics".into(), "--by-variant".into()];
+    args.extend(files.iter().map(|f| p(f).display().to_string()));
+    args.extend(["--plot".into(), p("plots").display().to_string()]);
+    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+    let (ok, md, err) = stellar(&refs);
+    assert!(ok, "{err}");
+    // First appearance orders the rows; T-Stellar's two seeds are one row.
+    let rows: Vec<&str> = md
+        .lines()
+        .filter(|l| l.starts_with("| T-Stellar") || l.starts_with("| ER"))
+        .collect();
+    assert_eq!(rows.len(), 2, "{md}");
+    assert!(
+        rows[0].starts_with("| T-Stellar | 2 | 95.0 ± 7.1 |"),
+        "{md}"
+    );
+    assert!(rows[1].starts_with("| ER | 1 | 100.0 |"), "{md}");
+    for png in [
+        "metrics.png",
+        "R_er_seed0_heatmap.png",
+        "R_t_stellar_seed1_curves.png",
+    ] {
+        assert!(p("plots").join(png).is_file(), "{png} missing: {err}");
+    }
+    // A file not named as `stellar run` names them is refused, naming it.
+    std::fs::write(p("seed0.csv"), "stage,t1\n1,1\n").unwrap();
+    let (ok, _, err) = stellar(&["metrics", "--by-variant", p("seed0.csv").to_str().unwrap()]);
+    assert!(
+        !ok && err.contains("seed0.csv") && err.contains("R_<variant>_seed<seed>.csv"),
+        "{err}"
+    );
+}
+
+#[test]
 fn metrics_errors_name_the_file() {
     let dir = tempfile::tempdir().unwrap();
     let bad = dir.path().join("bad.csv");

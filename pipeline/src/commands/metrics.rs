@@ -1,10 +1,10 @@
 //! `stellar metrics`: FWT / NBT / AUC / Final SR from success-matrix CSV files.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use stellar_report::{
-    ClMetrics, MetricSummary, matrix_markdown, metrics_csv, metrics_markdown, plot_success_curves,
-    plot_success_heatmap, read_csv,
+    ClMetrics, MetricSummary, SuccessMatrix, matrix_markdown, metrics_csv, metrics_markdown,
+    plot_metric_bars, plot_success_curves, plot_success_heatmap, read_csv,
 };
 
 /// Output formats of `stellar metrics`.
@@ -25,8 +25,12 @@ pub struct MetricsArgs {
     #[arg(required = true)]
     pub files: Vec<PathBuf>,
     /// Name of the method in the table.
-    #[arg(long, default_value = "run")]
+    #[arg(long, default_value = "run", conflicts_with = "by_variant")]
     pub method: String,
+    /// One row per variant, taken from the file names `stellar run` writes
+    /// (`R_<variant>_seed<seed>.csv`); with `--plot`, also `metrics.png` comparing them.
+    #[arg(long)]
+    pub by_variant: bool,
     /// Output format.
     #[arg(long, value_enum, default_value = "markdown")]
     pub format: MetricsFormat,
@@ -38,75 +42,139 @@ pub struct MetricsArgs {
     pub plot: Option<PathBuf>,
 }
 
+/// The variant a `stellar run` result file belongs to: `R_<variant>_seed<seed>.csv` gives the
+/// variant's label (its slug when it is not one Stellar knows).
+fn variant_of(path: &Path) -> anyhow::Result<String> {
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let slug = stem
+        .strip_prefix("R_")
+        .and_then(|rest| rest.rsplit_once("_seed").map(|(v, _)| v.to_string()))
+        .ok_or_else(|| {
+            anyhow::anyhow!(
+                "{}: --by-variant needs files named R_<variant>_seed<seed>.csv, as `stellar run` writes them",
+                path.display()
+            )
+        })?;
+    Ok(crate::commands::run::parse_variant(&slug)
+        .map(|v| v.label().to_string())
+        .unwrap_or(slug))
+}
+
 /// Runs `stellar metrics`.
 pub fn run(args: &MetricsArgs) -> anyhow::Result<()> {
-    let mut per_seed = Vec::with_capacity(args.files.len());
-    let mut matrices = Vec::with_capacity(args.files.len());
+    // (method, its files and matrices), in order of first appearance.
+    let mut groups: Vec<(String, Vec<(PathBuf, SuccessMatrix)>)> = Vec::new();
     for path in &args.files {
         let r = read_csv(path)?;
-        if let Some(first) = matrices.first() {
-            let first: &stellar_report::SuccessMatrix = first;
-            if first.stages() != r.stages() {
-                anyhow::bail!(
-                    "{}: {} learning stages, but {} has {}; seeds must cover the same tasks",
-                    path.display(),
-                    r.stages(),
-                    args.files[0].display(),
-                    first.stages()
-                );
+        let method = if args.by_variant {
+            variant_of(path)?
+        } else {
+            args.method.clone()
+        };
+        let at = match groups.iter().position(|(m, _)| *m == method) {
+            Some(i) => i,
+            None => {
+                groups.push((method, Vec::new()));
+                groups.len() - 1
             }
+        };
+        let (method, files) = &mut groups[at];
+        if let Some((first_path, first)) = files.first()
+            && first.stages() != r.stages()
+        {
+            anyhow::bail!(
+                "{}: {} learning stages, but {} ({method}) has {}; seeds must cover the same tasks",
+                path.display(),
+                r.stages(),
+                first_path.display(),
+                first.stages()
+            );
         }
-        per_seed.push(ClMetrics::from_matrix(&r));
-        matrices.push(r);
+        files.push((path.clone(), r));
+    }
+    let mut table = Vec::with_capacity(groups.len());
+    for (method, files) in &groups {
+        let per_seed: Vec<ClMetrics> = files
+            .iter()
+            .map(|(_, r)| ClMetrics::from_matrix(r))
+            .collect();
+        let summary = MetricSummary::over_seeds(&per_seed)
+            .ok_or_else(|| anyhow::anyhow!("no success matrices given"))?;
+        table.push((method.clone(), summary, per_seed));
     }
     if let Some(dir) = &args.plot {
         std::fs::create_dir_all(dir)
             .map_err(|e| anyhow::anyhow!("creating {}: {e}", dir.display()))?;
-        for (path, r) in args.files.iter().zip(&matrices) {
-            let stem = path
-                .file_stem()
-                .map_or("R".into(), |s| s.to_string_lossy().into_owned());
-            let heatmap = dir.join(format!("{stem}_heatmap.png"));
-            let curves = dir.join(format!("{stem}_curves.png"));
-            plot_success_heatmap(
-                r,
-                &format!("{}: success matrix ({stem})", args.method),
-                &heatmap,
-            )?;
-            plot_success_curves(
-                r,
-                &format!("{}: success per task ({stem})", args.method),
-                &curves,
-            )?;
-            eprintln!("wrote {} and {}", heatmap.display(), curves.display());
+        for (method, files) in &groups {
+            for (path, r) in files {
+                plot_matrix(dir, method, path, r)?;
+            }
+        }
+        if args.by_variant {
+            let rows: Vec<(String, MetricSummary)> =
+                table.iter().map(|(m, s, _)| (m.clone(), *s)).collect();
+            let bars = dir.join("metrics.png");
+            plot_metric_bars(&rows, "metrics: mean ± std over seeds", &bars)?;
+            eprintln!("wrote {}", bars.display());
         }
     }
-    let summary = MetricSummary::over_seeds(&per_seed)
-        .ok_or_else(|| anyhow::anyhow!("no success matrices given"))?;
     match args.format {
         MetricsFormat::Markdown => {
-            if args.show_matrix {
-                for (path, r) in args.files.iter().zip(&matrices) {
-                    println!("{}\n\n{}", path.display(), matrix_markdown(r));
-                }
-            }
             let mut rows = Vec::new();
-            if per_seed.len() > 1 {
-                for (path, m) in args.files.iter().zip(&per_seed) {
-                    let one = MetricSummary::over_seeds(std::slice::from_ref(m))
-                        .ok_or_else(|| anyhow::anyhow!("empty seed"))?;
-                    rows.push((format!("{} ({})", args.method, path.display()), one));
+            for ((method, files), (_, summary, per_seed)) in groups.iter().zip(&table) {
+                if args.show_matrix {
+                    for (path, r) in files {
+                        println!("{}\n\n{}", path.display(), matrix_markdown(r));
+                    }
                 }
+                if per_seed.len() > 1 && !args.by_variant {
+                    for ((path, _), m) in files.iter().zip(per_seed) {
+                        let one = MetricSummary::over_seeds(std::slice::from_ref(m))
+                            .ok_or_else(|| anyhow::anyhow!("empty seed"))?;
+                        rows.push((format!("{method} ({})", path.display()), one));
+                    }
+                }
+                rows.push((method.clone(), *summary));
             }
-            rows.push((args.method.clone(), summary));
             print!("{}", metrics_markdown(&rows));
         }
-        MetricsFormat::Csv => print!("{}", metrics_csv(&[(args.method.clone(), summary)])),
+        MetricsFormat::Csv => {
+            let rows: Vec<(String, MetricSummary)> =
+                table.iter().map(|(m, s, _)| (m.clone(), *s)).collect();
+            print!("{}", metrics_csv(&rows));
+        }
         MetricsFormat::Json => {
-            let value = serde_json_like(&args.method, &per_seed, &summary);
-            println!("{value}");
+            let values: Vec<String> = table
+                .iter()
+                .map(|(m, s, per_seed)| serde_json_like(m, per_seed, s))
+                .collect();
+            match values.as_slice() {
+                [one] => println!("{one}"),
+                many => println!("[{}]", many.join(",")),
+            }
         }
     }
+    Ok(())
+}
+
+/// A matrix's heatmap and success curves, named after its file.
+fn plot_matrix(dir: &Path, method: &str, path: &Path, r: &SuccessMatrix) -> anyhow::Result<()> {
+    let stem = path
+        .file_stem()
+        .map_or("R".into(), |s| s.to_string_lossy().into_owned());
+    let heatmap = dir.join(format!("{stem}_heatmap.png"));
+    plot_success_heatmap(r, &format!("{method}: success matrix ({stem})"), &heatmap)?;
+    // A joint (multitask) matrix has one evaluation per task: no curve to draw.
+    if r.is_joint() {
+        eprintln!("wrote {}", heatmap.display());
+        return Ok(());
+    }
+    let curves = dir.join(format!("{stem}_curves.png"));
+    plot_success_curves(r, &format!("{method}: success per task ({stem})"), &curves)?;
+    eprintln!("wrote {} and {}", heatmap.display(), curves.display());
     Ok(())
 }
 

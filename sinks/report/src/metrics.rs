@@ -72,7 +72,8 @@ impl ClMetrics {
         }
     }
 
-    fn as_array(&self) -> [f64; 4] {
+    /// The metrics in the order FWT, NBT, AUC, Final SR.
+    pub fn as_array(&self) -> [f64; 4] {
         [self.fwt, self.nbt, self.auc, self.final_sr]
     }
 

@@ -1,4 +1,5 @@
-//! Pictures of a run: the success matrix as a heatmap and the success curve of every task.
+//! Pictures of a run: the success matrix as a heatmap and the success curve of every task; and
+//! of an experiment: the methods' metrics side by side.
 //!
 //! PNGs drawn with plotters and a bundled DejaVu Sans (no system fonts needed).
 
@@ -10,6 +11,7 @@ use plotters::style::FontStyle;
 
 use crate::error::{Error, Result};
 use crate::matrix::SuccessMatrix;
+use crate::metrics::MetricSummary;
 
 static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 static REGISTER: Once = Once::new();
@@ -165,6 +167,106 @@ pub fn plot_success_curves(r: &SuccessMatrix, title: &str, path: &Path) -> Resul
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .position(SeriesLabelPosition::LowerLeft)
+        .draw()
+        .map_err(|e| plot_error(path, e))?;
+    root.present().map_err(|e| plot_error(path, e))?;
+    Ok(())
+}
+
+/// The metrics of several methods side by side: for each method a group of bars (FWT, NBT,
+/// AUC, Final SR, in percent) with whiskers of one standard deviation over seeds. A metric that
+/// does not apply (NaN: FWT and NBT of the multitask bound) has no bar.
+pub fn plot_metric_bars(rows: &[(String, MetricSummary)], title: &str, path: &Path) -> Result<()> {
+    register_font();
+    if rows.is_empty() {
+        return Err(plot_error(path, "no methods to draw"));
+    }
+    const METRICS: [&str; 4] = ["FWT", "NBT", "AUC", "Final SR"];
+    let colours = [
+        RGBColor(66, 133, 244),
+        RGBColor(234, 67, 53),
+        RGBColor(251, 188, 5),
+        RGBColor(52, 168, 83),
+    ];
+    let width = (160 + 150 * rows.len() as u32).max(560);
+    let root = BitMapBackend::new(path, (width, 440)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
+    let top = rows
+        .iter()
+        .flat_map(|(_, s)| {
+            s.mean
+                .as_array()
+                .into_iter()
+                .zip(s.std.as_array())
+                .map(|(m, d)| 100.0 * (m + if d.is_finite() { d } else { 0.0 }))
+        })
+        .filter(|v| v.is_finite())
+        .fold(0.0f64, f64::max);
+    let y_max = (top * 1.15).clamp(10.0, 100.0);
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0.0f64..rows.len() as f64, 0.0f64..y_max)
+        .map_err(|e| plot_error(path, e))?;
+    let names: Vec<String> = rows
+        .iter()
+        .map(|(n, s)| format!("{n} (n={})", s.seeds))
+        .collect();
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(rows.len() * 2 + 1)
+        .x_label_formatter(&|x| {
+            let i = x.floor() as usize;
+            // Label only the centre of each group.
+            if (x - i as f64 - 0.5).abs() < 1e-6 {
+                names.get(i).map(|n| short(n, 24)).unwrap_or_default()
+            } else {
+                String::new()
+            }
+        })
+        .y_desc("%")
+        .draw()
+        .map_err(|e| plot_error(path, e))?;
+    let bar = 0.18;
+    for (k, (metric, colour)) in METRICS.iter().zip(colours).enumerate() {
+        let mut first = true;
+        for (i, (_, s)) in rows.iter().enumerate() {
+            let (mean, std) = (100.0 * s.mean.as_array()[k], 100.0 * s.std.as_array()[k]);
+            if !mean.is_finite() {
+                continue;
+            }
+            let x0 = i as f64 + 0.14 + bar * k as f64;
+            let series = chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(x0, 0.0), (x0 + bar * 0.9, mean)],
+                    colour.filled(),
+                )))
+                .map_err(|e| plot_error(path, e))?;
+            if first {
+                series.label(*metric).legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 5), (x + 12, y + 5)], colour.filled())
+                });
+                first = false;
+            }
+            if std.is_finite() && std > 0.0 {
+                let xc = x0 + bar * 0.45;
+                chart
+                    .draw_series(std::iter::once(PathElement::new(
+                        vec![(xc, (mean - std).max(0.0)), (xc, mean + std)],
+                        BLACK.stroke_width(1),
+                    )))
+                    .map_err(|e| plot_error(path, e))?;
+            }
+        }
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
         .draw()
         .map_err(|e| plot_error(path, e))?;
     root.present().map_err(|e| plot_error(path, e))?;

@@ -46,3 +46,42 @@ fn unwritable_path_is_an_error_naming_it() {
         plot_success_heatmap(&r, "x", std::path::Path::new("/nonexistent/dir/R.png")).unwrap_err();
     assert!(e.to_string().contains("/nonexistent/dir/R.png"), "{e}");
 }
+
+#[test]
+fn metric_bars_compare_methods_and_skip_undefined_metrics() {
+    use stellar_report::{ClMetrics, MetricSummary, plot_metric_bars};
+    let summary = |runs: &[ClMetrics]| MetricSummary::over_seeds(runs).unwrap();
+    let er = summary(&[
+        ClMetrics::from_matrix(
+            &SuccessMatrix::from_rows(&[vec![0.8, 0.0], vec![0.2, 0.6]]).unwrap(),
+        ),
+        ClMetrics::from_matrix(
+            &SuccessMatrix::from_rows(&[vec![0.6, 0.0], vec![0.4, 0.6]]).unwrap(),
+        ),
+    ]);
+    let joint = SuccessMatrix::joint(vec!["a".into(), "b".into()], vec![0.7, 0.5], "t").unwrap();
+    let multitask = summary(&[ClMetrics::from_matrix(&joint)]);
+    assert!(multitask.mean.fwt.is_nan(), "the bound has no FWT");
+    let rows = vec![("ER".to_string(), er), ("Multitask".to_string(), multitask)];
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("metrics.png");
+    plot_metric_bars(&rows, "CW10", &path).unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    assert_eq!(png_size(&bytes), (560, 440));
+    // Other numbers, another picture; three methods, a wider one.
+    let mut other = rows.clone();
+    other[0].1.mean.final_sr = 0.1;
+    let path2 = dir.path().join("metrics2.png");
+    plot_metric_bars(&other, "CW10", &path2).unwrap();
+    assert_ne!(std::fs::read(&path2).unwrap(), bytes);
+    other.push(("T-Stellar".into(), rows[0].1));
+    let path3 = dir.path().join("metrics3.png");
+    plot_metric_bars(&other, "CW10", &path3).unwrap();
+    assert_eq!(
+        png_size(&std::fs::read(&path3).unwrap()),
+        (160 + 150 * 3, 440)
+    );
+    // Nothing to draw is an error naming the file.
+    let e = plot_metric_bars(&[], "x", &dir.path().join("none.png")).unwrap_err();
+    assert!(e.to_string().contains("none.png"), "{e}");
+}
