@@ -90,6 +90,7 @@ fn two_tasks_through_the_whole_pipeline() {
     for file in [
         "metrics.md",
         "metrics.csv",
+        "metrics.png",
         "R_t_stellar_seed0_heatmap.png",
         "R_t_stellar_seed0_curves.png",
     ] {
