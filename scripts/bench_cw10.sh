@@ -46,7 +46,13 @@ echo "all runs: $(( $(date +%s) - started )) s wall with $JOBS jobs"
 {
   echo "# CW10 (cw10-cpu preset)"
   echo
-  # Every R file under OUT, one row per variant over its seeds; plots/metrics.png compares them.
-  # shellcheck disable=SC2046
-  "$STELLAR" metrics --by-variant $(ls "$OUT"/*_seed*/R_*_seed*.csv) --plot "$OUT/plots"
+  # Every R file under OUT, in VARIANTS order: one row per variant over its seeds;
+  # plots/metrics.png compares them.
+  files=()
+  for v in ${VARIANTS//,/ }; do
+    for f in "$OUT"/"${v}"_seed*/R_"${v}"_seed*.csv; do
+      [ -f "$f" ] && files+=("$f")
+    done
+  done
+  "$STELLAR" metrics --by-variant "${files[@]}" --plot "$OUT/plots"
 } | tee "$OUT/summary.md"

@@ -202,7 +202,8 @@ pub fn plot_metric_bars(rows: &[(String, MetricSummary)], title: &str, path: &Pa
         })
         .filter(|v| v.is_finite())
         .fold(0.0f64, f64::max);
-    let y_max = (top * 1.15).clamp(10.0, 100.0);
+    // Headroom for the legend above the tallest whisker.
+    let y_max = (top * 1.35).max(10.0);
     let mut chart = ChartBuilder::on(&root)
         .caption(title, ("sans-serif", 20))
         .margin(15)
