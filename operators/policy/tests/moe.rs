@@ -197,8 +197,8 @@ fn routing_sensitivity_matches_swapped_routing_by_hand() {
     let (mut noise, mut pairs) = (0.0, 0.0);
     for i in 0..bases.len() {
         for j in i + 1..bases.len() {
-            for blk in 0..bases[i].len() {
-                noise += tv(&bases[i][blk], &bases[j][blk]);
+            for (p, q) in bases[i].iter().zip(&bases[j]) {
+                noise += tv(p, q);
                 pairs += 1.0;
             }
         }
