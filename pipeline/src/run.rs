@@ -9,7 +9,7 @@ use stellar_data::Task;
 use stellar_lerobot::LeRobotDataset;
 use stellar_report::{
     ClMetrics, MetricSummary, SuccessMatrix, matrix_markdown, metrics_csv, metrics_markdown,
-    plot_metric_bars, plot_success_curves, plot_success_heatmap, write_csv,
+    plot_metric_bars, plot_run, write_csv,
 };
 use stellar_rerun::SinkTarget;
 use stellar_sim::{SimClient, SimConfig};
@@ -363,19 +363,13 @@ pub fn run_experiment_with(
             let result = run_one(&cfg, exp, &tasks, &bars, resume, target.as_ref())?;
             let stem = format!("R_{}_seed{seed}", variant.slug());
             write_csv(&result.matrix, &exp.out.join(format!("{stem}.csv")))?;
-            plot_success_heatmap(
+            plot_run(
                 &result.matrix,
-                &format!("{}: success matrix (seed {seed})", variant.label()),
-                &exp.out.join(format!("{stem}_heatmap.png")),
+                variant.label(),
+                &format!("seed {seed}"),
+                &exp.out,
+                &stem,
             )?;
-            // A joint (multitask) run has one evaluation per task: no curve to draw.
-            if !result.matrix.is_joint() {
-                plot_success_curves(
-                    &result.matrix,
-                    &format!("{}: success per task (seed {seed})", variant.label()),
-                    &exp.out.join(format!("{stem}_curves.png")),
-                )?;
-            }
             results.push(result);
         }
     }

@@ -67,10 +67,7 @@ impl SkillKnowledge {
             Some((_, x)) => *x = latents,
             None => self.groups.push((task, latents)),
         }
-        let views: Vec<_> = self.groups.iter().map(|(_, x)| x.view()).collect();
-        let x = concatenate(ndarray::Axis(0), &views)
-            .map_err(|e| Error::Data(format!("skill latents: {e}")))?;
-        let model = fit_hdp(&self.cfg, x.view(), &group_ids(&self.groups))?;
+        let model = fit_groups(&self.cfg, &self.groups)?;
         self.version += 1;
         self.training = Some(task);
         Ok(self.model.insert(model))
@@ -203,10 +200,7 @@ impl SkillKnowledge {
         let model = if state.groups.is_empty() {
             None
         } else {
-            let views: Vec<_> = state.groups.iter().map(|(_, x)| x.view()).collect();
-            let x = concatenate(ndarray::Axis(0), &views)
-                .map_err(|e| Error::Data(format!("skill latents: {e}")))?;
-            Some(fit_hdp(&self.cfg, x.view(), &group_ids(&state.groups))?)
+            Some(fit_groups(&self.cfg, &state.groups)?)
         };
         self.groups = state.groups;
         self.training = state.training;
@@ -216,13 +210,17 @@ impl SkillKnowledge {
     }
 }
 
-/// The HDP group of every row of `groups` stacked.
-fn group_ids(groups: &[(usize, Array2<f64>)]) -> Vec<usize> {
-    groups
+/// The HDP fitted to every group's latents stacked, each row in its group.
+fn fit_groups(cfg: &KnowledgeConfig, groups: &[(usize, Array2<f64>)]) -> Result<HdpModel> {
+    let views: Vec<_> = groups.iter().map(|(_, x)| x.view()).collect();
+    let x = concatenate(ndarray::Axis(0), &views)
+        .map_err(|e| Error::Data(format!("skill latents: {e}")))?;
+    let ids: Vec<usize> = groups
         .iter()
         .enumerate()
         .flat_map(|(g, (_, x))| std::iter::repeat_n(g, x.nrows()))
-        .collect()
+        .collect();
+    Ok(fit_hdp(cfg, x.view(), &ids)?)
 }
 
 /// A knowledge snapshot as the policy's prior tensors on `device`: its `max_components`

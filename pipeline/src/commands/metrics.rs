@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use stellar_report::{
     ClMetrics, MetricSummary, SuccessMatrix, matrix_markdown, metrics_csv, metrics_markdown,
-    plot_metric_bars, plot_success_curves, plot_success_heatmap, read_csv,
+    plot_metric_bars, plot_run, read_csv,
 };
 
 /// Output formats of `stellar metrics`.
@@ -110,7 +110,12 @@ pub fn run(args: &MetricsArgs) -> anyhow::Result<()> {
             .map_err(|e| anyhow::anyhow!("creating {}: {e}", dir.display()))?;
         for (method, files) in &groups {
             for (path, r) in files {
-                plot_matrix(dir, method, path, r)?;
+                let stem = path
+                    .file_stem()
+                    .map_or("R".into(), |s| s.to_string_lossy().into_owned());
+                for file in plot_run(r, method, &stem, dir, &stem)? {
+                    eprintln!("wrote {}", file.display());
+                }
             }
         }
         if args.by_variant {
@@ -157,24 +162,6 @@ pub fn run(args: &MetricsArgs) -> anyhow::Result<()> {
             }
         }
     }
-    Ok(())
-}
-
-/// A matrix's heatmap and success curves, named after its file.
-fn plot_matrix(dir: &Path, method: &str, path: &Path, r: &SuccessMatrix) -> anyhow::Result<()> {
-    let stem = path
-        .file_stem()
-        .map_or("R".into(), |s| s.to_string_lossy().into_owned());
-    let heatmap = dir.join(format!("{stem}_heatmap.png"));
-    plot_success_heatmap(r, &format!("{method}: success matrix ({stem})"), &heatmap)?;
-    // A joint (multitask) matrix has one evaluation per task: no curve to draw.
-    if r.is_joint() {
-        eprintln!("wrote {}", heatmap.display());
-        return Ok(());
-    }
-    let curves = dir.join(format!("{stem}_curves.png"));
-    plot_success_curves(r, &format!("{method}: success per task ({stem})"), &curves)?;
-    eprintln!("wrote {} and {}", heatmap.display(), curves.display());
     Ok(())
 }
 

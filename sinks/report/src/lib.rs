@@ -23,5 +23,5 @@ pub use crate::csv::{parse_csv, read_csv, to_csv, write_csv};
 pub use crate::error::{Error, Result};
 pub use crate::matrix::SuccessMatrix;
 pub use crate::metrics::{ClMetrics, MetricSummary};
-pub use crate::plot::{plot_metric_bars, plot_success_curves, plot_success_heatmap};
+pub use crate::plot::{plot_metric_bars, plot_run, plot_success_curves, plot_success_heatmap};
 pub use crate::render::{matrix_markdown, metrics_csv, metrics_markdown};

@@ -173,6 +173,27 @@ pub fn plot_success_curves(r: &SuccessMatrix, title: &str, path: &Path) -> Resul
     Ok(())
 }
 
+/// A run's pictures in `dir`: `<stem>_heatmap.png` and, unless `r` is joint (one evaluation
+/// per task, nothing to draw over time), `<stem>_curves.png`; titled "`method`: ... (`which`)".
+/// Returns the files written.
+pub fn plot_run(
+    r: &SuccessMatrix,
+    method: &str,
+    which: &str,
+    dir: &Path,
+    stem: &str,
+) -> Result<Vec<std::path::PathBuf>> {
+    let heatmap = dir.join(format!("{stem}_heatmap.png"));
+    plot_success_heatmap(r, &format!("{method}: success matrix ({which})"), &heatmap)?;
+    let mut written = vec![heatmap];
+    if !r.is_joint() {
+        let curves = dir.join(format!("{stem}_curves.png"));
+        plot_success_curves(r, &format!("{method}: success per task ({which})"), &curves)?;
+        written.push(curves);
+    }
+    Ok(written)
+}
+
 /// The metrics of several methods side by side: for each method a group of bars (FWT, NBT,
 /// AUC, Final SR, in percent) with whiskers of one standard deviation over seeds. A metric that
 /// does not apply (NaN: FWT and NBT of the multitask bound) has no bar.
