@@ -22,7 +22,7 @@ use crate::dataflow::{
     run_multitask,
 };
 use crate::learner_impl::{SimLearner, TaskRecord, say};
-use crate::rerun_log::{RunLog, SharedRunLog, run_target};
+use crate::rerun_log::{RunLog, SharedRunLog, run_target, with_log};
 use crate::setup::{
     data_spec, knowledge_config, multitask_schedule, policy_config, trainer_config,
 };
@@ -180,6 +180,10 @@ pub fn run_one(
     }
     let resume_dir = resume_from.as_ref().map(|r| r.dir.clone());
     let run_log = open_run_log(rerun, &label, tasks, trainer_cfg.steps_per_task, bars);
+    // A resumed run's recording starts with the rows of R its checkpoint holds.
+    for stage in resume_from.iter().flat_map(|r| &r.stages) {
+        with_log(run_log.as_ref(), bars, |log| log.evaluation(&stage.row));
+    }
     let run_log_l = run_log.clone();
     let (bars_l, records_l, label_l) = (bars.clone(), Arc::clone(&records), label.clone());
     let make_learner = move || -> anyhow::Result<_> {

@@ -267,13 +267,22 @@ fn ts_stellar_resumes_with_its_skill_space() {
     std::fs::create_dir_all(ckpt(&part)).unwrap();
     copy_dir(&ckpt(&full).join("task_0"), &ckpt(&part).join("task_0"));
     std::fs::write(ckpt(&part).join(LATEST), "task_0\n").unwrap();
-    let out = run(
-        &variant_args(&data, &config, &part, "ts_stellar"),
-        &["--resume"],
-    );
+    // Recorded for Rerun this time: the resumed recording has both rows of R.
+    let rrd = part.join("stellar.rrd");
+    let mut args = variant_args(&data, &config, &part, "ts_stellar");
+    *args.last_mut().unwrap() = rrd.display().to_string();
+    let out = run(&args, &["--resume"]);
     let log = text(&out);
     assert!(out.status.success(), "{log}");
     assert!(log.contains("1 of 2 tasks done"), "{log}");
+    let rerun = stellar_rerun::cli::RerunCli::from_venv(dir.path().join("rerun-config")).unwrap();
+    rerun.verify(&rrd).unwrap();
+    let found = rerun.entities(&rrd).unwrap();
+    assert_eq!(found["/eval/success_matrix"].rows, 2, "{found:?}");
+    assert_eq!(
+        found["/train/loss/total"].rows, 12,
+        "only task 2 is trained again"
+    );
     assert_eq!(
         read_csv(&part.join("R_ts_stellar_seed0.csv")).unwrap(),
         read_csv(&full.join("R_ts_stellar_seed0.csv")).unwrap()
