@@ -10,6 +10,7 @@
 //!
 //! No torch, no dataflow runtime: every other crate can depend on this one.
 
+mod crash;
 mod environment;
 mod episode;
 mod error;
@@ -17,6 +18,7 @@ mod feature;
 mod image;
 mod source;
 
+pub use crash::{CRASH_ENV, crash_point};
 pub use environment::{EnvSpec, Environment, EpisodeStart, Observation, ResetRequest, StepOutcome};
 pub use episode::{Episode, Frame, Task};
 pub use error::{Error, Result};

@@ -170,7 +170,7 @@ pub(crate) fn load_episodes(
 }
 
 /// All `meta/episodes/chunk-*/file-*.parquet` files in order.
-fn episode_files(root: &Path) -> Result<Vec<PathBuf>> {
+pub(crate) fn episode_files(root: &Path) -> Result<Vec<PathBuf>> {
     let dir = root.join(keys::EPISODES_DIR);
     let list = |d: &Path| -> Result<Vec<PathBuf>> {
         let mut v: Vec<PathBuf> = std::fs::read_dir(d)

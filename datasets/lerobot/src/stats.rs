@@ -1,7 +1,11 @@
 //! Running per-dimension statistics (min, max, mean, std, count) for `stats.json` and the
 //! per-episode `stats/...` columns.
 
+use std::path::Path;
+
 use serde_json::{Value, json};
+
+use crate::error::{Error, Result};
 
 /// Per-dimension accumulator over frames.
 #[derive(Clone, Debug)]
@@ -107,6 +111,75 @@ impl RunningStats {
         [fix(&self.min), fix(&self.max), mean, std]
     }
 
+    /// Rebuilds the accumulator from a `stats.json` entry written by [`Self::to_json`] (an
+    /// appending writer continues from it): sums are `mean * count` and
+    /// `(std^2 + mean^2) * count`, exact up to float rounding. `dim` is the expected width;
+    /// errors name `path` and the field.
+    pub(crate) fn from_json(
+        path: &Path,
+        key: &str,
+        v: &Value,
+        dim: usize,
+        image: bool,
+    ) -> Result<Self> {
+        let field = |stat: &str| format!("{key}.{stat}");
+        let vector = |stat: &str| -> Result<Vec<f64>> {
+            let a = v
+                .get(stat)
+                .and_then(Value::as_array)
+                .ok_or_else(|| Error::field(path, field(stat), "missing array"))?;
+            // Image statistics are nested per channel as [[x]].
+            let flat: Option<Vec<f64>> = a
+                .iter()
+                .map(|x| {
+                    let mut x = x;
+                    while let Some(inner) = x.as_array() {
+                        x = inner.first()?;
+                    }
+                    x.as_f64()
+                })
+                .collect();
+            let flat = flat.ok_or_else(|| Error::field(path, field(stat), "holds a non-number"))?;
+            if flat.len() != dim {
+                return Err(Error::field(
+                    path,
+                    field(stat),
+                    format!("{} values, the feature has {dim}", flat.len()),
+                ));
+            }
+            Ok(flat)
+        };
+        let count = v
+            .get("count")
+            .and_then(Value::as_array)
+            .and_then(|a| a.first())
+            .and_then(Value::as_u64)
+            .ok_or_else(|| Error::field(path, field("count"), "missing [count]"))?;
+        let mut s = if image {
+            Self::new_image(dim)
+        } else {
+            Self::new(dim)
+        };
+        if count == 0 {
+            return Ok(s);
+        }
+        let (min, max, mean, std) = (
+            vector("min")?,
+            vector("max")?,
+            vector("mean")?,
+            vector("std")?,
+        );
+        let n = count as f64;
+        s.count = count;
+        for d in 0..dim {
+            s.sum[d] = mean[d] * n;
+            s.sumsq[d] = (std[d] * std[d] + mean[d] * mean[d]) * n;
+            s.min[d] = min[d];
+            s.max[d] = max[d];
+        }
+        Ok(s)
+    }
+
     /// The `stats.json` entry: `{min, max, mean, std, count}`.
     pub(crate) fn to_json(&self) -> Value {
         let [min, max, mean, std] = self.summary();
@@ -158,5 +231,41 @@ mod tests {
         a.merge(&b);
         assert_eq!(a.summary(), all.summary());
         assert_eq!(a.count(), 4);
+    }
+
+    #[test]
+    fn json_round_trip_continues_the_sums() -> Result<()> {
+        let (mut a, mut b, mut all) = (
+            RunningStats::new_image(3),
+            RunningStats::new_image(3),
+            RunningStats::new_image(3),
+        );
+        let px = |k: u8| -> Vec<u8> { (0..12).map(|i| i * 7 + k).collect() };
+        for k in 0..6 {
+            all.push_image(&px(k), 3);
+            if k < 3 {
+                a.push_image(&px(k), 3)
+            } else {
+                b.push_image(&px(k), 3)
+            }
+        }
+        let mut back =
+            RunningStats::from_json(Path::new("stats.json"), "cam", &a.to_json(), 3, true)?;
+        back.merge(&b);
+        assert_eq!(back.count(), 6);
+        for (x, y) in back.summary().iter().zip(all.summary().iter()) {
+            for (p, q) in x.iter().zip(y) {
+                assert!((p - q).abs() < 1e-12, "{p} vs {q}");
+            }
+        }
+        let err = RunningStats::from_json(Path::new("stats.json"), "cam", &a.to_json(), 4, true)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(
+            err.contains("cam.min") && err.contains("stats.json"),
+            "{err}"
+        );
+        Ok(())
     }
 }

@@ -1,10 +1,17 @@
-//! The LeRobot v3.0 writer: episodes in, a dataset LeRobot's loader reads out.
+//! The LeRobot v3.0 writer: episodes in, a dataset LeRobot's loader reads out; new datasets
+//! ([`LeRobotWriter::create`]) and appends to existing ones ([`LeRobotWriter::append`]).
 //!
 //! Layout written (LeRobot `datasets/utils.py` defaults): `meta/info.json`, `meta/stats.json`,
-//! `meta/tasks.parquet` (task text as the pandas index), `meta/episodes/chunk-000/file-000.parquet`,
-//! `data/chunk-XXX/file-XXX.parquet` (one row group per episode, rolled over at
-//! `data_files_size_in_mb`). Cameras are `image` features: PNG bytes in a `{bytes, path}`
-//! struct column, as Hugging Face `datasets.Image` stores them; no videos.
+//! `meta/tasks.parquet` (task text as the pandas index), `meta/episodes/chunk-CCC/file-FFF.parquet`
+//! (one file per commit), `data/chunk-CCC/file-FFF.parquet` (one row group per episode, rolled
+//! over at `data_files_size_in_mb`; every commit starts a new file). Cameras are `image`
+//! features: PNG bytes in a `{bytes, path}` struct column, as Hugging Face `datasets.Image`
+//! stores them; no videos.
+//!
+//! Episodes become visible only at a [`LeRobotWriter::commit`], all at once, through one atomic
+//! swap of `meta/` (protocol in `commit.rs`): at any moment Stellar's reader and LeRobot's
+//! loader see the dataset of the last commit. Commit after every episode for per-episode
+//! durability (an ingestion service), or once at the end ([`LeRobotWriter::finish`]).
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -12,20 +19,28 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use arrow::array::{
-    ArrayRef, BinaryArray, BooleanArray, FixedSizeListArray, Float32Array, Float64Array,
-    Int64Array, ListArray, RecordBatch, StringArray, StructArray,
+    ArrayRef, BinaryArray, FixedSizeListArray, Float32Array, Int64Array, RecordBatch, StringArray,
+    StructArray,
 };
-use arrow::buffer::OffsetBuffer;
-use arrow::datatypes::{DataType, Field, Fields, Schema, SchemaRef};
+use arrow::datatypes::{DataType, SchemaRef};
 use parquet::arrow::ArrowWriter;
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::properties::WriterProperties;
-use serde_json::{Value, json};
+use serde_json::Value;
 use stellar_data::{Episode, Error as DataError};
 
+use crate::append::open_existing;
+use crate::commit::{
+    TMP_SUFFIX, begin_staging, lock_root, publish_staging, recover, remove_data_leftovers,
+    sync_path,
+};
 use crate::error::{Error, Result};
 use crate::info::{TemplateValue, fill_template};
 use crate::keys;
+use crate::meta_write::{
+    EpisodeRow, data_schema, element, empty_stats, image_fields, info_json, io, set_totals,
+    stats_json, write_episodes, write_json, write_synced, write_tasks,
+};
 use crate::png_codec::encode_png;
 use crate::stats::RunningStats;
 
@@ -55,7 +70,7 @@ pub struct WriterConfig {
     pub cameras: Vec<CameraSpec>,
     /// A data file is closed and the next begun once it exceeds this size (LeRobot: 100).
     pub data_file_size_mb: usize,
-    /// Files per chunk folder (LeRobot: 1000).
+    /// Files per chunk folder (LeRobot: 1000). An append keeps the dataset's value.
     pub chunks_size: usize,
 }
 
@@ -79,69 +94,82 @@ impl WriterConfig {
     }
 }
 
-/// What [`LeRobotWriter::finish`] wrote.
+/// What a [`LeRobotWriter::commit`] or [`LeRobotWriter::finish`] left on disk.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct WriteSummary {
     /// Dataset root.
     pub root: PathBuf,
-    /// Episodes written.
+    /// Episodes in the dataset.
     pub episodes: usize,
-    /// Frames written.
+    /// Frames in the dataset.
     pub frames: usize,
-    /// Distinct tasks.
+    /// Distinct tasks in the dataset.
     pub tasks: usize,
-    /// Data files written.
+    /// Episodes this writer added (all of them for a new dataset).
+    pub added_episodes: usize,
+    /// Frames this writer added.
+    pub added_frames: usize,
+    /// Tasks this writer added to the task table.
+    pub added_tasks: usize,
+    /// Data files this writer wrote.
     pub data_files: usize,
     /// Total bytes on disk under `root`.
     pub bytes: u64,
 }
 
-/// One episode-table row, kept until `finish`.
-struct EpisodeRow {
-    index: usize,
-    task: String,
-    length: usize,
-    chunk: usize,
-    file: usize,
-    from: usize,
-    success: Option<bool>,
-    metadata: String,
-    stats: BTreeMap<String, RunningStats>,
-}
-
-/// Streams episodes into a LeRobot v3.0 dataset.
+/// Streams episodes into a LeRobot v3.0 dataset, new or existing. Episodes added since the
+/// last commit are published by the next [`commit`](Self::commit); dropping the writer (or a
+/// killed process) discards them, and the next append removes their files.
 pub struct LeRobotWriter {
     root: PathBuf,
     cfg: WriterConfig,
     schema: SchemaRef,
+    /// `info.json` of the next commit, counts aside (an append keeps the dataset's keys).
+    info: Value,
+    /// Every task, committed or not, in task-index order.
     tasks: Vec<String>,
-    episodes: Vec<EpisodeRow>,
+    /// Aggregated statistics of every frame, committed or not.
+    stats: BTreeMap<String, RunningStats>,
+    /// Episodes, frames and tasks in the last commit.
+    committed_episodes: usize,
+    committed_frames: usize,
+    committed_tasks: usize,
+    /// The same counts when the writer was opened.
+    initial: (usize, usize, usize),
+    /// Whether `meta/` exists (it does not before a new dataset's first commit).
+    has_meta: bool,
+    /// Episodes added since the last commit.
+    pending: Vec<EpisodeRow>,
+    /// Closed data files of the pending episodes: (temporary path, final path).
+    pending_files: Vec<(PathBuf, PathBuf)>,
+    /// Extra files to publish in `meta/` with the next commit (relative path, contents).
+    staged_meta: BTreeMap<String, Vec<u8>>,
     data: Option<ArrowWriter<File>>,
+    /// Temporary and final path of the open data file.
     data_path: PathBuf,
+    data_final: PathBuf,
+    /// (chunk, file) of the next data file to open.
     chunk: usize,
     file: usize,
-    data_files: usize,
+    /// (chunk, file) of the next episode-metadata file.
+    ep_chunk: usize,
+    ep_file: usize,
+    /// Frames in the dataset including the pending episodes.
     frames: usize,
-    stats: BTreeMap<String, RunningStats>,
+    data_files: usize,
+    /// Set when a commit failed half way: the dataset is intact, this writer is not.
+    poisoned: bool,
+    /// Holds the folder lock for the writer's life.
+    _lock: File,
 }
 
-fn io<'a>(action: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> Error + 'a {
-    move |source| Error::Io {
-        action,
-        path: path.to_path_buf(),
-        source,
+/// The (chunk, file) after `at`, rolling over at `chunks_size` files per chunk.
+fn next_index(at: Option<(usize, usize)>, chunks_size: usize) -> (usize, usize) {
+    match at {
+        None => (0, 0),
+        Some((c, f)) if f + 1 >= chunks_size => (c + 1, 0),
+        Some((c, f)) => (c, f + 1),
     }
-}
-
-fn element(dt: DataType) -> Arc<Field> {
-    Arc::new(Field::new("element", dt, true))
-}
-
-fn image_fields() -> Fields {
-    Fields::from(vec![
-        Field::new(keys::IMAGE_BYTES, DataType::Binary, true),
-        Field::new(keys::IMAGE_PATH, DataType::Utf8, true),
-    ])
 }
 
 impl LeRobotWriter {
@@ -154,67 +182,157 @@ impl LeRobotWriter {
             if entries.next().is_some() {
                 return Err(Error::format(
                     &root,
-                    "output folder exists and is not empty",
+                    "output folder exists and is not empty (a dataset is added to by appending, not by creating it again)",
                 ));
             }
         }
-        std::fs::create_dir_all(&root).map_err(io("creating output folder", &root))?;
         if cfg.fps == 0 || cfg.chunks_size == 0 {
             return Err(Error::format(&root, "fps and chunks_size must be positive"));
         }
-        let mut fields = vec![
-            Field::new(
-                keys::STATE,
-                DataType::FixedSizeList(element(DataType::Float32), cfg.state_names.len() as i32),
-                true,
-            ),
-            Field::new(
-                keys::ACTION,
-                DataType::FixedSizeList(element(DataType::Float32), cfg.action_names.len() as i32),
-                true,
-            ),
-        ];
-        for c in &cfg.cameras {
-            fields.push(Field::new(
-                keys::image_key(&c.name),
-                DataType::Struct(image_fields()),
-                true,
-            ));
-        }
-        fields.extend([
-            Field::new(keys::TIMESTAMP, DataType::Float32, true),
-            Field::new(keys::FRAME_INDEX, DataType::Int64, true),
-            Field::new(keys::EPISODE_INDEX, DataType::Int64, true),
-            Field::new(keys::INDEX, DataType::Int64, true),
-            Field::new(keys::TASK_INDEX, DataType::Int64, true),
-        ]);
-        // Hugging Face `datasets` reads its feature types from this metadata entry.
-        let hf = json!({ "info": { "features": hf_features(&cfg) } }).to_string();
-        let schema = Arc::new(Schema::new_with_metadata(
-            fields,
-            [("huggingface".to_string(), hf)].into_iter().collect(),
-        ));
-        let mut stats = BTreeMap::new();
-        for (k, dim) in numeric_features(&cfg) {
-            stats.insert(k, RunningStats::new(dim));
-        }
-        for c in &cfg.cameras {
-            stats.insert(keys::image_key(&c.name), RunningStats::new_image(3));
-        }
+        std::fs::create_dir_all(&root).map_err(io("creating output folder", &root))?;
+        let lock = lock_root(&root)?;
         Ok(Self {
+            schema: data_schema(&cfg),
+            info: info_json(&cfg),
+            stats: empty_stats(&cfg),
             root,
             cfg,
-            schema,
             tasks: Vec::new(),
-            episodes: Vec::new(),
+            committed_episodes: 0,
+            committed_frames: 0,
+            committed_tasks: 0,
+            initial: (0, 0, 0),
+            has_meta: false,
+            pending: Vec::new(),
+            pending_files: Vec::new(),
+            staged_meta: BTreeMap::new(),
             data: None,
             data_path: PathBuf::new(),
+            data_final: PathBuf::new(),
             chunk: 0,
             file: 0,
-            data_files: 0,
+            ep_chunk: 0,
+            ep_file: 0,
             frames: 0,
-            stats,
+            data_files: 0,
+            poisoned: false,
+            _lock: lock,
         })
+    }
+
+    /// Opens the v3.0 dataset at `root` (written by this writer) to append episodes and tasks.
+    ///
+    /// The dataset must hold exactly the features `cfg` describes (fps, state and action
+    /// names, cameras and their shapes, no videos; `robot_type` when `cfg` sets one) and the
+    /// tables this writer writes; any difference is an error naming the file and the field.
+    /// Episode, frame and task indices continue from the dataset's; a task already in the
+    /// task table keeps its index. First removes what an interrupted earlier write left
+    /// (uncommitted data files and metadata); the committed dataset is never changed before
+    /// [`commit`](Self::commit).
+    pub fn append(root: impl AsRef<Path>, mut cfg: WriterConfig) -> Result<Self> {
+        let root = root.as_ref().to_path_buf();
+        if !root.is_dir() {
+            return Err(Error::format(&root, "no dataset folder to append to"));
+        }
+        let lock = lock_root(&root)?;
+        recover(&root)?;
+        let existing = open_existing(&root, &cfg)?;
+        remove_data_leftovers(&root, existing.last_data)?;
+        cfg.chunks_size = existing.chunks_size;
+        let (chunk, file) = next_index(existing.last_data, cfg.chunks_size);
+        let (ep_chunk, ep_file) = next_index(existing.last_episodes_file, cfg.chunks_size);
+        let mut stats = empty_stats(&cfg);
+        for (k, s) in existing.stats {
+            stats.insert(k, s);
+        }
+        let counts = (existing.episodes, existing.frames, existing.tasks.len());
+        Ok(Self {
+            schema: data_schema(&cfg),
+            info: existing.info,
+            stats,
+            root,
+            cfg,
+            tasks: existing.tasks,
+            committed_episodes: counts.0,
+            committed_frames: counts.1,
+            committed_tasks: counts.2,
+            initial: counts,
+            has_meta: true,
+            pending: Vec::new(),
+            pending_files: Vec::new(),
+            staged_meta: BTreeMap::new(),
+            data: None,
+            data_path: PathBuf::new(),
+            data_final: PathBuf::new(),
+            chunk,
+            file,
+            ep_chunk,
+            ep_file,
+            frames: counts.1,
+            data_files: 0,
+            poisoned: false,
+            _lock: lock,
+        })
+    }
+
+    /// Dataset root.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// Task texts in task-index order, including tasks of episodes not yet committed.
+    pub fn tasks(&self) -> &[String] {
+        &self.tasks
+    }
+
+    /// Episodes in the last commit (for an append: including the dataset's earlier ones).
+    pub fn committed_episodes(&self) -> usize {
+        self.committed_episodes
+    }
+
+    /// Episodes added since the last commit.
+    pub fn pending_episodes(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// Adds (or replaces) a file `meta/<name>` to publish with the next commit, atomically
+    /// with the episodes (e.g. an exporter's report). `name` is a relative path inside
+    /// `meta/` and must not name a file the writer owns.
+    pub fn stage_meta_file(&mut self, name: &str, contents: Vec<u8>) -> Result<()> {
+        let rel = Path::new(name);
+        let owned = [
+            keys::INFO_PATH,
+            keys::STATS_PATH,
+            keys::TASKS_PARQUET,
+            keys::EPISODES_DIR,
+        ]
+        .iter()
+        .any(|k| {
+            Path::new(k)
+                .strip_prefix("meta")
+                .is_ok_and(|k| rel.starts_with(k))
+        });
+        let plain = rel
+            .components()
+            .all(|c| matches!(c, std::path::Component::Normal(_)));
+        if name.is_empty() || !plain || owned {
+            return Err(Error::format(
+                self.root.join("meta").join(name),
+                "staged metadata files must be plain relative paths the writer does not own",
+            ));
+        }
+        self.staged_meta.insert(name.to_string(), contents);
+        Ok(())
+    }
+
+    fn usable(&self) -> Result<()> {
+        if self.poisoned {
+            return Err(Error::format(
+                &self.root,
+                "an earlier commit of this writer failed; open the dataset again with LeRobotWriter::append",
+            ));
+        }
+        Ok(())
     }
 
     /// Task index of `instruction`, adding it to the task table when new.
@@ -274,53 +392,15 @@ impl LeRobotWriter {
         Ok(())
     }
 
-    fn open_data_file(&mut self) -> Result<()> {
-        let rel = fill_template(
-            keys::DATA_PATH_V30,
-            &[
-                ("chunk_index", TemplateValue::Int(self.chunk)),
-                ("file_index", TemplateValue::Int(self.file)),
-            ],
-        )
-        .ok_or_else(|| Error::format(&self.root, "bad data path template"))?;
-        let path = self.root.join(rel);
-        if let Some(dir) = path.parent() {
-            std::fs::create_dir_all(dir).map_err(io("creating data folder", dir))?;
-        }
-        let file = File::create(&path).map_err(io("creating data file", &path))?;
-        let props = WriterProperties::builder()
-            .set_compression(Compression::ZSTD(ZstdLevel::default()))
-            .build();
-        let w = ArrowWriter::try_new(file, self.schema.clone(), Some(props)).map_err(|source| {
-            Error::Parquet {
-                path: path.clone(),
-                source,
-            }
-        })?;
-        self.data = Some(w);
-        self.data_path = path;
-        self.data_files += 1;
-        Ok(())
-    }
-
-    fn close_data_file(&mut self) -> Result<()> {
-        if let Some(w) = self.data.take() {
-            w.close().map_err(|source| Error::Parquet {
-                path: self.data_path.clone(),
-                source,
-            })?;
-        }
-        Ok(())
-    }
-
-    /// Validates and appends one episode (its task text becomes a task-table entry).
-    /// Returns the episode's index in the written dataset.
+    /// Validates and adds one episode (its task text becomes a task-table entry when new).
+    /// Returns the episode's index in the dataset; it is published by the next commit.
     pub fn add_episode(&mut self, ep: &Episode) -> Result<usize> {
+        self.usable()?;
         self.check(ep)?;
         if self.data.is_none() {
             self.open_data_file()?;
         }
-        let index = self.episodes.len();
+        let index = self.committed_episodes + self.pending.len();
         let task_index = self.task_index(&ep.task.instruction);
         let n = ep.frames.len();
         let from = self.frames;
@@ -439,11 +519,6 @@ impl LeRobotWriter {
         let (chunk, file) = (self.chunk, self.file);
         if w.bytes_written() >= self.cfg.data_file_size_mb * 1024 * 1024 {
             self.close_data_file()?;
-            self.file += 1;
-            if self.file >= self.cfg.chunks_size {
-                self.file = 0;
-                self.chunk += 1;
-            }
         }
         for (k, s) in &ep_stats {
             if let Some(g) = self.stats.get_mut(k) {
@@ -454,7 +529,7 @@ impl LeRobotWriter {
             path: data_path.clone(),
             source,
         })?;
-        self.episodes.push(EpisodeRow {
+        self.pending.push(EpisodeRow {
             index,
             task: ep.task.instruction.clone(),
             length: n,
@@ -466,297 +541,153 @@ impl LeRobotWriter {
             stats: ep_stats,
         });
         self.frames += n;
+        stellar_data::crash_point("lerobot-after-episode");
         Ok(index)
     }
 
-    /// Writes the metadata files and closes the dataset.
-    pub fn finish(mut self) -> Result<WriteSummary> {
-        self.close_data_file()?;
-        let meta = self.root.join("meta");
-        std::fs::create_dir_all(&meta).map_err(io("creating meta folder", &meta))?;
-        self.write_tasks()?;
-        self.write_episodes()?;
-        let stats: serde_json::Map<String, Value> = self
-            .stats
-            .iter()
-            .map(|(k, s)| (k.clone(), s.to_json()))
-            .collect();
-        write_json(&self.root.join(keys::STATS_PATH), &Value::Object(stats))?;
-        write_json(&self.root.join(keys::INFO_PATH), &self.info_json())?;
-        Ok(WriteSummary {
-            bytes: dir_size(&self.root),
-            root: self.root.clone(),
-            episodes: self.episodes.len(),
-            frames: self.frames,
-            tasks: self.tasks.len(),
-            data_files: self.data_files,
-        })
-    }
-
-    fn info_json(&self) -> Value {
-        let mut features = serde_json::Map::new();
-        let vec_feature =
-            |names: &[String]| json!({"dtype": "float32", "shape": [names.len()], "names": names});
-        features.insert(keys::STATE.into(), vec_feature(&self.cfg.state_names));
-        features.insert(keys::ACTION.into(), vec_feature(&self.cfg.action_names));
-        for c in &self.cfg.cameras {
-            features.insert(
-                keys::image_key(&c.name),
-                json!({"dtype": "image", "shape": [c.height, c.width, 3], "names": ["height", "width", "channels"]}),
-            );
-        }
-        features.insert(
-            keys::TIMESTAMP.into(),
-            json!({"dtype": "float32", "shape": [1], "names": null}),
-        );
-        for k in [
-            keys::FRAME_INDEX,
-            keys::EPISODE_INDEX,
-            keys::INDEX,
-            keys::TASK_INDEX,
-        ] {
-            features.insert(
-                k.into(),
-                json!({"dtype": "int64", "shape": [1], "names": null}),
-            );
-        }
-        json!({
-            "codebase_version": keys::V30,
-            "robot_type": self.cfg.robot_type,
-            "total_episodes": self.episodes.len(),
-            "total_frames": self.frames,
-            "total_tasks": self.tasks.len(),
-            "chunks_size": self.cfg.chunks_size,
-            "data_files_size_in_mb": self.cfg.data_file_size_mb,
-            "video_files_size_in_mb": 500,
-            "fps": self.cfg.fps,
-            "splits": {"train": format!("0:{}", self.episodes.len())},
-            "data_path": keys::DATA_PATH_V30,
-            "video_path": null,
-            "features": features,
-        })
-    }
-
-    fn write_tasks(&self) -> Result<()> {
-        let path = self.root.join(keys::TASKS_PARQUET);
-        // pandas metadata makes `pd.read_parquet` restore the text as the index, as LeRobot
-        // writes and reads it.
-        let pandas = json!({
-            "index_columns": [keys::TASK_PANDAS_INDEX],
-            "column_indexes": [{"name": null, "field_name": null, "pandas_type": "unicode", "numpy_type": "object", "metadata": {"encoding": "UTF-8"}}],
-            "columns": [
-                {"name": keys::TASK_INDEX, "field_name": keys::TASK_INDEX, "pandas_type": "int64", "numpy_type": "int64", "metadata": null},
-                {"name": null, "field_name": keys::TASK_PANDAS_INDEX, "pandas_type": "unicode", "numpy_type": "object", "metadata": null}
+    fn open_data_file(&mut self) -> Result<()> {
+        let rel = fill_template(
+            keys::DATA_PATH_V30,
+            &[
+                ("chunk_index", TemplateValue::Int(self.chunk)),
+                ("file_index", TemplateValue::Int(self.file)),
             ],
-            "attributes": {},
-            "creator": {"library": "stellar-lerobot", "version": env!("CARGO_PKG_VERSION")},
-            "pandas_version": "2.3.3"
-        })
-        .to_string();
-        let schema = Arc::new(Schema::new_with_metadata(
-            vec![
-                Field::new(keys::TASK_INDEX, DataType::Int64, true),
-                Field::new(keys::TASK_PANDAS_INDEX, DataType::Utf8, true),
-            ],
-            [("pandas".to_string(), pandas)].into_iter().collect(),
-        ));
-        let cols: Vec<ArrayRef> = vec![
-            Arc::new(Int64Array::from_iter_values(0..self.tasks.len() as i64)),
-            Arc::new(StringArray::from_iter_values(self.tasks.iter())),
-        ];
-        write_parquet(&path, schema, cols)
-    }
-
-    fn write_episodes(&self) -> Result<()> {
-        let path = self.root.join(
-            keys::EPISODES_PATH
-                .replace("{chunk_index:03d}", "000")
-                .replace("{file_index:03d}", "000"),
-        );
-        let n = self.episodes.len();
-        let int = |f: &dyn Fn(&EpisodeRow) -> usize| -> ArrayRef {
-            Arc::new(Int64Array::from_iter_values(
-                self.episodes.iter().map(|e| f(e) as i64),
-            ))
-        };
-        let mut fields = vec![Field::new(keys::EPISODE_INDEX, DataType::Int64, true)];
-        let mut cols = vec![int(&|e| e.index)];
-        let task_offsets = OffsetBuffer::from_lengths(std::iter::repeat_n(1, n));
-        let task_values =
-            StringArray::from_iter_values(self.episodes.iter().map(|e| e.task.as_str()));
-        fields.push(Field::new(
-            keys::EPISODE_TASKS,
-            DataType::List(element(DataType::Utf8)),
-            true,
-        ));
-        cols.push(Arc::new(
-            ListArray::try_new(
-                element(DataType::Utf8),
-                task_offsets,
-                Arc::new(task_values),
-                None,
-            )
-            .map_err(|source| Error::Arrow {
+        )
+        .ok_or_else(|| Error::format(&self.root, "bad data path template"))?;
+        let final_path = self.root.join(rel);
+        // Uncommitted: no reader globs this name (LeRobot's loader takes `data/*/*.parquet`).
+        let path = PathBuf::from(format!("{}{TMP_SUFFIX}", final_path.display()));
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).map_err(io("creating data folder", dir))?;
+        }
+        let file = File::create(&path).map_err(io("creating data file", &path))?;
+        let props = WriterProperties::builder()
+            .set_compression(Compression::ZSTD(ZstdLevel::default()))
+            .build();
+        let w = ArrowWriter::try_new(file, self.schema.clone(), Some(props)).map_err(|source| {
+            Error::Parquet {
                 path: path.clone(),
                 source,
-            })?,
-        ));
-        for (name, f) in [
-            (
-                keys::EPISODE_LENGTH,
-                (&|e: &EpisodeRow| e.length) as &dyn Fn(&EpisodeRow) -> usize,
-            ),
-            (keys::EP_DATA_CHUNK, &|e: &EpisodeRow| e.chunk),
-            (keys::EP_DATA_FILE, &|e: &EpisodeRow| e.file),
-            (keys::EP_FROM_INDEX, &|e: &EpisodeRow| e.from),
-            (keys::EP_TO_INDEX, &|e: &EpisodeRow| e.from + e.length),
-        ] {
-            fields.push(Field::new(name, DataType::Int64, true));
-            cols.push(int(f));
-        }
-        // Per-episode statistics of the numeric features, as list<double> columns.
-        for (key, _) in numeric_features(&self.cfg) {
-            for (stat, pick) in ["min", "max", "mean", "std"].into_iter().zip(0..4) {
-                let mut lens = Vec::with_capacity(n);
-                let mut flat = Vec::new();
-                for e in &self.episodes {
-                    let v = e
-                        .stats
-                        .get(&key)
-                        .map(|s| s.summary()[pick].clone())
-                        .unwrap_or_default();
-                    lens.push(v.len());
-                    flat.extend(v);
-                }
-                fields.push(Field::new(
-                    format!("stats/{key}/{stat}"),
-                    DataType::List(element(DataType::Float64)),
-                    true,
-                ));
-                cols.push(Arc::new(
-                    ListArray::try_new(
-                        element(DataType::Float64),
-                        OffsetBuffer::from_lengths(lens),
-                        Arc::new(Float64Array::from(flat)),
-                        None,
-                    )
-                    .map_err(|source| Error::Arrow {
-                        path: path.clone(),
-                        source,
-                    })?,
-                ));
             }
-            let counts: Vec<i64> = self
-                .episodes
-                .iter()
-                .map(|e| e.stats.get(&key).map_or(0, |s| s.count() as i64))
-                .collect();
-            fields.push(Field::new(
-                format!("stats/{key}/count"),
-                DataType::List(element(DataType::Int64)),
-                true,
-            ));
-            cols.push(Arc::new(
-                ListArray::try_new(
-                    element(DataType::Int64),
-                    OffsetBuffer::from_lengths(std::iter::repeat_n(1, n)),
-                    Arc::new(Int64Array::from(counts)),
-                    None,
-                )
-                .map_err(|source| Error::Arrow {
-                    path: path.clone(),
-                    source,
-                })?,
-            ));
+        })?;
+        self.data = Some(w);
+        self.data_path = path;
+        self.data_final = final_path;
+        self.data_files += 1;
+        Ok(())
+    }
+
+    /// Finishes the open data file, syncs it and queues it for the next commit.
+    fn close_data_file(&mut self) -> Result<()> {
+        if let Some(w) = self.data.take() {
+            let f = w.into_inner().map_err(|source| Error::Parquet {
+                path: self.data_path.clone(),
+                source,
+            })?;
+            f.sync_all()
+                .map_err(io("syncing data file", &self.data_path))?;
+            self.pending_files
+                .push((self.data_path.clone(), self.data_final.clone()));
+            (self.chunk, self.file) =
+                next_index(Some((self.chunk, self.file)), self.cfg.chunks_size);
         }
-        fields.push(Field::new(keys::EP_META_CHUNK, DataType::Int64, true));
-        cols.push(int(&|_| 0));
-        fields.push(Field::new(keys::EP_META_FILE, DataType::Int64, true));
-        cols.push(int(&|_| 0));
-        fields.push(Field::new(
-            keys::EP_STELLAR_SUCCESS,
-            DataType::Boolean,
-            true,
-        ));
-        cols.push(Arc::new(BooleanArray::from(
-            self.episodes.iter().map(|e| e.success).collect::<Vec<_>>(),
-        )));
-        fields.push(Field::new(keys::EP_STELLAR_METADATA, DataType::Utf8, true));
-        cols.push(Arc::new(StringArray::from_iter_values(
-            self.episodes.iter().map(|e| e.metadata.as_str()),
-        )));
-        write_parquet(&path, Arc::new(Schema::new(fields)), cols)
+        Ok(())
     }
-}
 
-/// The numeric features and their widths, in `info.json` order.
-fn numeric_features(cfg: &WriterConfig) -> Vec<(String, usize)> {
-    vec![
-        (keys::STATE.into(), cfg.state_names.len()),
-        (keys::ACTION.into(), cfg.action_names.len()),
-        (keys::TIMESTAMP.into(), 1),
-        (keys::FRAME_INDEX.into(), 1),
-        (keys::EPISODE_INDEX.into(), 1),
-        (keys::INDEX.into(), 1),
-        (keys::TASK_INDEX.into(), 1),
-    ]
-}
-
-/// Hugging Face `datasets` feature types of the data columns.
-fn hf_features(cfg: &WriterConfig) -> Value {
-    let list = |n: usize| json!({"feature": {"dtype": "float32", "_type": "Value"}, "length": n, "_type": "List"});
-    let mut m = serde_json::Map::new();
-    m.insert(keys::STATE.into(), list(cfg.state_names.len()));
-    m.insert(keys::ACTION.into(), list(cfg.action_names.len()));
-    for c in &cfg.cameras {
-        m.insert(keys::image_key(&c.name), json!({"_type": "Image"}));
+    /// Publishes every episode added since the last commit (and the staged metadata files),
+    /// atomically: readers see all of them or none, and a kill at any point leaves either the
+    /// previous dataset or the new one. Everything is synced to disk before this returns.
+    /// A new dataset's first commit creates `meta/`, even with no episodes.
+    pub fn commit(&mut self) -> Result<WriteSummary> {
+        self.usable()?;
+        if self.has_meta && self.pending.is_empty() && self.staged_meta.is_empty() {
+            return Ok(self.summary());
+        }
+        self.poisoned = true;
+        self.close_data_file()?;
+        let mut dirs = Vec::new();
+        for (tmp, fin) in &self.pending_files {
+            std::fs::rename(tmp, fin).map_err(io("renaming data file", tmp))?;
+            if let Some(d) = fin.parent()
+                && !dirs.contains(&d.to_path_buf())
+            {
+                dirs.push(d.to_path_buf());
+            }
+        }
+        for d in &dirs {
+            sync_path(d)?;
+        }
+        let episodes_rel = keys::EPISODES_PATH
+            .replace("{chunk_index:03d}", &format!("{:03}", self.ep_chunk))
+            .replace("{file_index:03d}", &format!("{:03}", self.ep_file));
+        let in_meta = |p: &str| -> PathBuf {
+            Path::new(p)
+                .strip_prefix("meta")
+                .map(Path::to_path_buf)
+                .unwrap_or_else(|_| PathBuf::from(p))
+        };
+        let mut replaced: Vec<PathBuf> = [keys::INFO_PATH, keys::STATS_PATH, keys::TASKS_PARQUET]
+            .iter()
+            .map(|p| in_meta(p))
+            .collect();
+        replaced.extend(self.staged_meta.keys().map(PathBuf::from));
+        let staging = begin_staging(&self.root, &replaced)?;
+        if !self.pending.is_empty() {
+            write_episodes(
+                &staging.join(in_meta(&episodes_rel)),
+                &self.cfg,
+                &self.pending,
+                self.ep_chunk,
+                self.ep_file,
+            )?;
+        }
+        write_tasks(&staging.join(in_meta(keys::TASKS_PARQUET)), &self.tasks)?;
+        write_json(
+            &staging.join(in_meta(keys::STATS_PATH)),
+            &stats_json(&self.stats),
+        )?;
+        for (name, bytes) in &self.staged_meta {
+            write_synced(&staging.join(name), bytes)?;
+        }
+        let episodes = self.committed_episodes + self.pending.len();
+        let mut info = self.info.clone();
+        set_totals(&mut info, episodes, self.frames, self.tasks.len());
+        write_json(&staging.join(in_meta(keys::INFO_PATH)), &info)?;
+        publish_staging(&self.root)?;
+        // Committed.
+        self.has_meta = true;
+        self.committed_episodes = episodes;
+        self.committed_frames = self.frames;
+        self.committed_tasks = self.tasks.len();
+        if !self.pending.is_empty() {
+            (self.ep_chunk, self.ep_file) =
+                next_index(Some((self.ep_chunk, self.ep_file)), self.cfg.chunks_size);
+        }
+        self.pending.clear();
+        self.pending_files.clear();
+        self.staged_meta.clear();
+        self.poisoned = false;
+        Ok(self.summary())
     }
-    m.insert(
-        keys::TIMESTAMP.into(),
-        json!({"dtype": "float32", "_type": "Value"}),
-    );
-    for k in [
-        keys::FRAME_INDEX,
-        keys::EPISODE_INDEX,
-        keys::INDEX,
-        keys::TASK_INDEX,
-    ] {
-        m.insert(k.into(), json!({"dtype": "int64", "_type": "Value"}));
-    }
-    Value::Object(m)
-}
 
-fn write_parquet(path: &Path, schema: SchemaRef, cols: Vec<ArrayRef>) -> Result<()> {
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(io("creating folder", dir))?;
+    fn summary(&self) -> WriteSummary {
+        WriteSummary {
+            bytes: dir_size(&self.root),
+            root: self.root.clone(),
+            episodes: self.committed_episodes,
+            frames: self.committed_frames,
+            tasks: self.committed_tasks,
+            added_episodes: self.committed_episodes - self.initial.0,
+            added_frames: self.committed_frames - self.initial.1,
+            added_tasks: self.committed_tasks - self.initial.2,
+            data_files: self.data_files,
+        }
     }
-    let batch = RecordBatch::try_new(schema.clone(), cols).map_err(|source| Error::Arrow {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let file = File::create(path).map_err(io("creating parquet file", path))?;
-    let perr = |source| Error::Parquet {
-        path: path.to_path_buf(),
-        source,
-    };
-    let mut w = ArrowWriter::try_new(file, schema, None).map_err(perr)?;
-    w.write(&batch).map_err(|source| Error::Parquet {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    w.close().map_err(|source| Error::Parquet {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    Ok(())
-}
 
-fn write_json(path: &Path, v: &Value) -> Result<()> {
-    let text = serde_json::to_string_pretty(v).map_err(|source| Error::Json {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    std::fs::write(path, text).map_err(io("writing JSON file", path))
+    /// Commits what is pending and closes the writer.
+    pub fn finish(mut self) -> Result<WriteSummary> {
+        self.commit()
+    }
 }
 
 /// Total size of the files under `dir`.

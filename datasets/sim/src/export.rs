@@ -63,7 +63,11 @@ pub struct ExportConfig {
     pub tasks: Vec<String>,
     /// Successful demonstrations to record per task.
     pub episodes_per_task: usize,
-    /// Base seed; episode configurations are drawn from `seed + 1_000_000 * task_position + attempt`.
+    /// Base seed; episode configurations are drawn from `seed + 1_000_000 * task_position +
+    /// attempt`, where `task_position` counts the dataset's exported tasks before this one
+    /// (with [`append`](Self::append), the tasks of the earlier exports come first), so
+    /// exporting tasks in several appends records the episodes one export of the whole list
+    /// would.
     pub seed: u64,
     /// Give up on a task after `attempts_factor * episodes_per_task` expert attempts.
     pub attempts_factor: usize,
@@ -71,8 +75,12 @@ pub struct ExportConfig {
     pub max_steps: usize,
     /// Server and rendering settings (empty `cameras` for state only).
     pub sim: SimConfig,
-    /// Output dataset folder (must not exist or be empty).
+    /// Output dataset folder (must not exist or be empty, unless `append`).
     pub out: PathBuf,
+    /// Add the tasks to the dataset at `out`, made by an earlier export with the same seed,
+    /// cameras and image size, instead of creating it. A task already in the dataset gets
+    /// more episodes (from the seeds of its new position).
+    pub append: bool,
 }
 
 impl ExportConfig {
@@ -86,6 +94,7 @@ impl ExportConfig {
             max_steps: 500,
             sim: SimConfig::metaworld(),
             out: out.into(),
+            append: false,
         }
     }
 }
@@ -121,7 +130,7 @@ impl TaskExport {
 pub struct ExportReport {
     /// Per task, in order.
     pub tasks: Vec<TaskExport>,
-    /// What the writer wrote.
+    /// What the writer wrote (dataset totals and what this export added).
     pub summary: WriteSummary,
     /// Total wall time, seconds.
     pub seconds: f64,
@@ -143,8 +152,36 @@ pub enum ExportEvent<'a> {
     TaskDone(&'a TaskExport),
 }
 
-/// Name of the per-task report written next to the dataset's metadata.
+/// Name of the per-task report written next to the dataset's metadata (every export's
+/// tasks in order, the seed, cameras and image size).
 pub const EXPORT_REPORT_PATH: &str = "meta/stellar_export.json";
+
+/// The earlier exports' task reports of the dataset at `out`, checked against `cfg`'s seed.
+fn earlier_exports(cfg: &ExportConfig) -> Result<Vec<serde_json::Value>> {
+    let path = cfg.out.join(EXPORT_REPORT_PATH);
+    let text = std::fs::read_to_string(&path).map_err(|e| {
+        Error::Export(format!(
+            "appending needs the report of the export that made the dataset: {}: {e}",
+            path.display()
+        ))
+    })?;
+    let report: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| Error::Export(format!("{}: invalid JSON: {e}", path.display())))?;
+    let seed = report.get("seed").and_then(serde_json::Value::as_u64);
+    if seed != Some(cfg.seed) {
+        return Err(Error::Export(format!(
+            "{}: field `seed`: the dataset was exported with seed {seed:?}, this export has {}; \
+             appended episodes would not be those of one export of all the tasks",
+            path.display(),
+            cfg.seed
+        )));
+    }
+    report
+        .get("tasks")
+        .and_then(serde_json::Value::as_array)
+        .cloned()
+        .ok_or_else(|| Error::Export(format!("{}: field `tasks`: missing list", path.display())))
+}
 
 /// Runs the export; `on_event` is called after every rollout and task (for progress bars).
 pub fn export_demos(
@@ -157,6 +194,12 @@ pub fn export_demos(
         ));
     }
     let t0 = Instant::now();
+    // Checked before the simulator starts: a refused append costs nothing.
+    let earlier = if cfg.append {
+        earlier_exports(cfg)?
+    } else {
+        Vec::new()
+    };
     let mut env = SimClient::spawn(&cfg.sim)?;
     let spec = env.spec().clone();
     for t in &cfg.tasks {
@@ -195,9 +238,15 @@ pub fn export_demos(
         .collect();
     let mut wcfg = WriterConfig::new(spec.fps.round() as u32, state_names, action_names, cameras);
     wcfg.robot_type = Some("sawyer".into());
-    let mut writer = LeRobotWriter::create(&cfg.out, wcfg)?;
+    let mut writer = if cfg.append {
+        LeRobotWriter::append(&cfg.out, wcfg)?
+    } else {
+        LeRobotWriter::create(&cfg.out, wcfg)?
+    };
     let mut reports = Vec::new();
-    for (pos, task) in cfg.tasks.iter().enumerate() {
+    for (i, task) in cfg.tasks.iter().enumerate() {
+        // Seeds follow the task's position among all the dataset's exported tasks.
+        let pos = earlier.len() + i;
         let tt = Instant::now();
         let mut rep = TaskExport {
             task: task.clone(),
@@ -246,12 +295,21 @@ pub fn export_demos(
         reports.push(rep);
     }
     env.shutdown()?;
-    let summary = writer.finish()?;
-    let report_path = cfg.out.join(EXPORT_REPORT_PATH);
-    let text = serde_json::to_string_pretty(&json!({"tasks": reports, "seed": cfg.seed, "cameras": cfg.sim.cameras, "image_size": cfg.sim.image_size}))
+    let mut all_tasks = earlier;
+    for r in &reports {
+        all_tasks.push(
+            serde_json::to_value(r)
+                .map_err(|e| Error::Export(format!("serialising the report: {e}")))?,
+        );
+    }
+    let text = serde_json::to_string_pretty(&json!({"tasks": all_tasks, "seed": cfg.seed, "cameras": cfg.sim.cameras, "image_size": cfg.sim.image_size}))
         .map_err(|e| Error::Export(format!("serialising the report: {e}")))?;
-    std::fs::write(&report_path, text)
-        .map_err(|e| Error::Export(format!("writing {}: {e}", report_path.display())))?;
+    // Published with the episodes, in the same commit.
+    let name = EXPORT_REPORT_PATH
+        .strip_prefix("meta/")
+        .unwrap_or(EXPORT_REPORT_PATH);
+    writer.stage_meta_file(name, text.into_bytes())?;
+    let summary = writer.finish()?;
     Ok(ExportReport {
         tasks: reports,
         summary,

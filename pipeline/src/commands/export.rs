@@ -1,5 +1,6 @@
 //! `stellar export`: scripted-expert Meta-World demonstrations, written as one LeRobot v3.0
-//! dataset (state plus two cameras, or state only), task after task in CW10 order.
+//! dataset (state plus two cameras, or state only), task after task in CW10 order; with
+//! `--append`, more tasks added to a dataset an earlier export made.
 
 use std::path::PathBuf;
 
@@ -31,9 +32,15 @@ pub struct ExportArgs {
     /// Step limit of one expert rollout.
     #[arg(long, default_value_t = 500)]
     pub max_steps: usize,
-    /// Output dataset folder (must not exist or be empty).
+    /// Output dataset folder (must not exist or be empty, unless --append).
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
+    /// Add the tasks to the dataset at --out, made by an earlier `stellar export` with the same
+    /// --seed, cameras and image size. The new episodes are those one export of all the tasks
+    /// (the earlier ones first) would record; readers see them all at once, when the export
+    /// ends, and an interrupted append leaves the dataset as it was.
+    #[arg(long)]
+    pub append: bool,
 }
 
 /// Task names from `--tasks`.
@@ -57,6 +64,14 @@ pub fn run(args: &ExportArgs) -> anyhow::Result<()> {
     if args.episodes_per_task == 0 {
         bail!("--episodes-per-task must be at least 1");
     }
+    if !args.append
+        && std::fs::read_dir(&args.out).is_ok_and(|mut entries| entries.next().is_some())
+    {
+        bail!(
+            "--out {} is not empty: pass --append to add tasks to the dataset there, or choose another folder",
+            args.out.display()
+        );
+    }
     if !(8..=1024).contains(&args.image_size) {
         bail!("--image-size {} outside 8..=1024", args.image_size);
     }
@@ -79,6 +94,7 @@ pub fn run(args: &ExportArgs) -> anyhow::Result<()> {
         max_steps: args.max_steps,
         sim,
         out: args.out.clone(),
+        append: args.append,
     };
     let bar = ProgressBar::new((cfg.tasks.len() * cfg.episodes_per_task) as u64);
     bar.set_style(
@@ -116,15 +132,30 @@ pub fn run(args: &ExportArgs) -> anyhow::Result<()> {
     .with_context(|| format!("exporting demonstrations to {}", args.out.display()))?;
     bar.finish_and_clear();
     let s = &report.summary;
-    println!(
-        "wrote {} episodes, {} frames, {} tasks, {:.1} MB to {} in {:.1} s",
-        s.episodes,
-        s.frames,
-        s.tasks,
-        s.bytes as f64 / 1e6,
-        s.root.display(),
-        report.seconds
-    );
+    if args.append {
+        println!(
+            "appended {} episodes, {} frames, {} new tasks to {}: now {} episodes, {} frames, {} tasks, {:.1} MB, in {:.1} s",
+            s.added_episodes,
+            s.added_frames,
+            s.added_tasks,
+            s.root.display(),
+            s.episodes,
+            s.frames,
+            s.tasks,
+            s.bytes as f64 / 1e6,
+            report.seconds
+        );
+    } else {
+        println!(
+            "wrote {} episodes, {} frames, {} tasks, {:.1} MB to {} in {:.1} s",
+            s.episodes,
+            s.frames,
+            s.tasks,
+            s.bytes as f64 / 1e6,
+            s.root.display(),
+            report.seconds
+        );
+    }
     for t in report
         .tasks
         .iter()

@@ -1,0 +1,180 @@
+//! LeRobot's own loader (`lerobot==0.4.4`, in the environment `scripts/lerobot-env.sh`
+//! creates) reads what the writer wrote and appended, frame by frame, and reads the state a
+//! kill right before an append's commit point leaves as the dataset before the append.
+//! Without that environment the test fails, saying why.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anyhow::{Context, Result, bail};
+use common::*;
+use serde_json::Value;
+use stellar_data::{CRASH_ENV, Episode};
+use stellar_lerobot::LeRobotWriter;
+
+fn manifest_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// The python of the LeRobot environment, created on first use.
+fn lerobot_python() -> Result<PathBuf> {
+    let script = manifest_dir().join("../../scripts/lerobot-env.sh");
+    let out = Command::new("bash")
+        .arg(&script)
+        .output()
+        .with_context(|| format!("running {}", script.display()))?;
+    if !out.status.success() {
+        bail!(
+            "{} failed (LeRobot's loader is needed for this test):\n{}",
+            script.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let py = PathBuf::from(stdout.lines().last().unwrap_or_default().trim());
+    if !py.is_file() {
+        bail!("{} printed no python path: {stdout:?}", script.display());
+    }
+    Ok(py)
+}
+
+/// What LeRobot's loader reports for the dataset at `root` (`python/check_lerobot.py`).
+fn lerobot_view(py: &Path, root: &Path) -> Result<Value> {
+    let script = manifest_dir().join("python/check_lerobot.py");
+    let out = Command::new(py)
+        .arg(&script)
+        .arg(root)
+        .output()
+        .context("running check_lerobot.py")?;
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    if !out.status.success() {
+        bail!(
+            "LeRobot's loader failed on {}:\n{stdout}\n{}",
+            root.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    serde_json::from_str(stdout.lines().last().unwrap_or_default())
+        .with_context(|| format!("check_lerobot.py output: {stdout}"))
+}
+
+fn floats(v: &Value) -> Vec<f32> {
+    v.as_array()
+        .map(|a| {
+            a.iter()
+                .filter_map(|x| x.as_f64().map(|x| x as f32))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Asserts LeRobot's view is exactly the episodes `eps` with task table `tasks`.
+fn assert_view(view: &Value, eps: &[Episode], tasks: &[&str]) {
+    let frames: usize = eps.iter().map(Episode::len).sum();
+    assert_eq!(view["num_episodes"], eps.len(), "{view}");
+    assert_eq!(view["num_frames"], frames);
+    assert_eq!(view["total_tasks"], tasks.len());
+    assert_eq!(view["tasks"], serde_json::json!(tasks));
+    let got = view["episodes"].as_array().cloned().unwrap_or_default();
+    assert_eq!(got.len(), eps.len());
+    for (i, (g, e)) in got.iter().zip(eps).enumerate() {
+        assert_eq!(g["episode_index"], i);
+        assert_eq!(g["length"], e.len(), "episode {i}");
+        assert_eq!(
+            g["tasks"],
+            serde_json::json!([e.task.instruction]),
+            "episode {i}"
+        );
+        assert_eq!(g["indices_ok"], true, "episode {i}");
+        assert_eq!(floats(&g["first_state"]), e.frames[0].state, "episode {i}");
+        assert_eq!(
+            floats(&g["last_action"]),
+            e.frames[e.len() - 1].action,
+            "episode {i}"
+        );
+        let img = e.frames[0].images["front"].data();
+        assert_eq!(
+            g["first_pixel"]["observation.images.front"],
+            serde_json::json!([img[0], img[1], img[2]]),
+            "episode {i}"
+        );
+    }
+    // stats.json as LeRobot parsed it: the action mean over every frame.
+    let mut sum = [0.0f64; 3];
+    for f in eps.iter().flat_map(|e| &e.frames) {
+        for (s, a) in sum.iter_mut().zip(&f.action) {
+            *s += f64::from(*a);
+        }
+    }
+    assert_eq!(view["action_count"], frames);
+    for (d, s) in sum.iter().enumerate() {
+        let m = view["action_mean"][d].as_f64().unwrap_or(f64::NAN);
+        assert!((m - s / frames as f64).abs() < 1e-9, "action mean {d}: {m}");
+    }
+}
+
+#[test]
+fn lerobot_loads_appended_and_pre_commit_datasets() -> Result<()> {
+    let py = lerobot_python()?;
+    let dir = tempfile::tempdir()?;
+    let root = dir.path().join("ds");
+    let (first, second) = (first_batch()?, second_batch()?);
+    let mut w = LeRobotWriter::create(&root, config())?;
+    for e in &first {
+        w.add_episode(e)?;
+    }
+    w.finish()?;
+    assert_view(&lerobot_view(&py, &root)?, &first, &[PUSH, HAMMER]);
+
+    // A child appender aborted right before the commit point: its data files are in place
+    // under data/ and its metadata is staged; LeRobot still sees the dataset before the append.
+    let out = Command::new(std::env::current_exe()?)
+        .args([
+            "--exact",
+            "lerobot_test_child_appends_when_asked",
+            "--nocapture",
+        ])
+        .env(CHILD_ROOT, &root)
+        .env(CRASH_ENV, "lerobot-before-commit")
+        .output()?;
+    assert!(
+        !out.status.success()
+            && String::from_utf8_lossy(&out.stderr).contains("lerobot-before-commit"),
+        "child was not aborted: {:?} {}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(root.join("data/chunk-000/file-001.parquet").is_file());
+    assert!(root.join("meta.stellar-next").is_dir());
+    assert_view(&lerobot_view(&py, &root)?, &first, &[PUSH, HAMMER]);
+
+    // The next append cleans up and commits; LeRobot sees every episode and the new task.
+    let mut w = LeRobotWriter::append(&root, config())?;
+    for e in &second {
+        w.add_episode(e)?;
+    }
+    w.finish()?;
+    let all: Vec<Episode> = first.iter().chain(&second).cloned().collect();
+    assert_view(&lerobot_view(&py, &root)?, &all, &[PUSH, HAMMER, FAUCET]);
+    Ok(())
+}
+
+/// Environment variable handing the child appender its dataset.
+const CHILD_ROOT: &str = "STELLAR_TEST_LEROBOT_CHILD_ROOT";
+
+/// The child process of [`lerobot_loads_appended_and_pre_commit_datasets`]; run without the
+/// variable it has nothing to do.
+#[test]
+fn lerobot_test_child_appends_when_asked() -> Result<()> {
+    let Some(root) = std::env::var_os(CHILD_ROOT) else {
+        return Ok(());
+    };
+    let mut w = LeRobotWriter::append(Path::new(&root), config())?;
+    for e in &second_batch()? {
+        w.add_episode(e)?;
+    }
+    w.finish()?;
+    Ok(())
+}
