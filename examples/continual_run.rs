@@ -30,6 +30,9 @@ fn main() -> anyhow::Result<()> {
         workers: 1,
         out: PathBuf::from("runs/example"), // One recording per run: runs/example/stellar_<variant>_seed0.rrd.
         rerun: Some(SinkTarget::File(PathBuf::from("runs/example/stellar.rrd"))),
+        follow: None,
+        config_origin: "test".into(),
+        stop: Default::default(),
     };
     let results = run_experiment(&cfg, &exp)?;
     for r in &results {

@@ -6,6 +6,11 @@
 # dataflow was rewritten stage by stage.
 #
 #   scripts/golden.sh [STELLAR_BINARY] [OUT_DIR]     (default: the debug build, tests/golden)
+#   GOLDEN_SETTINGS=e2e scripts/golden.sh ...        (only some settings; default "e2e demo")
+#
+# Check a build against the committed values:
+#   scripts/golden.sh "$CARGO_TARGET_DIR/debug/stellar" /tmp/golden-new
+#   python3 scripts/python/golden_compare.py tests/golden /tmp/golden-new
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/env.sh
@@ -36,6 +41,8 @@ keep() { # keep RUN_DIR SETTING: R files, manifests, final knowledge state
   done
 }
 
+SETTINGS="${GOLDEN_SETTINGS:-e2e demo}"
+
 # 1. The e2e setting (tests/tests/continual.rs): the first 2 CW10 tasks, 2 demos each with two
 #    64x64 cameras, 12 steps per task, updates at steps 0, 5, 10, one 20-step rollout per task.
 cat > "$WORK/tiny.toml" <<'TOML'
@@ -50,12 +57,16 @@ k_know = 64
 episodes_per_task = 1
 max_steps = 20
 TOML
-"$BIN" export --tasks hammer-v3,push-wall-v3 --episodes-per-task 2 --out "$WORK/cw2"
-"$BIN" run --dataset "$WORK/cw2" --config "$WORK/tiny.toml" --variants t_stellar,ts_stellar,er \
-  --seeds 0 --out "$WORK/e2e" --rerun none
-keep "$WORK/e2e" e2e
+if [[ " $SETTINGS " == *" e2e "* ]]; then
+  "$BIN" export --tasks hammer-v3,push-wall-v3 --episodes-per-task 2 --out "$WORK/cw2"
+  "$BIN" run --dataset "$WORK/cw2" --config "$WORK/tiny.toml" --variants t_stellar,ts_stellar,er \
+    --seeds 0 --out "$WORK/e2e" --rerun none
+  keep "$WORK/e2e" e2e
+fi
 
 # 2. The demo (`stellar demo`): 3 CW10 tasks, 50 state-only demos each, cw10-cpu, T-Stellar and ER.
-"$BIN" demo --dataset "$WORK/cw3" --out "$WORK/demo" --rerun none
-keep "$WORK/demo" demo
+if [[ " $SETTINGS " == *" demo "* ]]; then
+  "$BIN" demo --dataset "$WORK/cw3" --out "$WORK/demo" --rerun none
+  keep "$WORK/demo" demo
+fi
 echo "golden values in $OUT"

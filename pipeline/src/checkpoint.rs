@@ -25,12 +25,38 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use stellar_data::Task;
-use stellar_knowledge::MemoVb;
-use stellar_policy::TextEncoder;
-use stellar_trainer::{ContinualTrainer, SkillKnowledge};
+use stellar_knowledge::{MemoVb, MemoVbState, SkillKnowledge, SkillState};
+use stellar_policy::StellarPolicy;
+use stellar_replay::ReplayBuffer;
 
 use crate::config::StellarConfig;
 use crate::dataflow::StageResult;
+
+/// Everything a checkpoint holds of the learner, each part from the stage that owns it: the
+/// policy's bytes from `train`, the knowledge space's state from `knowledge`, the replay
+/// buffer from `replay`.
+#[derive(Debug, Clone)]
+pub struct CheckpointParts {
+    /// The policy (stellar-policy's safetensors bytes).
+    pub policy: std::sync::Arc<Vec<u8>>,
+    /// memoVB's state and TS-Stellar's skill state, for variants with a knowledge space.
+    pub knowledge: Option<std::sync::Arc<(MemoVbState, Option<SkillState>)>>,
+    /// The replay buffer after the task.
+    pub replay: std::sync::Arc<ReplayBuffer>,
+}
+
+/// A checkpoint's learner state, loaded and checked.
+#[derive(Debug)]
+pub struct Restored {
+    /// The policy.
+    pub policy: StellarPolicy,
+    /// The knowledge space's memoVB, if the variant has one.
+    pub knowledge: Option<MemoVb>,
+    /// TS-Stellar's skill space.
+    pub skills: Option<SkillState>,
+    /// The replay buffer.
+    pub replay: ReplayBuffer,
+}
 
 /// Version of the checkpoint layout and manifest.
 pub const FORMAT_VERSION: u32 = 1;
@@ -224,11 +250,7 @@ impl Checkpointer {
 
     /// Writes the checkpoint after `stages` (every stage so far, in order) atomically and
     /// points `latest` at it; returns its folder.
-    pub fn write<E: TextEncoder>(
-        &self,
-        trainer: &ContinualTrainer<E>,
-        stages: &[StageResult],
-    ) -> anyhow::Result<PathBuf> {
+    pub fn write(&self, parts: &CheckpointParts, stages: &[StageResult]) -> anyhow::Result<PathBuf> {
         let m = stages
             .len()
             .checked_sub(1)
@@ -241,25 +263,36 @@ impl Checkpointer {
         }
         std::fs::create_dir_all(&tmp).map_err(io_err(&tmp, "creating"))?;
         let mut files = BTreeMap::new();
-        let policy = tmp.join(POLICY);
-        stellar_policy::checkpoint::save(trainer.policy(), &policy)?;
-        files.insert(POLICY.to_string(), entry_of(&policy)?);
-        if let Some(ks) = trainer.knowledge() {
-            let path = tmp.join(KNOWLEDGE);
-            ks.save_state(&path)?;
-            files.insert(KNOWLEDGE.to_string(), entry_of(&path)?);
-        }
-        if let Some(skills) = trainer.skills() {
-            let path = tmp.join(SKILLS);
-            skills.save_state(&path)?;
-            files.insert(SKILLS.to_string(), entry_of(&path)?);
+        let mut put = |file: &str, bytes: &[u8]| -> anyhow::Result<()> {
+            let path = tmp.join(file);
+            std::fs::write(&path, bytes).map_err(io_err(&path, "writing"))?;
+            files.insert(
+                file.to_string(),
+                FileEntry {
+                    bytes: bytes.len() as u64,
+                    fnv1a64: hex(fnv1a64(bytes)),
+                },
+            );
+            Ok(())
+        };
+        put(POLICY, &parts.policy)?;
+        if let Some(state) = &parts.knowledge {
+            put(KNOWLEDGE, &serde_json::to_vec(&state.0)?)?;
+            if let Some(skills) = &state.1 {
+                put(SKILLS, &serde_json::to_vec(skills)?)?;
+            }
         }
         let replay = tmp.join(REPLAY);
-        stellar_replay::save_replay(trainer.replay(), &replay)?;
+        stellar_replay::save_replay(&parts.replay, &replay)?;
         files.insert(REPLAY.to_string(), entry_of(&replay)?);
+        // An open stream learns tasks nobody knew at its start: the manifest names them.
+        let mut run = self.run.clone();
+        if stages.len() > run.tasks.len() {
+            run.tasks = stages.iter().map(|s| task_label(&s.task)).collect();
+        }
         let manifest = Manifest {
             format_version: FORMAT_VERSION,
-            run: self.run.clone(),
+            run,
             tasks_done: stages.len(),
             rows: stages.iter().map(|s| s.row.clone()).collect(),
             files,
@@ -322,6 +355,71 @@ impl Checkpointer {
             manifest,
             stages,
         }))
+    }
+
+    /// The last complete checkpoint of another run's checkpoint folder `from`, to learn the
+    /// tasks it has not seen (`stellar continue`): the same configuration, variant and seed,
+    /// and its tasks the first tasks of this run (a task is the same task when its name, else
+    /// its instruction, is); the dataset may differ (a dataset with more tasks).
+    pub fn continue_from(&self, from: &Path) -> anyhow::Result<Resume> {
+        let pointer = from.join(LATEST);
+        let name = std::fs::read_to_string(&pointer)
+            .map_err(io_err(&pointer, "reading (is it a finished run's checkpoint folder?)"))?;
+        let name = name.trim();
+        let dir = from.join(name);
+        let path = dir.join(MANIFEST);
+        let text = std::fs::read_to_string(&path).map_err(io_err(&path, "reading"))?;
+        let manifest: Manifest = serde_json::from_str(&text)
+            .map_err(|e| anyhow::anyhow!("{}: not a checkpoint manifest: {e}", path.display()))?;
+        let (stored, ours) = (&manifest.run, &self.run);
+        for (field, theirs, mine) in [
+            ("config_hash", &stored.config_hash, &ours.config_hash),
+            ("variant", &stored.variant, &ours.variant),
+        ] {
+            if theirs != mine {
+                anyhow::bail!(
+                    "{}: field `run.{field}` is `{theirs}` but this run's is `{mine}`: continue                      with the configuration the run was made with",
+                    path.display()
+                );
+            }
+        }
+        if stored.seed != ours.seed {
+            anyhow::bail!(
+                "{}: field `run.seed` is {} but this run's is {}",
+                path.display(),
+                stored.seed,
+                ours.seed
+            );
+        }
+        let done = manifest.tasks_done;
+        if done > ours.tasks.len() || done > stored.tasks.len() || stored.tasks[..done] != ours.tasks[..done] {
+            anyhow::bail!(
+                "{}: field `run.tasks` starts {:?}, but the dataset's tasks start {:?}: a                  continued run must see the learned tasks first, in the same order",
+                path.display(),
+                &stored.tasks[..done.min(stored.tasks.len())],
+                &ours.tasks[..done.min(ours.tasks.len())],
+            );
+        }
+        let other = Checkpointer::new(from.to_path_buf(), stored.clone(), self.tasks.clone());
+        let m = done
+            .checked_sub(1)
+            .ok_or_else(|| anyhow::anyhow!("{}: field `tasks_done` is 0", path.display()))?;
+        let manifest = other.read_manifest(&dir, m)?;
+        let stages = manifest
+            .rows
+            .iter()
+            .enumerate()
+            .map(|(stage, row)| StageResult {
+                stage,
+                task: self.tasks[stage].clone(),
+                row: row.clone(),
+            })
+            .collect();
+        Ok(Resume {
+            dir,
+            manifest,
+            stages,
+        })
     }
 
     fn read_manifest(&self, dir: &Path, m: usize) -> anyhow::Result<Manifest> {
@@ -389,13 +487,10 @@ impl Checkpointer {
     }
 }
 
-/// Loads the checkpoint in `dir` into `trainer` (policy, knowledge space, replay buffer).
-pub fn restore_trainer<E: TextEncoder>(
-    trainer: &mut ContinualTrainer<E>,
-    dir: &Path,
-) -> anyhow::Result<()> {
-    let device = Some(trainer.policy().config().device);
-    let policy = stellar_policy::checkpoint::load(&dir.join(POLICY), device)?;
+/// Loads the learner state of the checkpoint in `dir` (policy, knowledge space, skills,
+/// replay buffer); errors name the file.
+pub fn load_parts(dir: &Path, device: stellar_policy::DeviceSpec) -> anyhow::Result<Restored> {
+    let policy = stellar_policy::checkpoint::load(&dir.join(POLICY), Some(device))?;
     let knowledge_path = dir.join(KNOWLEDGE);
     let knowledge = if knowledge_path.exists() {
         Some(MemoVb::load_state(&knowledge_path)?)
@@ -409,7 +504,10 @@ pub fn restore_trainer<E: TextEncoder>(
         None
     };
     let replay = stellar_replay::load_replay(&dir.join(REPLAY))?;
-    trainer
-        .restore_state(policy, knowledge, skills, replay)
-        .map_err(|e| anyhow::anyhow!("restoring {}: {e}", dir.display()))
+    Ok(Restored {
+        policy,
+        knowledge,
+        skills,
+        replay,
+    })
 }

@@ -20,6 +20,10 @@ pub enum Command {
     Demo(commands::demo::DemoArgs),
     /// A continual-learning experiment on a recorded LeRobot dataset: train, evaluate closed loop, report.
     Run(commands::run::RunArgs),
+    /// Continue a finished run on a dataset with more tasks: learn the tasks it has not seen.
+    Continue(commands::continue_run::ContinueArgs),
+    /// Close tasks of an open stream (`run --follow`), or end it.
+    Close(commands::close::CloseArgs),
     /// Export Meta-World scripted-expert demonstrations as a LeRobot v3.0 dataset (CW10 order by default).
     Export(commands::export::ExportArgs),
     /// Fit the knowledge space (DPMM or HDP, memoized VB with moves) to latents from a CSV or .npy file.
@@ -35,6 +39,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Demo(args) => commands::demo::run(&args),
         Command::Run(args) => commands::run::run(&args),
+        Command::Continue(args) => commands::continue_run::run(&args),
+        Command::Close(args) => commands::close::run(&args),
         Command::Export(args) => commands::export::run(&args),
         Command::Knowledge(args) => commands::knowledge::run(&args),
         Command::Metrics(args) => commands::metrics::run(&args),

@@ -100,6 +100,15 @@ impl Variant {
         }
     }
 
+    /// Whether the variant fits a knowledge space (T-Stellar, TS-Stellar, w/o VAE, and the
+    /// multitask bound, which trains T-Stellar).
+    pub fn has_knowledge_space(self) -> bool {
+        matches!(
+            self,
+            Variant::TStellar | Variant::TsStellar | Variant::WoVae | Variant::Multitask
+        )
+    }
+
     /// The configuration's spelling (`t_stellar`, ...), used in file names.
     pub fn slug(self) -> &'static str {
         match self {
@@ -412,7 +421,10 @@ impl StellarConfig {
             value,
             why: why.to_string(),
         };
-        let positive: [(&str, usize); 23] = [
+        let positive: [(&str, usize); 26] = [
+            ("train.steps_per_task", self.train.steps_per_task),
+            ("eval.episodes_per_task", self.eval.episodes_per_task),
+            ("eval.max_steps", self.eval.max_steps),
             ("model.router_hidden", self.model.router_hidden),
             (
                 "model.vision_blocks_per_stage",
@@ -443,6 +455,22 @@ impl StellarConfig {
         for (key, v) in positive {
             if v == 0 {
                 return Err(bad(key, v.to_string(), "must be at least 1"));
+            }
+        }
+        // A variant with a knowledge space must fit it at least once per task.
+        if self.variant.has_knowledge_space() {
+            for (key, v) in [("train.n_max", self.train.n_max), ("train.k_know", self.train.k_know)] {
+                if v == 0 {
+                    return Err(bad(
+                        key,
+                        "0".into(),
+                        &format!(
+                            "{} fits its knowledge space every train.n_dp steps below \
+                             train.n_max on train.k_know latents: it must be at least 1",
+                            self.variant.label()
+                        ),
+                    ));
+                }
             }
         }
         if !self.model.width.is_multiple_of(self.model.heads) {

@@ -1,94 +1,50 @@
-//! The continual-learning dataflow (timely): demonstrations in, one row of the success matrix
-//! out per task.
+//! The continual-learning dataflow: the design card, one operator per stage.
 //!
 //! ```text
-//!  source   every worker reads its shard of each task's episodes (episode % workers)
-//!    |      epoch = position of the task in the stream
-//!  encode   every worker cuts its episodes into action-chunk samples and validates them
-//!    |
-//!  exchange all samples to worker 0
-//!    |
-//!  trainer  worker 0: stashes samples by epoch; once the frontier passes an epoch the task is
-//!    |      complete and the learner learns it (replay, knowledge space, optimiser), then is
-//!    |      evaluated on every task seen so far
-//!  report   worker 0: one row of R per epoch
+//!  episodes --> encode --> replay --> train ==(lends the model)==> latent --> knowledge
+//!  (every       (every     (worker 0)   ^  \                                   |  (memo_stats:
+//!   worker's     worker)                |   \==(lends the model)==> evaluate   |   every worker)
+//!   shard)                              |                             |        |
+//!                                       +--- feedback: rows of R -----+        |
+//!                                       +--- feedback: knowledge snapshots ----+
+//!  sinks: checkpoint (train's TaskDone + replay's buffer + knowledge's state, written once the
+//!         frontier has passed the task), Rerun, progress; outcomes leave through capture.
 //! ```
 //!
-//! Ingestion and encoding scale with the workers; the trainer is one model on one worker, so
-//! `-w 2` produces exactly the samples, the order (sorted by episode and frame before
-//! training) and hence the results of `-w 1`.
+//! Timestamps are (stream position of the task, knowledge round): round 0 carries a task's
+//! data; `train` moves to round r + 1 when it hands round r's items to `latent`, and waits for
+//! the snapshot, which comes back through the feedback edge (summary `(0, 1)`) at round r + 1.
+//! Only one task trains at a time; the next one is read, encoded and planned meanwhile.
 
 use std::cell::RefCell;
-use std::collections::BTreeMap;
 use std::rc::Rc;
-use std::sync::{Arc, Mutex};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, mpsc};
+use std::time::Duration;
 
-use serde::{Deserialize, Serialize};
-use stellar_data::{Episode, Image, Task};
-use stellar_replay::{ChunkSample, chunk_samples};
+use stellar_data::{Environment, Episode, Task, TaskRound, task_round};
+use stellar_encode::{Encode, Rejected};
+use stellar_eval::{EvalRow, EvalStage, Evaluate};
+use stellar_knowledge::{KnowledgeConfig, KnowledgeSpace, SpaceKind};
+use stellar_memovb::{FitKnowledge, KnowledgeUpdate};
+use stellar_policy::{PolicyConfig, TextEncoder};
+use stellar_replay::{Replay, ReplayBuffer, ReplayStage};
+use stellar_trainer::{
+    EncodeLatents, PolicyModel, TaskDone, Train, TrainStage, TrainerConfig, install_restored,
+};
 use timely::container::CapacityContainerBuilder;
-use timely::dataflow::channels::pact::{Exchange, Pipeline};
-use timely::dataflow::operators::Capability;
-use timely::dataflow::operators::generic::operator::Operator;
-use timely::dataflow::operators::{Input, Inspect, Probe};
+use timely::dataflow::operators::capture::{Capture, Event};
+use timely::dataflow::operators::vec::Map;
+use timely::dataflow::operators::{
+    Concat, ConnectLoop, Feedback, Input, Inspect, Probe,
+};
 use timely::dataflow::{InputHandle, ProbeHandle};
+use timely::progress::Stamp;
 
-use crate::learner::Learner;
-
-/// A sample on the wire between workers (timely exchanges serialisable data).
-#[derive(Debug, Clone, Serialize, Deserialize)]
-struct WireSample {
-    task: Task,
-    episode: usize,
-    frame: usize,
-    state: Vec<f32>,
-    images: Vec<(String, [usize; 3], Vec<u8>)>,
-    actions: Vec<f32>,
-    action_dim: usize,
-    valid: usize,
-}
-
-impl WireSample {
-    fn from_sample(s: &ChunkSample) -> Self {
-        Self {
-            task: (*s.task).clone(),
-            episode: s.episode,
-            frame: s.frame,
-            state: s.state.clone(),
-            images: s
-                .images
-                .iter()
-                .map(|(k, im)| (k.clone(), im.shape(), im.data().to_vec()))
-                .collect(),
-            actions: s.actions.clone(),
-            action_dim: s.action_dim,
-            valid: s.valid,
-        }
-    }
-
-    fn into_sample(self, tasks: &mut BTreeMap<usize, Arc<Task>>) -> Result<ChunkSample, String> {
-        let task = Arc::clone(
-            tasks
-                .entry(self.task.index)
-                .or_insert_with(|| Arc::new(self.task.clone())),
-        );
-        let mut images = BTreeMap::new();
-        for (key, [h, w, c], data) in self.images {
-            let image = Image::new(h, w, c, data).map_err(|e| format!("camera {key}: {e}"))?;
-            images.insert(key, image);
-        }
-        Ok(ChunkSample {
-            task,
-            episode: self.episode,
-            frame: self.frame,
-            state: self.state,
-            images,
-            actions: self.actions,
-            action_dim: self.action_dim,
-            valid: self.valid,
-        })
-    }
-}
+use crate::checkpoint::load_parts;
+use crate::error::StageError;
+use crate::feed::{FeedPoll, TaskFeed};
+use crate::sinks::{Sinks, checkpoint_sink, rerun_sink};
 
 /// One learning stage's outcome: the row of R after learning `task`.
 #[derive(Debug, Clone, PartialEq)]
@@ -97,327 +53,392 @@ pub struct StageResult {
     pub stage: usize,
     /// The task just learned.
     pub task: Task,
-    /// Success on every task seen so far, in stream order.
+    /// Success on every task evaluated after it, in stream order.
     pub row: Vec<f64>,
 }
 
-/// What a run produced, and what it refused.
+/// What a run produced.
 #[derive(Debug, Default)]
 pub struct RunOutcome {
-    /// One result per learned task.
+    /// One result per learned task (the checkpoint's first, then this run's).
     pub stages: Vec<StageResult>,
+    /// This run's finished tasks, with their training records.
+    pub done: Vec<TaskDone>,
     /// Episodes that were skipped because they were malformed (the run went on without them).
-    pub skipped: Vec<String>,
+    pub skipped: Vec<Rejected>,
+    /// The first failure, if the run stopped early (after the stages it finished).
+    pub failure: Option<StageError>,
 }
 
 /// The episodes of one task, in order, as a worker reads them.
 pub type TaskEpisodes = Box<dyn Iterator<Item = Result<Episode, String>>>;
 
-/// Called on worker 0 after each learned and evaluated task with every stage so far (the
-/// checkpoint hook); an error stops the run like a learner's.
-pub type AfterStage<L> = Box<dyn Fn(&mut L, &[StageResult]) -> anyhow::Result<()> + Send + Sync>;
-
-/// Where a run starts (after the stages a checkpoint holds) and what it does after each task.
-pub struct Continuation<L> {
-    /// Stages already done, in order (from a checkpoint whose learner state `learner()`
-    /// restores): their tasks are neither read nor learned again, their epochs stay empty, so
-    /// later tasks keep their epoch (= stream position) and their rows of R.
-    pub done: Vec<StageResult>,
-    /// The hook after each new stage, if any.
-    pub after_stage: Option<AfterStage<L>>,
+/// Everything the graph of one run is built from (the same on every worker).
+pub struct RunSpec<E, Env> {
+    /// Actions per chunk.
+    pub chunk: usize,
+    /// The policy networks.
+    pub policy: PolicyConfig,
+    /// The knowledge space (used when `space` is some).
+    pub knowledge: KnowledgeConfig,
+    /// Which knowledge space the variant has.
+    pub space: Option<SpaceKind>,
+    /// The trainer's schedule and optimiser.
+    pub trainer: TrainerConfig,
+    /// Evaluate on these tasks after the (single) stage instead of the tasks seen so far.
+    pub evaluate_on: Option<Vec<Task>>,
+    /// Rollouts per task and their step limit.
+    pub eval_episodes: usize,
+    /// Step limit of one rollout.
+    pub eval_max_steps: usize,
+    /// A checkpoint folder to start from, with the stages it holds.
+    pub restore: Option<(std::path::PathBuf, Vec<StageResult>)>,
+    /// Samples inspected at each task's end (0: none).
+    pub inspect: usize,
+    /// The frozen text encoder (built on the worker that trains).
+    pub text: Box<dyn Fn() -> anyhow::Result<E> + Send + Sync>,
+    /// The evaluation environment (started on first use).
+    pub environment: Arc<dyn Fn() -> anyhow::Result<Env> + Send + Sync>,
+    /// Set to stop: no further task is read, the task in training is abandoned (the last
+    /// checkpoint stays the last complete one).
+    pub stop: Arc<AtomicBool>,
 }
 
-impl<L> Default for Continuation<L> {
-    fn default() -> Self {
-        Self {
-            done: Vec::new(),
-            after_stage: None,
-        }
-    }
-}
-
-/// Runs the continual dataflow on `workers` threads.
-///
-/// `tasks` is the stream order; `episodes(task, worker, workers)` reads a worker's shard of a
-/// task's episodes; `learner()` builds the learner on worker 0. A malformed episode is
-/// skipped and reported; an error of the learner stops the run after the stages it finished.
-pub fn run_continual<E, L, F>(
-    tasks: Vec<Task>,
-    chunk: usize,
+/// Runs the continual dataflow on `workers` threads over the tasks `feed` delivers.
+pub fn run_continual<E, Env, F>(
+    spec: Arc<RunSpec<E, Env>>,
+    feed: Arc<F>,
+    sinks: Arc<Sinks>,
     workers: usize,
-    episodes: E,
-    learner: F,
 ) -> anyhow::Result<RunOutcome>
 where
-    E: Fn(&Task, usize, usize) -> TaskEpisodes + Send + Sync + 'static,
-    L: Learner + 'static,
-    F: Fn() -> anyhow::Result<L> + Send + Sync + 'static,
+    E: TextEncoder + 'static,
+    Env: Environment + 'static,
+    F: TaskFeed + 'static,
 {
-    run_continual_from(
-        tasks,
-        chunk,
-        workers,
-        episodes,
-        learner,
-        Continuation::default(),
-    )
-}
-
-/// [`run_continual`] continuing after `continuation.done`, calling its hook after each task.
-/// The outcome's stages include the done ones.
-pub fn run_continual_from<E, L, F>(
-    tasks: Vec<Task>,
-    chunk: usize,
-    workers: usize,
-    episodes: E,
-    learner: F,
-    continuation: Continuation<L>,
-) -> anyhow::Result<RunOutcome>
-where
-    E: Fn(&Task, usize, usize) -> TaskEpisodes + Send + Sync + 'static,
-    L: Learner + 'static,
-    F: Fn() -> anyhow::Result<L> + Send + Sync + 'static,
-{
-    let skip = continuation.done.len();
-    if skip > tasks.len() {
-        anyhow::bail!(
-            "{skip} stages are done but the stream has only {} tasks",
-            tasks.len()
-        );
-    }
-    let done = Arc::new(continuation.done);
-    // The workers' handles; `done` itself is kept for the outcome.
-    let (done_x, after_x) = (Arc::clone(&done), Arc::new(continuation.after_stage));
-    let skipped = Arc::new(Mutex::new(Vec::<String>::new()));
-    let failure = Arc::new(Mutex::new(None::<String>));
-    let tasks = Arc::new(tasks);
+    let done_before = done_before_of(&spec);
+    let first = done_before.len();
+    let done_before_w = done_before.clone();
+    let decided = Arc::new(Mutex::new(Decided::default()));
+    let (done_tx, done_rx) = mpsc::channel();
+    let (fail_tx, fail_rx) = mpsc::channel();
+    let (skip_tx, skip_rx) = mpsc::channel();
+    let (done_tx, fail_tx, skip_tx) = (
+        Mutex::new(done_tx),
+        Mutex::new(fail_tx),
+        Mutex::new(skip_tx),
+    );
     let config = if workers <= 1 {
         timely::Config::thread()
     } else {
         timely::Config::process(workers)
     };
-    let (skipped_w, failure_w) = (Arc::clone(&skipped), Arc::clone(&failure));
     let guards = timely::execute(config, move |worker| {
         let index = worker.index();
         let peers = worker.peers();
-        let mut input = InputHandle::<usize, CapacityContainerBuilder<Vec<Episode>>>::new();
-        let probe = ProbeHandle::new();
-        let results = Rc::new(RefCell::new(Vec::<StageResult>::new()));
-        let learner_cell: Rc<RefCell<Option<L>>> = Rc::new(RefCell::new(None));
-        if index == 0 {
-            match learner() {
-                Ok(l) => *learner_cell.borrow_mut() = Some(l),
+        let failed = Arc::new(AtomicBool::new(false));
+        let (done_tx, fail_tx, skip_tx) = (
+            done_tx.lock().map(|t| t.clone()),
+            fail_tx.lock().map(|t| t.clone()),
+            skip_tx.lock().map(|t| t.clone()),
+        );
+        let (Ok(done_tx), Ok(fail_tx), Ok(skip_tx)) = (done_tx, fail_tx, skip_tx) else {
+            return;
+        };
+        // The learner's state lives on worker 0; the other workers' stages stay empty. Every
+        // worker builds the same graph, even when the learner cannot be set up (then no task
+        // is fed and the error is the outcome).
+        let state = if index == 0 {
+            match learner_state(&spec) {
+                Ok(s) => Some(s),
                 Err(e) => {
-                    *failure_w.lock().unwrap_or_else(|p| p.into_inner()) = Some(format!("{e:#}"))
+                    failed.store(true, Ordering::SeqCst);
+                    let _ = fail_tx.send(Event::Messages(
+                        Stamp::from_elem(task_round(first, 0)),
+                        vec![StageError::setup(e)],
+                    ));
+                    None
                 }
             }
-        }
-        let stream_tasks = Arc::clone(&tasks);
-        let (done_w, after_w) = (Arc::clone(&done_x), Arc::clone(&after_x));
-        let (skip_enc, fail_tr) = (Arc::clone(&skipped_w), Arc::clone(&failure_w));
-        let results_sink = Rc::clone(&results);
-        worker.dataflow::<usize, _, _>(|scope| {
-            scope
-                .input_from(&mut input)
-                .unary(Pipeline, "Encode", move |_, _| {
-                    move |input, output| {
-                        input.for_each_stamp(|cap, data| {
-                            let mut session = output.session(&cap);
-                            for batch in data {
-                                for episode in batch.drain(..) {
-                                    match chunk_samples(&episode, chunk) {
-                                        Ok(samples) => {
-                                            for s in &samples {
-                                                session.give(WireSample::from_sample(s));
-                                            }
-                                        }
-                                        Err(e) => skip_enc
-                                            .lock()
-                                            .unwrap_or_else(|p| p.into_inner())
-                                            .push(e.to_string()),
-                                    }
-                                }
-                            }
-                        });
-                    }
-                })
-                .container::<Vec<WireSample>>()
-                .unary_frontier(
-                    Exchange::new(|_s: &WireSample| 0u64),
-                    "Trainer",
-                    move |_, _| {
-                        let mut stash: BTreeMap<usize, (Capability<usize>, Vec<WireSample>)> =
-                            BTreeMap::new();
-                        let mut task_arcs = BTreeMap::new();
-                        let mut seen: Vec<Task> = stream_tasks[..skip].to_vec();
-                        // Every stage so far (the checkpoint's, then this run's), for the hook.
-                        let mut stages: Vec<StageResult> = done_w.to_vec();
-                        move |(input, frontier), output| {
-                            input.for_each_stamp(|cap, data| {
-                                let Some(cap) = cap.retain_least(output.output_index()) else {
-                                    return;
-                                };
-                                let time = *cap.time();
-                                let entry = stash.entry(time).or_insert_with(|| (cap, Vec::new()));
-                                for batch in data {
-                                    entry.1.append(batch);
-                                }
-                            });
-                            // Epochs the frontier has passed are complete tasks: learn them in order.
-                            while let Some((&time, _)) = stash.iter().next() {
-                                if frontier.frontier().less_equal(&time) {
-                                    break;
-                                }
-                                let Some((cap, wires)) = stash.remove(&time) else {
-                                    break;
-                                };
-                                let Some(task) = stream_tasks.get(time).cloned() else {
-                                    continue;
-                                };
-                                let mut guard = learner_cell.borrow_mut();
-                                let Some(learner) = guard.as_mut() else {
-                                    continue;
-                                };
-                                let mut samples = Vec::with_capacity(wires.len());
-                                for w in wires {
-                                    match w.into_sample(&mut task_arcs) {
-                                        Ok(s) => samples.push(s),
-                                        Err(e) => skip_enc_push(&fail_tr, e),
-                                    }
-                                }
-                                // Worker count must not change the order the learner sees.
-                                samples.sort_by_key(|s| (s.episode, s.frame));
-                                seen.push(task.clone());
-                                let outcome = learner
-                                    .learn_task(&task, samples)
-                                    .and_then(|()| learner.evaluate(&seen))
-                                    .and_then(|row| {
-                                        stages.push(StageResult {
-                                            stage: time,
-                                            task: task.clone(),
-                                            row: row.clone(),
-                                        });
-                                        match after_w.as_ref() {
-                                            Some(hook) => hook(learner, &stages).map(|()| row),
-                                            None => Ok(row),
-                                        }
-                                    });
-                                match outcome {
-                                    Ok(row) => output.session(&cap).give((time, task, row)),
-                                    Err(e) => {
-                                        *fail_tr.lock().unwrap_or_else(|p| p.into_inner()) =
-                                            Some(format!(
-                                                "task {} ({}): {e:#}",
-                                                task.index, task.instruction
-                                            ));
-                                        *guard = None;
-                                    }
-                                }
-                            }
-                        }
-                    },
-                )
-                .container::<Vec<(usize, Task, Vec<f64>)>>()
-                .inspect(move |(stage, task, row)| {
-                    results_sink.borrow_mut().push(StageResult {
-                        stage: *stage,
-                        task: task.clone(),
-                        row: row.clone(),
-                    });
-                })
-                .probe_with(&probe);
+        } else {
+            None
+        };
+        let mut episodes_in = InputHandle::<TaskRound, CapacityContainerBuilder<Vec<Episode>>>::new();
+        let mut tasks_in = InputHandle::<TaskRound, CapacityContainerBuilder<Vec<Task>>>::new();
+        let probe = ProbeHandle::new();
+        let failed_w = Arc::clone(&failed);
+        worker.dataflow::<TaskRound, _, _>(|scope| {
+            let (model, space, buffer, components) = match state {
+                Some(s) => (Some(s.model), s.space, s.replay, s.components),
+                None => (None, None, ReplayBuffer::default(), None),
+            };
+            let knowledge = spec.space.is_some();
+            let (samples, rejected) = scope.input_from(&mut episodes_in).encode(spec.chunk);
+            let replay = samples.replay(
+                scope.input_from(&mut tasks_in),
+                ReplayStage {
+                    buffer,
+                    schedule: spec.trainer.schedule,
+                    knowledge,
+                    seed: spec.trainer.seed,
+                },
+            );
+            let (updates_handle, updates_back) = scope.feedback::<Vec<KnowledgeUpdate>>(1);
+            let (rows_handle, rows_back) = scope.feedback::<Vec<EvalRow>>(1);
+            let train = replay.plans.train(
+                updates_back,
+                rows_back,
+                TrainStage {
+                    model,
+                    cfg: spec.trainer,
+                    knowledge,
+                    seen: done_before_w.iter().map(|s| s.task.clone()).collect(),
+                    evaluate_on: spec.evaluate_on.clone(),
+                    components,
+                    inspect: spec.inspect,
+                    stop: Arc::clone(&spec.stop),
+                },
+            );
+            let (latents, latent_failures) = train
+                .latents
+                .encode_latents(spec.space == Some(SpaceKind::TasksAndSkills));
+            let space = match space {
+                Some(s) => s,
+                None => empty_space(&spec),
+            };
+            let (updates, knowledge_failures) = latents.fit_knowledge(space);
+            updates.clone().connect_loop(updates_handle);
+            let environment = Arc::clone(&spec.environment);
+            let (rows, eval_failures) = train.evaluations.evaluate(EvalStage {
+                episodes: spec.eval_episodes,
+                max_steps: spec.eval_max_steps,
+                environment: move || {
+                    environment().map_err(|e| stellar_eval::Error::Policy {
+                        task: "(starting the environment)".into(),
+                        message: format!("{e:#}"),
+                    })
+                },
+                on_task: sinks.progress.eval_callback(),
+            });
+            rows.clone().connect_loop(rows_handle);
+            rerun_sink(&sinks, &train.steps, &updates, &train.done, &rows);
+            sinks.progress.steps_sink(&train.steps);
+            let checkpointed =
+                checkpoint_sink(&sinks, &done_before_w, &train.done, &replay.saved, &updates);
+            let failures = replay
+                .failures
+                .map(StageError::from)
+                .concat(train.failures.map(StageError::from))
+                .concat(latent_failures.map(StageError::from))
+                .concat(knowledge_failures.map(StageError::from))
+                .concat(eval_failures.map(StageError::from))
+                .concat(checkpointed.failures);
+            failures
+                .inspect(move |_| failed_w.store(true, Ordering::SeqCst))
+                .capture_into(fail_tx);
+            rejected.capture_into(skip_tx);
+            train.done.capture_into(done_tx);
+            checkpointed.done.probe_with(&probe);
         });
-        for (epoch, task) in tasks.iter().enumerate() {
-            // Done tasks are not read again; their epochs pass empty.
-            let shard = (epoch >= skip).then(|| episodes(task, index, peers));
-            for episode in shard.into_iter().flatten() {
-                match episode {
-                    Ok(e) => input.send(e),
-                    Err(e) => skipped_w.lock().unwrap_or_else(|p| p.into_inner()).push(e),
-                }
-            }
-            input.advance_to(epoch + 1);
-            while probe.less_than(input.time()) {
-                worker.step();
-            }
-        }
-        drop(input);
-        while worker.step() {}
-        results.take()
+        feed_tasks(
+            worker,
+            &*feed,
+            &decided,
+            &spec.stop,
+            &failed,
+            first,
+            (index, peers),
+            episodes_in,
+            tasks_in,
+            &probe,
+        );
     })
     .map_err(|e| anyhow::anyhow!("starting timely: {e}"))?;
-    let mut stages = done.to_vec();
     for result in guards.join() {
-        stages.extend(result.map_err(|e| anyhow::anyhow!("a timely worker failed: {e}"))?);
+        result.map_err(|e| anyhow::anyhow!("a timely worker failed: {e}"))?;
     }
-    stages.sort_by_key(|s| s.stage);
-    if let Some(e) = failure.lock().unwrap_or_else(|p| p.into_inner()).take() {
-        anyhow::bail!(
-            "the run stopped after {} learned task(s): {e}",
-            stages.len()
-        );
-    }
-    let skipped = std::mem::take(&mut *skipped.lock().unwrap_or_else(|p| p.into_inner()));
-    Ok(RunOutcome { stages, skipped })
+    let mut done: Vec<TaskDone> = messages(&done_rx).into_iter().map(|(_, d)| d).collect();
+    done.sort_by_key(|d| d.stage);
+    let mut stages = done_before;
+    stages.extend(done.iter().map(|d| StageResult {
+        stage: d.stage,
+        task: d.task.clone(),
+        row: d.row.row.clone(),
+    }));
+    let failure = messages(&fail_rx)
+        .into_iter()
+        .min_by_key(|(t, _)| *t)
+        .map(|(_, f)| f);
+    let skipped = messages(&skip_rx).into_iter().map(|(_, s)| s).collect();
+    Ok(RunOutcome {
+        stages,
+        done,
+        skipped,
+        failure,
+    })
 }
 
-fn skip_enc_push(failure: &Mutex<Option<String>>, e: String) {
-    *failure.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
+/// The records a captured stream delivered, with their times (the workers have finished).
+fn messages<D>(rx: &mpsc::Receiver<Event<TaskRound, Vec<D>>>) -> Vec<(TaskRound, D)> {
+    let mut out = Vec::new();
+    for event in rx.try_iter() {
+        if let Event::Messages(stamp, data) = event {
+            let time = stamp.iter().next().copied().unwrap_or_default();
+            out.extend(data.into_iter().map(|d| (time, d)));
+        }
+    }
+    out
 }
 
-/// The multitask upper bound through the same graph: every task's episodes stream in one
-/// epoch, so the learner learns all tasks' samples pooled as one stage (under a task named
-/// `multitask`, index of the first task), then is evaluated on every task. The outcome has one
-/// stage whose row covers all tasks, in stream order.
-pub fn run_multitask<E, L, F>(
+fn done_before_of<E, Env>(spec: &RunSpec<E, Env>) -> Vec<StageResult> {
+    spec.restore.as_ref().map(|r| r.1.clone()).unwrap_or_default()
+}
+
+/// The learner's state on worker 0: the model (restored when a checkpoint is given), the
+/// knowledge space and the replay buffer.
+struct LearnerState<E: TextEncoder> {
+    model: Rc<RefCell<PolicyModel<E>>>,
+    space: Option<KnowledgeSpace>,
+    replay: ReplayBuffer,
+    components: Option<usize>,
+}
+
+fn learner_state<E: TextEncoder, Env>(spec: &RunSpec<E, Env>) -> anyhow::Result<LearnerState<E>> {
+    let text = (spec.text)()?;
+    // Initialisation draws from torch's generator: seeded by the run's seed.
+    tch::manual_seed(spec.trainer.seed as i64);
+    let mut model = PolicyModel::new(spec.policy.clone(), text)?;
+    let latent_dim = spec.policy.vae.latent_dim as usize;
+    let mut space = spec
+        .space
+        .map(|k| KnowledgeSpace::new(spec.knowledge.clone(), latent_dim, k))
+        .transpose()?;
+    let mut replay = ReplayBuffer::new(spec.trainer.replay_fraction)?;
+    if let Some((dir, _)) = &spec.restore {
+        let parts = load_parts(dir, spec.policy.device)?;
+        model.replace_policy(parts.policy)?;
+        match (space.as_mut(), parts.knowledge) {
+            (Some(space), Some(memo)) => {
+                space.restore(memo, parts.skills)?;
+                install_restored(&mut model, space)?;
+            }
+            (None, None) => {}
+            (Some(_), None) => anyhow::bail!(
+                "{}: the checkpoint has no knowledge space; this variant needs one",
+                dir.display()
+            ),
+            (None, Some(_)) => anyhow::bail!(
+                "{}: the checkpoint has a knowledge space; this variant has none",
+                dir.display()
+            ),
+        }
+        if parts.replay.fraction() != spec.trainer.replay_fraction {
+            anyhow::bail!(
+                "{}: the replay buffer keeps {} of each task, this run `replay.fraction` = {}",
+                dir.display(),
+                parts.replay.fraction(),
+                spec.trainer.replay_fraction
+            );
+        }
+        replay = parts.replay;
+    }
+    let components = space.as_ref().map(|s| s.memo().k());
+    Ok(LearnerState {
+        model: Rc::new(RefCell::new(model)),
+        space,
+        replay,
+        components,
+    })
+}
+
+/// The knowledge stage of a worker that does not train: an empty space that never gets data
+/// (its `memo_stats` shard still sums statistics).
+fn empty_space<E, Env>(spec: &RunSpec<E, Env>) -> KnowledgeSpace {
+    let d = spec.policy.vae.latent_dim.max(1) as usize;
+    KnowledgeSpace::new(spec.knowledge.clone(), d, SpaceKind::Tasks)
+        .or_else(|_| KnowledgeSpace::new(KnowledgeConfig::default(), d, SpaceKind::Tasks))
+        .unwrap_or_else(|_| unreachable!("the default knowledge configuration is valid"))
+}
+
+/// The tasks decided so far (by worker 0, from the feed) and whether the stream has ended.
+#[derive(Debug, Default)]
+struct Decided {
     tasks: Vec<Task>,
-    chunk: usize,
-    workers: usize,
-    episodes: E,
-    learner: F,
-) -> anyhow::Result<RunOutcome>
-where
-    E: Fn(&Task, usize, usize) -> TaskEpisodes + Send + Sync + 'static,
-    L: Learner + 'static,
-    F: Fn() -> anyhow::Result<L> + Send + Sync + 'static,
-{
-    let Some(first) = tasks.first() else {
-        anyhow::bail!("the multitask bound needs at least one task");
-    };
-    let pooled = Task {
-        index: first.index,
-        instruction: format!("all {} tasks at once", tasks.len()),
-        name: Some("multitask".into()),
-    };
-    let all = Arc::new(tasks);
-    let episodes = Arc::new(episodes);
-    let all_e = Arc::clone(&all);
-    let pooled_episodes = move |_: &Task, worker: usize, workers: usize| -> TaskEpisodes {
-        let (all, episodes) = (Arc::clone(&all_e), Arc::clone(&episodes));
-        Box::new((0..all.len()).flat_map(move |i| (*episodes)(&all[i], worker, workers)))
-    };
-    let all_l = Arc::clone(&all);
-    let make = move || -> anyhow::Result<Pooled<L>> {
-        Ok(Pooled {
-            inner: learner()?,
-            tasks: Arc::clone(&all_l),
-        })
-    };
-    run_continual(vec![pooled], chunk, workers, pooled_episodes, make)
+    ended: bool,
 }
 
-/// A learner that evaluates every task of the stream after its one (pooled) stage.
-struct Pooled<L> {
-    inner: L,
-    tasks: Arc<Vec<Task>>,
-}
-
-impl<L: Learner> Learner for Pooled<L> {
-    fn learn_task(&mut self, task: &Task, samples: Vec<ChunkSample>) -> anyhow::Result<()> {
-        self.inner.learn_task(task, samples)
+/// Feeds the graph task after task: worker 0 polls the feed for the next complete task and
+/// records it; every worker then sends its shard of the task's episodes and closes the task's
+/// round 0. At most one task is read ahead of the one training. While it waits (for the feed
+/// or for the graph) a worker keeps stepping its dataflow, so the sharded statistics go on.
+#[allow(clippy::too_many_arguments)]
+fn feed_tasks<F: TaskFeed + ?Sized>(
+    worker: &mut timely::worker::Worker,
+    feed: &F,
+    decided: &Mutex<Decided>,
+    stop: &AtomicBool,
+    failed: &AtomicBool,
+    first: usize,
+    (index, peers): (usize, usize),
+    mut episodes_in: InputHandle<TaskRound, CapacityContainerBuilder<Vec<Episode>>>,
+    mut tasks_in: InputHandle<TaskRound, CapacityContainerBuilder<Vec<Task>>>,
+    probe: &ProbeHandle<TaskRound>,
+) {
+    let mut next = first;
+    episodes_in.advance_to(task_round(next, 0));
+    tasks_in.advance_to(task_round(next, 0));
+    let idle = Some(Duration::from_millis(50));
+    loop {
+        if index == 0 {
+            let mut d = decided.lock().unwrap_or_else(|p| p.into_inner());
+            if stop.load(Ordering::SeqCst) || failed.load(Ordering::SeqCst) {
+                d.ended = true;
+            } else if !d.ended && d.tasks.len() == next - first {
+                match feed.poll(next) {
+                    Ok(FeedPoll::Ready(task)) => d.tasks.push(task),
+                    Ok(FeedPoll::Ended) => d.ended = true,
+                    Ok(FeedPoll::Pending) => {}
+                    Err(e) => {
+                        // The feed itself failed (an unreadable dataset): end the stream; the
+                        // tasks learned so far stay checkpointed.
+                        eprintln!("stopping: {e:#}");
+                        d.ended = true;
+                    }
+                }
+            }
+        }
+        let (task, ended) = {
+            let d = decided.lock().unwrap_or_else(|p| p.into_inner());
+            (d.tasks.get(next - first).cloned(), d.ended)
+        };
+        match task {
+            // One task ahead at most: task `next - 2` must be done before `next` is read.
+            Some(_) if next > first && probe.less_than(&task_round(next - 1, 0)) => {
+                worker.step_or_park(idle);
+            }
+            Some(task) => {
+                for episode in feed.episodes(&task, index, peers) {
+                    match episode {
+                        Ok(e) => episodes_in.send(e),
+                        Err(e) => eprintln!("skipped an unreadable episode: {e}"),
+                    }
+                }
+                if index == 0 {
+                    tasks_in.send(task);
+                }
+                next += 1;
+                episodes_in.advance_to(task_round(next, 0));
+                tasks_in.advance_to(task_round(next, 0));
+                worker.step();
+            }
+            None if ended => break,
+            None => {
+                worker.step_or_park(idle);
+            }
+        }
     }
-
-    fn evaluate(&mut self, _seen: &[Task]) -> anyhow::Result<Vec<f64>> {
-        self.inner.evaluate(&self.tasks)
-    }
+    // Closing the inputs lets the frontier pass the last task; then drain the graph.
+    episodes_in.close();
+    tasks_in.close();
+    while worker.step_or_park(idle) {}
 }

@@ -1,4 +1,4 @@
-//! Stellar's pipeline crate: configuration, the CLI and (as it lands) the dataflow graph.
+//! Stellar's pipeline crate: configuration, the CLI, the dataflow graph and its sinks.
 #![forbid(missing_docs)]
 
 pub mod checkpoint;
@@ -6,8 +6,10 @@ pub mod cli;
 pub mod commands;
 pub mod config;
 pub mod dataflow;
-pub mod learner;
-pub mod learner_impl;
+pub mod error;
+pub mod feed;
+pub mod lock;
 pub mod rerun_log;
 pub mod run;
 pub mod setup;
+pub mod sinks;

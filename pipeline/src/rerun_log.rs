@@ -13,7 +13,7 @@ use stellar_report::SuccessMatrix;
 use stellar_rerun::{At, RerunSink, SinkTarget};
 use stellar_trainer::{Inspection, KnowledgeUpdate, StepLog};
 
-use crate::learner_impl::say;
+use crate::sinks::say;
 
 /// A [`RunLog`] shared between the run (which opens and closes it) and its learner.
 pub type SharedRunLog = Arc<Mutex<RunLog>>;
@@ -92,6 +92,16 @@ impl RunLog {
         })
     }
 
+    /// Adds a task that arrived after the recording opened (an open task stream).
+    pub fn add_task(&mut self, task: &Task) -> Result<(), stellar_rerun::Error> {
+        if self.stages.contains_key(&task.index) {
+            return Ok(());
+        }
+        self.stages.insert(task.index, self.names.len());
+        self.names.push(task_name(task));
+        self.sink()?.log_tasks(&self.names)
+    }
+
     fn stage(&self, task_index: usize) -> usize {
         self.stages.get(&task_index).copied().unwrap_or(task_index)
     }
@@ -145,13 +155,14 @@ impl RunLog {
     pub fn knowledge(&mut self, u: &KnowledgeUpdate) -> Result<(), stellar_rerun::Error> {
         let at = self.at(u.task, u.step);
         let d = u.snapshot.d;
-        let n = u.latents.len().checked_div(d).unwrap_or(0);
-        let current = Array2::from_shape_vec((n, d), u.latents.clone()).map_err(|e| {
-            stellar_rerun::Error::input(
+        if u.latents.ncols() != d {
+            return Err(stellar_rerun::Error::input(
                 "knowledge update latents",
-                format!("{} values are not rows of D = {d}: {e}", u.latents.len()),
-            )
-        })?;
+                format!("{} columns, the snapshot has D = {d}", u.latents.ncols()),
+            ));
+        }
+        let current = u.latents.as_ref().clone();
+        let n = current.nrows();
         let mut rows: Vec<f64> = Vec::new();
         let mut tasks: Vec<usize> = Vec::new();
         for (&stage, x) in self.kept.iter().filter(|(s, _)| **s != at.task) {

@@ -13,19 +13,21 @@ use stellar_report::{
 };
 use stellar_rerun::SinkTarget;
 use stellar_sim::{SimClient, SimConfig};
-use stellar_trainer::ContinualTrainer;
+use stellar_trainer::{TaskLog, space_kind};
 
-use crate::checkpoint::{Checkpointer, RunIdentity, restore_trainer, run_dir};
+use crate::checkpoint::{Checkpointer, RunIdentity, run_dir};
 use crate::config::{StellarConfig, Variant};
-use crate::dataflow::{
-    AfterStage, Continuation, RunOutcome, StageResult, TaskEpisodes, run_continual_from,
-    run_multitask,
-};
-use crate::learner_impl::{SimLearner, TaskRecord, say};
-use crate::rerun_log::{RunLog, SharedRunLog, run_target, with_log};
+use crate::dataflow::{RunOutcome, RunSpec, run_continual};
+use crate::feed::{DatasetTasks, FollowDataset, PooledTasks};
+use crate::rerun_log::{INSPECTED_SAMPLES, RunLog, SharedRunLog, run_target, with_log};
 use crate::setup::{
     data_spec, knowledge_config, multitask_schedule, policy_config, trainer_config,
 };
+use crate::sinks::{Progress, Sinks, say};
+
+/// The resolved configuration a run writes into its report folder (what `stellar continue`
+/// reads back).
+pub const CONFIG_FILE: &str = "config.toml";
 
 /// What to run.
 #[derive(Debug, Clone)]
@@ -45,6 +47,13 @@ pub struct Experiment {
     /// Where each run is recorded for Rerun (a `.rrd` file or a live viewer); `None` records
     /// nothing. With several runs a file target becomes one file per run ([`run_target`]).
     pub rerun: Option<SinkTarget>,
+    /// Follow the dataset as an open stream (`--follow`): `Some(N)` completes a task after N
+    /// episodes (`Some(None)`: only closing records complete tasks).
+    pub follow: Option<Option<usize>>,
+    /// Where the configuration came from (for error messages).
+    pub config_origin: String,
+    /// Set (by SIGINT / SIGTERM) to stop after the last complete checkpoint.
+    pub stop: Arc<std::sync::atomic::AtomicBool>,
 }
 
 /// One finished run.
@@ -89,57 +98,82 @@ pub fn select_tasks(all: &[Task], wanted: &[String], dataset: &Path) -> anyhow::
         .collect()
 }
 
-fn episodes_of(
-    dataset: PathBuf,
-) -> impl Fn(&Task, usize, usize) -> TaskEpisodes + Send + Sync + 'static {
-    move |task: &Task, worker: usize, workers: usize| -> TaskEpisodes {
-        let ds = match LeRobotDataset::open(&dataset) {
-            Ok(ds) => ds,
-            Err(e) => return Box::new(std::iter::once(Err(e.to_string()))),
-        };
-        let positions: Vec<usize> = ds
-            .episodes()
-            .iter()
-            .enumerate()
-            .filter(|(_, m)| m.tasks.contains(&task.instruction))
-            .map(|(p, _)| p)
-            .filter(|p| p % workers == worker)
-            .collect();
-        Box::new(
-            positions
-                .into_iter()
-                .map(move |p| ds.read_episode(p).map_err(|e| e.to_string())),
-        )
+/// What the learner records per task, for reports and Rerun.
+#[derive(Debug, Clone)]
+pub struct TaskRecord {
+    /// The task.
+    pub task: Task,
+    /// The trainer's log of it.
+    pub log: TaskLog,
+    /// Evaluation wall time after it.
+    pub eval_time: std::time::Duration,
+}
+
+/// Where a run starts and what it reads.
+#[derive(Debug, Clone)]
+pub enum Start {
+    /// From scratch.
+    Fresh,
+    /// From the last complete checkpoint of the same run, when there is one (`--resume`).
+    Resume,
+    /// From the last checkpoint of `from` (another run's checkpoint folder), learning the
+    /// tasks it has not seen (`stellar continue`).
+    Continue(PathBuf),
+}
+
+/// Waits (polling once a second) until `dataset` can be opened: an open stream may start
+/// before its first task is written. None when `stop` is set first.
+fn wait_for_dataset(dataset: &Path, stop: &std::sync::atomic::AtomicBool, bars: &MultiProgress) -> Option<LeRobotDataset> {
+    let mut said = false;
+    loop {
+        if let Ok(ds) = LeRobotDataset::open(dataset) {
+            return Some(ds);
+        }
+        if stop.load(std::sync::atomic::Ordering::SeqCst) {
+            return None;
+        }
+        if !said {
+            say(bars, format!("waiting for the first task in {}", dataset.display()));
+            said = true;
+        }
+        std::thread::sleep(std::time::Duration::from_secs(1));
     }
 }
 
-/// The learner `stellar run` builds.
-type RunLearner = SimLearner<stellar_policy::MiniLm, SimClient>;
-
-/// After each task: the checkpoint of the learner's state and every row so far.
-fn checkpoint_hook(checkpoints: Checkpointer) -> AfterStage<RunLearner> {
-    Box::new(move |learner: &mut RunLearner, stages: &[StageResult]| {
-        checkpoints.write(learner.trainer(), stages).map(|_| ())
-    })
-}
-
-/// Runs one (variant, seed) and returns its success matrix. It checkpoints after every task
-/// (see [`crate::checkpoint`]); with `resume` it continues from the last complete checkpoint
-/// of the same run (from scratch when there is none). Records cover the tasks learned now.
+/// Runs one (variant, seed) and returns its success matrix (None when it learned nothing: a
+/// followed stream stopped before its first task). It checkpoints after every task
+/// (see [`crate::checkpoint`]); `start` says where it begins. With `follow`, the tasks come
+/// from an open stream over the dataset ([`FollowDataset`]) instead of its task table. The
+/// records cover the tasks learned now.
 pub fn run_one(
     cfg: &StellarConfig,
     exp: &Experiment,
     tasks: &[Task],
     bars: &MultiProgress,
-    resume: bool,
+    start: &Start,
     rerun: Option<&SinkTarget>,
-) -> anyhow::Result<RunResult> {
+) -> anyhow::Result<Option<RunResult>> {
     let started = Instant::now();
     if cfg.train.torch_threads > 0 {
         tch::set_num_threads(cfg.train.torch_threads as i32);
     }
-    let ds = LeRobotDataset::open(&exp.dataset)?;
+    let multitask = cfg.variant == Variant::Multitask;
+    if multitask && exp.follow.is_some() {
+        anyhow::bail!(
+            "the multitask bound needs every task at once; it cannot follow an open stream \
+             (run it on the finished dataset without --follow)"
+        );
+    }
+    let ds = if exp.follow.is_some() {
+        match wait_for_dataset(&exp.dataset, &exp.stop, bars) {
+            Some(ds) => ds,
+            None => return Ok(None),
+        }
+    } else {
+        LeRobotDataset::open(&exp.dataset)?
+    };
     let data = data_spec(ds.spec())?;
+    drop(ds);
     let cameras: Vec<String> = data.cameras.iter().map(|c| c.name.clone()).collect();
     let image_size = data
         .cameras
@@ -148,107 +182,157 @@ pub fn run_one(
     let policy_cfg = policy_config(cfg, data);
     let knowledge_cfg = knowledge_config(cfg);
     // The multitask bound trains once on every task pooled, as long as the continual run.
-    let multitask = cfg.variant == Variant::Multitask;
     let trainer_cfg = if multitask {
         multitask_schedule(trainer_config(cfg), tasks.len())
     } else {
         trainer_config(cfg)
     };
-    let (episodes, max_steps) = (cfg.eval.episodes_per_task, cfg.eval.max_steps);
+    let space = space_kind(policy_cfg.variant);
+    trainer_cfg
+        .schedule
+        .validate(space.is_some())
+        .map_err(|e| anyhow::anyhow!("{}: {e}", exp.config_origin))?;
     let label = format!("{} s{}", cfg.variant.label(), cfg.seed);
-    let records = Arc::new(Mutex::new(Vec::new()));
+    let identity = RunIdentity::new(cfg, &exp.dataset, tasks)?;
     let checkpoints = Checkpointer::new(
         run_dir(&exp.out, cfg.variant.slug(), cfg.seed),
-        RunIdentity::new(cfg, &exp.dataset, tasks)?,
+        identity,
         tasks.to_vec(),
     );
-    let resume_from = if resume { checkpoints.latest()? } else { None };
-    if resume {
-        let line = match &resume_from {
-            Some(r) => format!(
+    let resume_from = match start {
+        Start::Fresh => None,
+        Start::Resume => checkpoints.latest()?,
+        Start::Continue(from) => Some(checkpoints.continue_from(from)?),
+    };
+    match (start, &resume_from) {
+        (Start::Fresh, _) => {}
+        (Start::Resume, Some(r)) => say(
+            bars,
+            format!(
                 "{label}: resuming from {} ({} of {} tasks done)",
                 r.dir.display(),
                 r.stages.len(),
                 tasks.len()
             ),
-            None => format!(
+        ),
+        (Start::Continue(_), Some(r)) => say(
+            bars,
+            format!(
+                "{label}: continuing from {} ({} task(s) done, {} to learn)",
+                r.dir.display(),
+                r.stages.len(),
+                tasks.len().saturating_sub(r.stages.len())
+            ),
+        ),
+        (_, None) => say(
+            bars,
+            format!(
                 "{label}: no checkpoint in {}, starting from the first task",
                 checkpoints.dir().display()
             ),
-        };
-        say(bars, line);
+        ),
     }
-    let resume_dir = resume_from.as_ref().map(|r| r.dir.clone());
-    let run_log = open_run_log(rerun, &label, tasks, trainer_cfg.steps_per_task, bars);
+    let steps_per_task = trainer_cfg.schedule.steps_per_task;
+    let run_log = open_run_log(rerun, &label, tasks, steps_per_task, bars);
     // A resumed run's recording starts with the rows of R its checkpoint holds.
     for stage in resume_from.iter().flat_map(|r| &r.stages) {
         with_log(run_log.as_ref(), bars, |log| log.evaluation(&stage.row));
     }
-    let run_log_l = run_log.clone();
-    let (bars_l, records_l, label_l) = (bars.clone(), Arc::clone(&records), label.clone());
-    let make_learner = move || -> anyhow::Result<_> {
-        let text = stellar_policy::MiniLm::from_dir(
-            &stellar_policy::text::minilm_model_dir()?,
-            tch::Device::Cpu,
-        )?;
-        let mut trainer = ContinualTrainer::new(
-            policy_cfg.clone(),
-            knowledge_cfg.clone(),
-            text,
-            trainer_cfg.clone(),
-        )?;
-        if let Some(dir) = &resume_dir {
-            restore_trainer(&mut trainer, dir)?;
-        }
-        let mut sim = SimConfig::metaworld();
-        sim.cameras = cameras.clone();
-        sim.image_size = image_size;
-        let env = SimClient::spawn(&sim)?;
-        Ok(SimLearner::new(
-            trainer,
-            env,
-            episodes,
-            max_steps,
-            bars_l.clone(),
-            label_l.clone(),
-            Arc::clone(&records_l),
-        )
-        .with_rerun(run_log_l.clone()))
-    };
-    let done = resume_from.map(|r| r.stages).unwrap_or_default();
+    let done = resume_from
+        .as_ref()
+        .map(|r| r.stages.clone())
+        .unwrap_or_default();
+    let mut sim = SimConfig::metaworld();
+    sim.cameras = cameras;
+    sim.image_size = image_size;
+    let spec = Arc::new(RunSpec {
+        chunk: cfg.model.chunk,
+        policy: policy_cfg,
+        knowledge: knowledge_cfg,
+        space,
+        trainer: trainer_cfg,
+        evaluate_on: multitask.then(|| tasks.to_vec()),
+        eval_episodes: cfg.eval.episodes_per_task,
+        eval_max_steps: cfg.eval.max_steps,
+        restore: resume_from.map(|r| (r.dir, r.stages)),
+        inspect: if run_log.is_some() { INSPECTED_SAMPLES } else { 0 },
+        text: Box::new(|| {
+            Ok(stellar_policy::MiniLm::from_dir(
+                &stellar_policy::text::minilm_model_dir()?,
+                tch::Device::Cpu,
+            )?)
+        }),
+        environment: Arc::new(move || Ok(SimClient::spawn(&sim)?)),
+        stop: Arc::clone(&exp.stop),
+    });
+    let sinks = Arc::new(Sinks {
+        // The multitask bound has one pooled stage and no task boundary to resume at.
+        checkpoints: (!multitask).then_some(checkpoints),
+        rerun: run_log.clone(),
+        progress: Progress {
+            bars: bars.clone(),
+            label: label.clone(),
+            steps_per_task,
+        },
+    });
     let outcome = if multitask {
-        // One pooled stage; not checkpointed (there is no task boundary to resume at).
-        run_multitask(
-            tasks.to_vec(),
-            cfg.model.chunk,
-            exp.workers,
-            episodes_of(exp.dataset.clone()),
-            make_learner,
-        )?
+        let Some(first) = tasks.first() else {
+            anyhow::bail!("the multitask bound needs at least one task");
+        };
+        let pooled = Task {
+            index: first.index,
+            instruction: format!("all {} tasks at once", tasks.len()),
+            name: Some("multitask".into()),
+        };
+        let feed = PooledTasks {
+            dataset: exp.dataset.clone(),
+            tasks: tasks.to_vec(),
+            pooled,
+        };
+        run_continual(spec, Arc::new(feed), sinks, exp.workers)?
+    } else if let Some(n) = exp.follow {
+        let feed = FollowDataset::new(exp.dataset.clone(), n);
+        run_continual(spec, Arc::new(feed), sinks, exp.workers)?
     } else if done.len() == tasks.len() {
         // Every task is in the checkpoint: nothing to learn, R comes from it.
         RunOutcome {
             stages: done,
-            skipped: Vec::new(),
+            ..RunOutcome::default()
         }
     } else {
-        run_continual_from(
-            tasks.to_vec(),
-            cfg.model.chunk,
-            exp.workers,
-            episodes_of(exp.dataset.clone()),
-            make_learner,
-            Continuation {
-                done,
-                after_stage: Some(checkpoint_hook(checkpoints)),
-            },
-        )?
+        let feed = DatasetTasks {
+            dataset: exp.dataset.clone(),
+            tasks: tasks.to_vec(),
+        };
+        run_continual(spec, Arc::new(feed), sinks, exp.workers)?
     };
     close_run_log(run_log, bars);
     for skipped in &outcome.skipped {
-        say(bars, format!("skipped a malformed episode: {skipped}"));
+        say(
+            bars,
+            format!(
+                "skipped malformed episode {} of task {}: {}",
+                skipped.episode, skipped.task, skipped.reason
+            ),
+        );
     }
-    let names: Vec<String> = tasks
+    if outcome.stages.is_empty() && outcome.failure.is_none() {
+        say(bars, format!("{label}: stopped before any task was learned"));
+        return Ok(None);
+    }
+    if let Some(failure) = &outcome.failure {
+        anyhow::bail!(
+            "{label}: the run stopped after {} learned task(s): {failure}",
+            outcome.stages.len()
+        );
+    }
+    // With an open stream the tasks are those that arrived.
+    let learned: Vec<Task> = if exp.follow.is_some() {
+        outcome.stages.iter().map(|s| s.task.clone()).collect()
+    } else {
+        tasks.to_vec()
+    };
+    let names: Vec<String> = learned
         .iter()
         .map(|t| t.name.clone().unwrap_or_else(|| t.instruction.clone()))
         .collect();
@@ -274,19 +358,23 @@ pub fn run_one(
         SuccessMatrix::new(names, rows, &label)?
     };
     let metrics = ClMetrics::from_matrix(&matrix);
-    let records = std::mem::take(
-        &mut *records
-            .lock()
-            .map_err(|_| anyhow::anyhow!("records poisoned"))?,
-    );
-    Ok(RunResult {
+    let records = outcome
+        .done
+        .into_iter()
+        .map(|d| TaskRecord {
+            task: d.task,
+            log: d.log,
+            eval_time: d.row.took,
+        })
+        .collect();
+    Ok(Some(RunResult {
         variant: cfg.variant,
         seed: cfg.seed,
         matrix,
         metrics,
         records,
         seconds: started.elapsed().as_secs_f64(),
-    })
+    }))
 }
 
 /// Opens the run's recording; a target that cannot be opened is reported and the run goes on
@@ -337,21 +425,35 @@ fn close_run_log(log: Option<SharedRunLog>, bars: &MultiProgress) {
 
 /// Runs every (variant, seed), writes the report folder and returns the results.
 pub fn run_experiment(base: &StellarConfig, exp: &Experiment) -> anyhow::Result<Vec<RunResult>> {
-    run_experiment_with(base, exp, false)
+    run_experiment_with(base, exp, &Start::Fresh)
 }
 
-/// [`run_experiment`]; with `resume`, every (variant, seed) continues from its last complete
-/// checkpoint under `<out>/checkpoints/` (a finished one is not run again).
+/// [`run_experiment`] starting every (variant, seed) as `start` says: with
+/// [`Start::Resume`] each continues from its last complete checkpoint under
+/// `<out>/checkpoints/` (a finished one is not run again); with [`Start::Continue`] from the
+/// checkpoints of another run's folder, learning the tasks it has not seen.
 pub fn run_experiment_with(
     base: &StellarConfig,
     exp: &Experiment,
-    resume: bool,
+    start: &Start,
 ) -> anyhow::Result<Vec<RunResult>> {
-    let ds = LeRobotDataset::open(&exp.dataset)?;
-    let tasks = select_tasks(&ds.spec().tasks, &exp.tasks, &exp.dataset)?;
-    drop(ds);
     std::fs::create_dir_all(&exp.out)
         .map_err(|e| anyhow::anyhow!("creating {}: {e}", exp.out.display()))?;
+    let _lock = crate::lock::OutLock::acquire(&exp.out)?;
+    let config_text = base.to_toml();
+    crate::lock::write_atomic(&exp.out.join(CONFIG_FILE), |p| {
+        Ok(std::fs::write(p, &config_text)?)
+    })?;
+    let tasks = if exp.follow.is_some() {
+        // An open stream: the tasks are whatever arrives (the dataset may not exist yet).
+        match LeRobotDataset::open(&exp.dataset) {
+            Ok(ds) => ds.spec().tasks.clone(),
+            Err(_) => Vec::new(),
+        }
+    } else {
+        let ds = LeRobotDataset::open(&exp.dataset)?;
+        select_tasks(&ds.spec().tasks, &exp.tasks, &exp.dataset)?
+    };
     let bars = MultiProgress::new();
     let mut results = Vec::new();
     for &variant in &exp.variants {
@@ -364,9 +466,19 @@ pub fn run_experiment_with(
                 .rerun
                 .as_ref()
                 .map(|t| run_target(t, variant.slug(), seed, several));
-            let result = run_one(&cfg, exp, &tasks, &bars, resume, target.as_ref())?;
+            let start = match start {
+                Start::Continue(from) => {
+                    Start::Continue(run_dir(from, variant.slug(), seed))
+                }
+                other => other.clone(),
+            };
+            let Some(result) = run_one(&cfg, exp, &tasks, &bars, &start, target.as_ref())? else {
+                continue;
+            };
             let stem = format!("R_{}_seed{seed}", variant.slug());
-            write_csv(&result.matrix, &exp.out.join(format!("{stem}.csv")))?;
+            crate::lock::write_atomic(&exp.out.join(format!("{stem}.csv")), |p| {
+                Ok(write_csv(&result.matrix, p)?)
+            })?;
             plot_run(
                 &result.matrix,
                 variant.label(),
@@ -378,11 +490,10 @@ pub fn run_experiment_with(
         }
     }
     let table = summary_rows(&results);
-    std::fs::write(
-        exp.out.join("metrics.md"),
-        report_markdown(&results, &table),
-    )?;
-    std::fs::write(exp.out.join("metrics.csv"), metrics_csv(&table))?;
+    let md = report_markdown(&results, &table);
+    crate::lock::write_atomic(&exp.out.join("metrics.md"), |p| Ok(std::fs::write(p, &md)?))?;
+    let csv = metrics_csv(&table);
+    crate::lock::write_atomic(&exp.out.join("metrics.csv"), |p| Ok(std::fs::write(p, &csv)?))?;
     plot_metric_bars(
         &table,
         "metrics: mean ± std over seeds",

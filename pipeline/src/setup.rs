@@ -5,6 +5,7 @@ use stellar_lerobot::keys;
 use stellar_policy::{
     CameraConfig, CameraKind, DataSpec, DeviceSpec, PolicyConfig, RoutingAblation,
 };
+use stellar_replay::BatchSchedule;
 use stellar_trainer::TrainerConfig;
 
 use crate::config::{KnowledgeModel, ObsModel, Routing, StellarConfig, Variant};
@@ -142,14 +143,16 @@ pub fn knowledge_config(cfg: &StellarConfig) -> stellar_knowledge::KnowledgeConf
 /// The trainer's schedule of `cfg`.
 pub fn trainer_config(cfg: &StellarConfig) -> TrainerConfig {
     TrainerConfig {
-        steps_per_task: cfg.train.steps_per_task,
-        batch_size: cfg.train.batch_size,
+        schedule: BatchSchedule {
+            steps_per_task: cfg.train.steps_per_task,
+            batch_size: cfg.train.batch_size,
+            n_dp: cfg.train.n_dp,
+            n_max: cfg.train.n_max,
+            k_know: cfg.train.k_know,
+        },
         lr: cfg.train.lr,
         weight_decay: cfg.train.weight_decay,
         grad_clip: 1.0,
-        n_dp: cfg.train.n_dp,
-        n_max: cfg.train.n_max,
-        k_know: cfg.train.k_know,
         replay_fraction: cfg.replay.fraction,
         seed: cfg.seed,
     }
@@ -162,9 +165,12 @@ pub fn trainer_config(cfg: &StellarConfig) -> TrainerConfig {
 pub fn multitask_schedule(t: TrainerConfig, tasks: usize) -> TrainerConfig {
     let m = tasks.max(1);
     TrainerConfig {
-        steps_per_task: t.steps_per_task * m,
-        n_max: t.n_max * m,
-        k_know: t.k_know * m,
+        schedule: BatchSchedule {
+            steps_per_task: t.schedule.steps_per_task * m,
+            n_max: t.schedule.n_max * m,
+            k_know: t.schedule.k_know * m,
+            ..t.schedule
+        },
         ..t
     }
 }

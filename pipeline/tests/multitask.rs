@@ -126,6 +126,9 @@ fn multitask_bound_runs_and_reports_a_joint_evaluation() {
         workers: 2,
         out: dir.path().join("lib"),
         rerun: None,
+        follow: None,
+        config_origin: "test".into(),
+        stop: Default::default(),
     };
     let results =
         run_experiment(&StellarConfig::from_toml(TINY, "tiny.toml").unwrap(), &exp).unwrap();

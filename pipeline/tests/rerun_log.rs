@@ -91,13 +91,18 @@ fn a_run_log_records_steps_knowledge_inspections_and_evaluations() {
             })
             .unwrap();
         }
-        let latents: Vec<f64> = (0..4 * d).map(|i| (i % 7) as f64 * 0.1).collect();
+        let latents = ndarray::Array2::from_shape_fn((4, d), |(i, j)| ((i * d + j) % 7) as f64 * 0.1);
+        let memo = stellar_knowledge::MemoVb::new(stellar_knowledge::KnowledgeConfig::default(), d)
+            .unwrap();
         log.knowledge(&KnowledgeUpdate {
             task: task.index,
+            round: 0,
             step: 5,
             snapshot: snapshot(d),
-            latents,
+            skills: None,
+            latents: std::sync::Arc::new(latents),
             took: Duration::ZERO,
+            state: std::sync::Arc::new((memo.to_state(), None)),
         })
         .unwrap();
         log.inspection(

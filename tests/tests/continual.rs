@@ -53,6 +53,9 @@ fn run(dataset: &Path, out: &Path, workers: usize, rerun: Option<SinkTarget>) ->
         workers,
         out: out.to_path_buf(),
         rerun,
+        follow: None,
+        config_origin: "tiny.toml".into(),
+        stop: Default::default(),
     };
     run_experiment(&tiny_config(), &exp).unwrap()
 }

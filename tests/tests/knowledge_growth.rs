@@ -41,6 +41,9 @@ fn components_are_born_as_tasks_arrive() {
         workers: 1,
         out: dir.path().join("run"),
         rerun: None,
+        follow: None,
+        config_origin: "test".into(),
+        stop: Default::default(),
     };
     let results = run_experiment(&cfg, &exp).unwrap();
     let records = &results[0].records;

@@ -3,12 +3,31 @@
 use crate::error::{Error, Result};
 
 /// One camera image, row-major `u8` in HWC order (the layout LeRobot and MuJoCo use).
-#[derive(Clone, PartialEq, Eq)]
+/// Serialised as its shape and bytes; deserialising checks them like [`Image::new`].
+#[derive(Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(try_from = "RawImage")]
 pub struct Image {
     height: usize,
     width: usize,
     channels: usize,
     data: Vec<u8>,
+}
+
+/// An image as it arrives from the wire, before its shape is checked.
+#[derive(serde::Deserialize)]
+struct RawImage {
+    height: usize,
+    width: usize,
+    channels: usize,
+    data: Vec<u8>,
+}
+
+impl TryFrom<RawImage> for Image {
+    type Error = Error;
+
+    fn try_from(raw: RawImage) -> Result<Self> {
+        Image::new(raw.height, raw.width, raw.channels, raw.data)
+    }
 }
 
 impl Image {

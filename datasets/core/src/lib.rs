@@ -16,6 +16,7 @@ mod episode;
 mod error;
 mod feature;
 mod image;
+mod seed;
 mod source;
 
 pub use crash::{CRASH_ENV, crash_point};
@@ -24,4 +25,5 @@ pub use episode::{Episode, Frame, Task};
 pub use error::{Error, Result};
 pub use feature::{DType, DatasetSpec, FeatureSpec};
 pub use image::Image;
+pub use seed::{TaskRound, position_of, round_of, task_round, task_seed};
 pub use source::{EpisodeSource, VecSource};

@@ -6,6 +6,10 @@
 //! the demonstrations' (see [`EVAL_SEED_OFFSET`]), so no policy is scored on a training scene.
 #![forbid(missing_docs)]
 
+mod operator;
+
+pub use operator::{EvalFailure, EvalRequest, EvalRow, EvalStage, Evaluate};
+
 use stellar_data::{Environment, Observation, ResetRequest, Task};
 
 /// Evaluation seeds start here. Demonstration exports draw `seed + 10^6 * task + attempt`,
@@ -39,6 +43,14 @@ pub type Result<T> = std::result::Result<T, Error>;
 
 /// A policy as rollouts drive it: an observation in, a chunk of actions out.
 pub trait ChunkPolicy {
+    /// Called before a task's rollouts (e.g. to install that task's knowledge prior).
+    fn prepare(&mut self, _task: &Task) -> std::result::Result<(), String> {
+        Ok(())
+    }
+    /// Called after a task's rollouts, whatever their outcome (back to the training state).
+    fn finish(&mut self) -> std::result::Result<(), String> {
+        Ok(())
+    }
     /// Called at the start of each episode.
     fn reset(&mut self) {}
     /// The next chunk of actions (each of the environment's action width) for `task`.

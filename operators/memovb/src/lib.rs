@@ -6,19 +6,24 @@
 //! inserts the new ones; [`MemoStats::global_stats`] maintains their sum, exactly, sharded
 //! across timely workers by statistic, with the same result on any number of workers.
 //! [`driver::run_rounds`] runs the whole thing for a sequence of rounds and returns the global
-//! summary after each.
+//! summary after each. [`FitKnowledge`] is the continual pipeline's `knowledge` stage: memoVB
+//! updates whose published snapshot comes from this collection's sum.
 
 #![forbid(missing_docs)]
 
 pub mod driver;
 pub mod error;
 pub mod fixed;
+pub mod knowledge;
 pub mod operator;
+pub mod publish;
 
 pub use driver::{Update, run_rounds, run_rounds_fixed};
 pub use error::{Error, Result};
 pub use fixed::{StatKey, decode, encode};
+pub use knowledge::{FitKnowledge, KnowledgeFailure, KnowledgeUpdate, RoundLatents};
 pub use operator::{BatchId, MemoStats};
+pub use publish::{exact_snapshot, exact_total, snapshot_from_total};
 
 /// Dependency crates, re-exported.
 pub mod external {

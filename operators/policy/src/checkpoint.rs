@@ -28,6 +28,16 @@ fn file_err(path: &Path, reason: impl std::fmt::Display) -> Error {
 
 /// Writes `policy`'s parameters and configuration to `path`.
 pub fn save(policy: &StellarPolicy, path: &Path) -> Result<()> {
+    let bytes = to_bytes(policy, path)?;
+    std::fs::write(path, bytes).map_err(|source| Error::Io {
+        context: "writing checkpoint".into(),
+        path: path.to_owned(),
+        source,
+    })
+}
+
+/// The bytes [`save`] writes (errors name `path`, where they are meant to go).
+pub fn to_bytes(policy: &StellarPolicy, path: &Path) -> Result<Vec<u8>> {
     let mut names: Vec<(String, Tensor)> = policy.var_store().variables().into_iter().collect();
     names.sort_by(|a, b| a.0.cmp(&b.0));
     let mut host: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::with_capacity(names.len());
@@ -57,7 +67,7 @@ pub fn save(policy: &StellarPolicy, path: &Path) -> Result<()> {
         ),
         (FORMAT_KEY.to_owned(), FORMAT.to_owned()),
     ]);
-    safetensors::serialize_to_file(views, Some(meta), path).map_err(|e| file_err(path, e))
+    safetensors::serialize(views, Some(meta)).map_err(|e| file_err(path, e))
 }
 
 /// Reads the configuration embedded in a checkpoint.

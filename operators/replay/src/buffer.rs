@@ -126,31 +126,46 @@ impl<'a> BatchMixer<'a> {
 
     /// `size` samples drawn uniformly with replacement from the union.
     pub fn batch(&self, size: usize, rng: &mut impl Rng) -> Vec<&'a ChunkSample> {
-        (0..size)
-            .map(|_| {
-                let i = rng.random_range(0..self.len());
-                if i < self.current.len() {
-                    &self.current[i]
-                } else {
-                    self.replay[i - self.current.len()]
-                }
-            })
+        self.batch_indices(size, rng)
+            .into_iter()
+            .map(|i| self.get(i))
             .collect()
+    }
+
+    /// The draws of [`BatchMixer::batch`] as indices into the union: the current task's
+    /// samples first, then the replay buffer's in its order.
+    pub fn batch_indices(&self, size: usize, rng: &mut impl Rng) -> Vec<usize> {
+        (0..size).map(|_| rng.random_range(0..self.len())).collect()
+    }
+
+    /// The `i`-th sample of the union (see [`BatchMixer::batch_indices`]).
+    pub fn get(&self, i: usize) -> &'a ChunkSample {
+        if i < self.current.len() {
+            &self.current[i]
+        } else {
+            self.replay[i - self.current.len()]
+        }
     }
 }
 
-/// The knowledge buffer `B_know`: what the current task has trained on, cleared at each task
-/// boundary; every `N_dp` steps `K_know` items are drawn from it, encoded with the current VAE
-/// and handed to the knowledge space.
-#[derive(Debug, Default)]
-pub struct KnowledgeBuffer<'a> {
-    items: Vec<&'a ChunkSample>,
+/// The knowledge buffer `B_know`: what the current task has trained on (samples, or their
+/// indices), cleared at each task boundary; every `N_dp` steps `K_know` items are drawn from
+/// it, encoded with the current VAE and handed to the knowledge space.
+#[derive(Debug)]
+pub struct KnowledgeBuffer<T> {
+    items: Vec<T>,
 }
 
-impl<'a> KnowledgeBuffer<'a> {
+impl<T> Default for KnowledgeBuffer<T> {
+    fn default() -> Self {
+        Self { items: Vec::new() }
+    }
+}
+
+impl<T: Copy> KnowledgeBuffer<T> {
     /// An empty buffer.
     pub fn new() -> Self {
-        Self { items: Vec::new() }
+        Self::default()
     }
 
     /// Forgets everything (start of a task).
@@ -158,8 +173,8 @@ impl<'a> KnowledgeBuffer<'a> {
         self.items.clear();
     }
 
-    /// Records the samples of a training batch.
-    pub fn extend(&mut self, batch: &[&'a ChunkSample]) {
+    /// Records the items of a training batch.
+    pub fn extend(&mut self, batch: &[T]) {
         self.items.extend_from_slice(batch);
     }
 
@@ -174,7 +189,7 @@ impl<'a> KnowledgeBuffer<'a> {
     }
 
     /// `k` items drawn uniformly without replacement (all of them when fewer than `k`).
-    pub fn sample(&self, k: usize, rng: &mut impl Rng) -> Vec<&'a ChunkSample> {
+    pub fn sample(&self, k: usize, rng: &mut impl Rng) -> Vec<T> {
         rand::seq::index::sample(rng, self.items.len(), k.min(self.items.len()))
             .into_iter()
             .map(|i| self.items[i])

@@ -7,9 +7,13 @@
 mod buffer;
 mod error;
 mod io;
+mod operator;
+mod plan;
 mod sample;
 
 pub use crate::buffer::{BatchMixer, KnowledgeBuffer, ReplayBuffer};
 pub use crate::error::{Error, Result};
 pub use crate::io::{FORMAT as REPLAY_FORMAT, load_replay, save_replay};
+pub use crate::operator::{Replay, ReplayFailure, ReplaySaved, ReplayStage, ReplayStreams};
+pub use crate::plan::{BatchSchedule, TaskPlan};
 pub use crate::sample::{ChunkSample, chunk_samples};

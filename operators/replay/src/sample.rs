@@ -9,10 +9,12 @@ use crate::error::{Error, Result};
 
 /// One training sample: the observation at frame `frame` of an episode and the `chunk` actions
 /// from that frame on. Past the episode's end the last action is repeated (the robot holds its
-/// final command), and `valid` says how many actions are real.
-#[derive(Debug, Clone, PartialEq)]
+/// final command), and `valid` says how many actions are real. Serialisable, so timely moves
+/// samples between workers as they are (and serialises them only between processes).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ChunkSample {
     /// The task, shared by all samples of its episodes.
+    #[serde(with = "shared_task")]
     pub task: Arc<Task>,
     /// Episode index in its dataset.
     pub episode: usize,
@@ -88,4 +90,20 @@ pub fn chunk_samples(episode: &Episode, chunk: usize) -> Result<Vec<ChunkSample>
         });
     }
     Ok(out)
+}
+
+/// Serde for the shared task: the task itself on the wire, shared again on arrival.
+mod shared_task {
+    use std::sync::Arc;
+
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+    use stellar_data::Task;
+
+    pub fn serialize<S: Serializer>(task: &Arc<Task>, s: S) -> Result<S::Ok, S::Error> {
+        task.as_ref().serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Arc<Task>, D::Error> {
+        Task::deserialize(d).map(Arc::new)
+    }
 }

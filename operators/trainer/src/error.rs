@@ -9,6 +9,9 @@ pub enum Error {
     /// The knowledge space failed.
     #[error("knowledge space: {0}")]
     Knowledge(#[from] stellar_knowledge::Error),
+    /// The knowledge space's statistics failed.
+    #[error(transparent)]
+    Statistics(#[from] stellar_memovb::Error),
     /// Sampling failed.
     #[error(transparent)]
     Replay(#[from] stellar_replay::Error),

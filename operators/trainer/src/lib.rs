@@ -1,17 +1,24 @@
-//! Stellar's trainer operator: the paper's Algorithm 2 for one task at a time (training on
-//! the current task mixed with the replay buffer, periodic knowledge-space updates from the
-//! VAE's latents of the knowledge buffer, the replay share at the task's end) and closed-loop
-//! evaluation of the resulting policy.
+//! Stellar's trainer: the policy being learned ([`PolicyModel`]) and the two dataflow stages
+//! that use it, `train` (Algorithm 2's optimisation steps, synchronous with the knowledge
+//! space through the feedback edge) and `latent` (a round's items encoded by the current
+//! VAE); plus [`ContinualTrainer`], the same algorithm run sequentially from the same pieces.
 #![forbid(missing_docs)]
 
 mod batch;
 mod error;
-mod skills;
+mod latent;
+mod model;
+mod train;
 mod trainer;
 
 pub use crate::batch::{image_tensor, observation, training_batch};
 pub use crate::error::{Error, Result};
-pub use crate::skills::{SkillKnowledge, SkillState, prior_tensors};
-pub use crate::trainer::{
-    ContinualTrainer, Inspection, KnowledgeUpdate, StepLog, TaskLog, TrainerConfig,
+pub use crate::latent::EncodeLatents;
+pub use crate::model::{Inspection, PolicyModel, prior_tensors};
+pub use crate::train::{
+    LatentRequest, StepLog, TaskDone, TaskLog, TaskTraining, Train, TrainFailure, TrainStage,
+    TrainStreams, TrainerConfig,
 };
+pub use crate::trainer::{ContinualTrainer, install_restored, space_kind};
+pub use stellar_knowledge::{SkillKnowledge, SkillState};
+pub use stellar_memovb::KnowledgeUpdate;

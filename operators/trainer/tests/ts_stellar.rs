@@ -124,14 +124,16 @@ fn knowledge_cfg() -> KnowledgeConfig {
 
 fn trainer_cfg() -> TrainerConfig {
     TrainerConfig {
-        steps_per_task: STEPS,
-        batch_size: 8,
+        schedule: stellar_replay::BatchSchedule {
+            steps_per_task: STEPS,
+            batch_size: 8,
+            n_dp: 5,
+            n_max: STEPS,
+            k_know: 64,
+        },
         lr: 1e-3,
         weight_decay: 0.0,
         grad_clip: 1.0,
-        n_dp: 5,
-        n_max: STEPS,
-        k_know: 64,
         replay_fraction: 0.25,
         seed: 11,
     }

@@ -88,7 +88,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
                 }
                 pb.set_message(task.to_string());
             }
-            ExportEvent::TaskDone(t) => crate::learner_impl::say_bar(
+            ExportEvent::TaskDone(t) => crate::sinks::say_bar(
                 &pb,
                 format!(
                     "  {}: {} demos, expert success {:.0}% over {} attempts",
@@ -100,7 +100,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
             ),
         })?;
         pb.finish_with_message(format!("{:.0} s", report.seconds));
-        crate::learner_impl::say_bar(
+        crate::sinks::say_bar(
             &pb,
             format!("exported {} in {:.0} s", dataset.display(), report.seconds),
         );
@@ -121,6 +121,9 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         workers: args.workers.max(1),
         out: args.out.clone(),
         rerun: crate::rerun_log::rerun_arg(args.rerun.as_deref(), &args.out)?,
+        follow: None,
+        config_origin: format!("preset `{}`", args.preset),
+        stop: crate::commands::run::stop_on_signals()?,
     };
     let results = run_experiment(&cfg, &exp)?;
     crate::commands::run::print_results(&results);

@@ -1,6 +1,8 @@
 //! One module per subcommand: its clap arguments and a `run` function.
 
+pub mod close;
 pub mod config;
+pub mod continue_run;
 pub mod demo;
 pub mod export;
 pub mod knowledge;

@@ -3,7 +3,28 @@
 use std::path::PathBuf;
 
 use crate::config::{StellarConfig, Variant};
-use crate::run::{Experiment, RunResult, run_experiment_with, summary_rows};
+use crate::run::{Experiment, RunResult, Start, run_experiment_with, summary_rows};
+
+/// Where a configuration came from, for error messages: the file, or the preset.
+pub fn config_origin(config: Option<&std::path::Path>, preset: &str) -> String {
+    match config {
+        Some(p) => p.display().to_string(),
+        None => format!("preset `{preset}`"),
+    }
+}
+
+/// A flag that SIGINT and SIGTERM set: the run stops after its last complete checkpoint. A
+/// second signal ends the process at once.
+pub fn stop_on_signals() -> anyhow::Result<std::sync::Arc<std::sync::atomic::AtomicBool>> {
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for signal in [SIGINT, SIGTERM] {
+        // The second signal of a kind terminates (the flag is already set by the first).
+        signal_hook::flag::register_conditional_shutdown(signal, 1, std::sync::Arc::clone(&stop))?;
+        signal_hook::flag::register(signal, std::sync::Arc::clone(&stop))?;
+    }
+    Ok(stop)
+}
 
 /// Arguments of `stellar run`.
 #[derive(Debug, clap::Args)]
@@ -35,8 +56,17 @@ pub struct RunArgs {
     pub out: PathBuf,
     /// Continue every (variant, seed) from its last complete checkpoint in `--out` instead of
     /// starting over; the configuration, dataset and tasks must be the same.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "follow")]
     pub resume: bool,
+    /// Keep the graph alive and learn tasks as they arrive in the dataset (an open stream):
+    /// a task is complete after `--episodes-per-task` episodes or when `stellar close` lists
+    /// it; the run ends when `stellar close --end` says so, or on SIGINT / SIGTERM (after the
+    /// last complete checkpoint).
+    #[arg(long)]
+    pub follow: bool,
+    /// With --follow: a task is complete once this many of its episodes have arrived.
+    #[arg(long, requires = "follow")]
+    pub episodes_per_task: Option<usize>,
     /// Rerun recording: an `.rrd` path, a live viewer (`rerun+http://127.0.0.1:9876/proxy`,
     /// start one with `rerun`), or `none`; default `<out>/stellar.rrd` (one file per run when
     /// several run).
@@ -97,8 +127,18 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         workers: args.workers.max(1),
         out: args.out.clone(),
         rerun: crate::rerun_log::rerun_arg(args.rerun.as_deref(), &args.out)?,
+        follow: args.follow.then_some(args.episodes_per_task),
+        config_origin: config_origin(args.config.as_deref(), &args.preset),
+        stop: stop_on_signals()?,
     };
-    let results = run_experiment_with(&cfg, &exp, args.resume)?;
+    if args.episodes_per_task == Some(0) {
+        anyhow::bail!("--episodes-per-task must be at least 1");
+    }
+    if args.follow && !args.tasks.is_empty() {
+        anyhow::bail!("--follow learns the tasks in the order they arrive; drop --tasks");
+    }
+    let start = if args.resume { Start::Resume } else { Start::Fresh };
+    let results = run_experiment_with(&cfg, &exp, &start)?;
     print_results(&results);
     println!("report: {}", args.out.join("metrics.md").display());
     Ok(())

@@ -2,19 +2,17 @@
 //! an HDP over the skill latents with one group per task. Every task keeps the skill latents of
 //! its latest knowledge update, so old tasks' groups persist after their data are gone (as
 //! memoVB batches persist for the task-level DP); each update replaces the current task's group
-//! and refits the HDP on all groups. The maths is `stellar_knowledge::hdp`; this only keeps the
-//! groups and converts the task-specific mixture into the policy's prior.
+//! and refits the HDP on all groups. The maths is [`crate::hdp`]; this only keeps the
+//! groups and gives each task its mixture over the shared skills.
 
 use std::path::Path;
 
 use ndarray::{Array2, concatenate};
 use serde::{Deserialize, Serialize};
-use stellar_knowledge::hdp::{HdpModel, fit_hdp};
-use stellar_knowledge::{KnowledgeConfig, KnowledgeSnapshot, ModelKind};
-use stellar_policy::KnowledgeSnapshotTensors;
-use tch::Device;
-
+use crate::config::{KnowledgeConfig, ModelKind};
 use crate::error::{Error, Result};
+use crate::hdp::{HdpModel, fit_hdp};
+use crate::snapshot::KnowledgeSnapshot;
 
 /// The skill-level HDP and the per-task skill latents it is fitted to.
 #[derive(Debug, Clone)]
@@ -50,14 +48,14 @@ impl SkillKnowledge {
     /// task's group; `task` becomes the task being trained.
     pub fn update(&mut self, task: usize, latents: Array2<f64>) -> Result<&HdpModel> {
         if latents.nrows() == 0 {
-            return Err(Error::Data(format!(
+            return Err(Error::input(format!(
                 "skill latents of task {task}: no rows"
             )));
         }
         if let Some((_, first)) = self.groups.first()
             && first.ncols() != latents.ncols()
         {
-            return Err(Error::Data(format!(
+            return Err(Error::input(format!(
                 "skill latents of task {task}: {} columns, earlier tasks had {}",
                 latents.ncols(),
                 first.ncols()
@@ -148,32 +146,33 @@ impl SkillKnowledge {
 
     /// Writes [`Self::state`] as JSON to `path`.
     pub fn save_state(&self, path: &Path) -> Result<()> {
-        let json = serde_json::to_vec(&self.state()).map_err(|e| {
-            Error::Data(format!("{}: encoding the skill state: {e}", path.display()))
-        })?;
-        std::fs::write(path, json)
-            .map_err(|e| Error::Data(format!("{}: writing: {e}", path.display())))
+        let json = serde_json::to_vec(&self.state())?;
+        std::fs::write(path, json).map_err(|source| Error::Io {
+            source,
+            path: path.to_path_buf(),
+        })
     }
 
     /// Reads a state written by [`Self::save_state`]; errors name the file and the field.
     pub fn load_state(path: &Path) -> Result<SkillState> {
-        let bytes = std::fs::read(path)
-            .map_err(|e| Error::Data(format!("{}: reading: {e}", path.display())))?;
-        let mut de = serde_json::Deserializer::from_slice(&bytes);
-        let state: SkillState = serde_path_to_error::deserialize(&mut de).map_err(|e| {
-            Error::Data(format!(
-                "{}: not a skill state (field `{}`): {}",
-                path.display(),
-                e.path(),
-                e.inner()
-            ))
+        let bytes = std::fs::read(path).map_err(|source| Error::Io {
+            source,
+            path: path.to_path_buf(),
         })?;
+        let mut de = serde_json::Deserializer::from_slice(&bytes);
+        let state: SkillState =
+            serde_path_to_error::deserialize(&mut de).map_err(|e| Error::File {
+                reason: format!("not a skill state (field `{}`): {}", e.path(), e.inner()),
+                path: path.to_path_buf(),
+            })?;
         if state.format != SKILL_STATE_FORMAT {
-            return Err(Error::Data(format!(
-                "{}: field `format`: {} (this build reads {SKILL_STATE_FORMAT})",
-                path.display(),
-                state.format
-            )));
+            return Err(Error::File {
+                reason: format!(
+                    "field `format`: {} (this build reads {SKILL_STATE_FORMAT})",
+                    state.format
+                ),
+                path: path.to_path_buf(),
+            });
         }
         Ok(state)
     }
@@ -183,7 +182,7 @@ impl SkillKnowledge {
         let cols = state.groups.first().map(|(_, x)| x.ncols());
         for (task, x) in &state.groups {
             if x.nrows() == 0 || Some(x.ncols()) != cols || x.iter().any(|v| !v.is_finite()) {
-                return Err(Error::Data(format!(
+                return Err(Error::input(format!(
                     "skill state: group of task {task} ({} x {}) is empty, ragged or not finite",
                     x.nrows(),
                     x.ncols()
@@ -193,7 +192,7 @@ impl SkillKnowledge {
         if let Some(t) = state.training
             && !state.groups.iter().any(|(g, _)| *g == t)
         {
-            return Err(Error::Data(format!(
+            return Err(Error::input(format!(
                 "skill state: training task {t} has no group"
             )));
         }
@@ -214,32 +213,13 @@ impl SkillKnowledge {
 fn fit_groups(cfg: &KnowledgeConfig, groups: &[(usize, Array2<f64>)]) -> Result<HdpModel> {
     let views: Vec<_> = groups.iter().map(|(_, x)| x.view()).collect();
     let x = concatenate(ndarray::Axis(0), &views)
-        .map_err(|e| Error::Data(format!("skill latents: {e}")))?;
+        .map_err(|e| Error::input(format!("skill latents: {e}")))?;
     let ids: Vec<usize> = groups
         .iter()
         .enumerate()
         .flat_map(|(g, (_, x))| std::iter::repeat_n(g, x.nrows()))
         .collect();
     Ok(fit_hdp(cfg, x.view(), &ids)?)
-}
-
-/// A knowledge snapshot as the policy's prior tensors on `device`: its `max_components`
-/// heaviest components (the policy's component slots; see [`KnowledgeSnapshot::heaviest`]).
-pub fn prior_tensors(
-    snapshot: &KnowledgeSnapshot,
-    max_components: usize,
-    device: Device,
-) -> Result<KnowledgeSnapshotTensors> {
-    let snapshot = &snapshot.heaviest(max_components);
-    let means: Vec<f64> = snapshot.means.iter().flatten().copied().collect();
-    let variances: Vec<f64> = snapshot.variances.iter().flatten().copied().collect();
-    Ok(KnowledgeSnapshotTensors::new(
-        &snapshot.weights,
-        &means,
-        &variances,
-        snapshot.d as i64,
-        device,
-    )?)
 }
 
 #[cfg(test)]

@@ -1,0 +1,189 @@
+//! The `evaluate` stage: after each task, closed-loop rollouts of every task seen so far fill
+//! one row of the success matrix.
+//!
+//! It owns the environment (a simulator started on first use) and borrows the policy: the
+//! trainer lends it with each request ([`EvalRequest::policy`]) and takes no step until the
+//! row has come back to it, so the policy is never used from two places at once.
+
+use std::cell::RefCell;
+use std::rc::Rc;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use stellar_data::{Environment, Task, TaskRound};
+use timely::container::CapacityContainerBuilder;
+use timely::dataflow::Stream;
+use timely::dataflow::channels::pact::Pipeline;
+use timely::dataflow::operators::generic::OutputBuilder;
+use timely::dataflow::operators::generic::builder_rc::OperatorBuilder;
+
+use crate::{ChunkPolicy, Error, success_rate};
+
+/// A request to evaluate a lent policy on `tasks`.
+pub struct EvalRequest<P> {
+    /// Position of the learned task in the stream (the row of R).
+    pub stage: usize,
+    /// The task just learned.
+    pub learned: Task,
+    /// Every task to evaluate, in stream order.
+    pub tasks: Vec<Task>,
+    /// The policy, lent by the trainer for the duration of the evaluation.
+    pub policy: Rc<RefCell<P>>,
+}
+
+impl<P> Clone for EvalRequest<P> {
+    fn clone(&self) -> Self {
+        Self {
+            stage: self.stage,
+            learned: self.learned.clone(),
+            tasks: self.tasks.clone(),
+            policy: Rc::clone(&self.policy),
+        }
+    }
+}
+
+/// One row of the success matrix.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalRow {
+    /// Position of the learned task in the stream.
+    pub stage: usize,
+    /// The task just learned.
+    pub learned: Task,
+    /// Success rate in `[0, 1]` on each evaluated task, in order.
+    pub row: Vec<f64>,
+    /// Wall time of the evaluation.
+    pub took: Duration,
+}
+
+/// An evaluation that failed.
+#[derive(Debug, Clone)]
+pub struct EvalFailure {
+    /// Position of the learned task in the stream.
+    pub stage: usize,
+    /// What went wrong.
+    pub error: Arc<Error>,
+}
+
+/// How the evaluate stage rolls out.
+pub struct EvalStage<F> {
+    /// Rollouts per task.
+    pub episodes: usize,
+    /// Step limit of one rollout.
+    pub max_steps: usize,
+    /// Starts the environment on first use (on the worker that evaluates).
+    pub environment: F,
+    /// Called after each task's rollouts with (task, its success rate) (progress display).
+    pub on_task: Box<dyn FnMut(&Task, f64)>,
+}
+
+/// The evaluate stage on a stream of requests.
+pub trait Evaluate<'scope, P: ChunkPolicy + 'static> {
+    /// A row of R per request; the second stream has evaluations that failed.
+    fn evaluate<F, E>(
+        self,
+        stage: EvalStage<F>,
+    ) -> (
+        Stream<'scope, TaskRound, Vec<EvalRow>>,
+        Stream<'scope, TaskRound, Vec<EvalFailure>>,
+    )
+    where
+        F: FnMut() -> Result<E, Error> + 'static,
+        E: Environment + 'static;
+}
+
+impl<'scope, P: ChunkPolicy + 'static> Evaluate<'scope, P>
+    for Stream<'scope, TaskRound, Vec<EvalRequest<P>>>
+{
+    fn evaluate<F, E>(
+        self,
+        stage: EvalStage<F>,
+    ) -> (
+        Stream<'scope, TaskRound, Vec<EvalRow>>,
+        Stream<'scope, TaskRound, Vec<EvalFailure>>,
+    )
+    where
+        F: FnMut() -> Result<E, Error> + 'static,
+        E: Environment + 'static,
+    {
+        let EvalStage {
+            episodes,
+            max_steps,
+            mut environment,
+            mut on_task,
+        } = stage;
+        let mut builder = OperatorBuilder::new("Evaluate".to_owned(), self.scope());
+        let mut input = builder.new_input(self, Pipeline);
+        let (rows_out, rows) = builder.new_output::<Vec<EvalRow>>();
+        let (fail_out, failures) = builder.new_output::<Vec<EvalFailure>>();
+        let mut rows_out = OutputBuilder::<_, CapacityContainerBuilder<Vec<EvalRow>>>::from(rows_out);
+        let mut fail_out =
+            OutputBuilder::<_, CapacityContainerBuilder<Vec<EvalFailure>>>::from(fail_out);
+        let mut env: Option<E> = None;
+        builder.build(move |_| {
+            move |_| {
+                let (mut rows_s, mut fail_s) = (rows_out.activate(), fail_out.activate());
+                input.for_each_stamp(|cap, data| {
+                    let Some(time) = cap.least().copied() else {
+                        return;
+                    };
+                    for batch in data {
+                        for request in batch.drain(..) {
+                            let started = Instant::now();
+                            let result = (|| -> Result<Vec<f64>, Error> {
+                                if env.is_none() {
+                                    env = Some(environment()?);
+                                }
+                                let Some(env) = env.as_mut() else {
+                                    return Ok(Vec::new());
+                                };
+                                let mut policy = request.policy.try_borrow_mut().map_err(|_| {
+                                    Error::Policy {
+                                        task: request.learned.instruction.clone(),
+                                        message: "the lent policy is in use elsewhere".into(),
+                                    }
+                                })?;
+                                let mut row = Vec::with_capacity(request.tasks.len());
+                                for task in &request.tasks {
+                                    policy.prepare(task).map_err(|message| Error::Policy {
+                                        task: task.instruction.clone(),
+                                        message,
+                                    })?;
+                                    let rate =
+                                        success_rate(env, &mut *policy, task, episodes, max_steps);
+                                    let finished = policy.finish();
+                                    let (rate, _) = rate?;
+                                    finished.map_err(|message| Error::Policy {
+                                        task: task.instruction.clone(),
+                                        message,
+                                    })?;
+                                    on_task(task, rate);
+                                    row.push(rate);
+                                }
+                                Ok(row)
+                            })();
+                            match result {
+                                Ok(row) => {
+                                    let c = cap.delayed(&time, rows_s.output_index());
+                                    rows_s.session(&c).give(EvalRow {
+                                        stage: request.stage,
+                                        learned: request.learned,
+                                        row,
+                                        took: started.elapsed(),
+                                    });
+                                }
+                                Err(error) => {
+                                    let c = cap.delayed(&time, fail_s.output_index());
+                                    fail_s.session(&c).give(EvalFailure {
+                                        stage: request.stage,
+                                        error: Arc::new(error),
+                                    });
+                                }
+                            }
+                        }
+                    }
+                });
+            }
+        });
+        (rows, failures)
+    }
+}

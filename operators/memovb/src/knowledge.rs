@@ -1,0 +1,351 @@
+//! The `knowledge` stage: the knowledge space's updates (memoVB's local and global steps and
+//! its birth / merge / delete moves; TS-Stellar's skill HDP), with the global statistics of
+//! the published snapshot summed by the differential `memo_stats` collection.
+//!
+//! ```text
+//!  latents --> fit ------ per-batch summaries: SS_old[b] out, SS_new[b] in --> memo_stats
+//!               |                                                                 |
+//!               +-- round (task, version, K, skills, state) --> publish <-- global statistics
+//!                                                                  |
+//!                                                       versioned snapshot
+//! ```
+//!
+//! `fit` owns the knowledge space ([`KnowledgeSpace`]): it runs where the latents arrive (the
+//! worker that trains), updates the space with a round's latents, and emits every batch's summary
+//! change as a retraction of what it published before and an insertion of the new summary, in
+//! fixed point. `memo_stats` (the collection of [`crate::MemoStats`]) sums them by statistic,
+//! sharded across all workers; `publish` decodes the sum once the round is complete and runs
+//! the global step on it. So the snapshot the policy trains against is the collection's: a
+//! change of its input changes the snapshot.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use differential_dataflow::AsCollection;
+use ndarray::Array2;
+use stellar_data::TaskRound;
+use stellar_knowledge::{KnowledgeSnapshot, KnowledgeSpace, MemoVbState, SkillKnowledge, SkillState};
+use timely::dataflow::channels::pact::{Exchange, Pipeline};
+use timely::dataflow::operators::Capability;
+use timely::dataflow::operators::generic::OutputBuilder;
+use timely::dataflow::operators::generic::builder_rc::OperatorBuilder;
+use timely::dataflow::operators::generic::operator::Operator;
+use timely::dataflow::Stream;
+use timely::container::CapacityContainerBuilder;
+
+use crate::error::Error;
+use crate::fixed::{StatKey, encode};
+use crate::operator::{BatchId, MemoStats};
+use crate::publish::snapshot_from_total;
+
+/// One round's latents, encoded by the VAE of that moment.
+#[derive(Debug, Clone)]
+pub struct RoundLatents {
+    /// Dataset index of the task.
+    pub task: usize,
+    /// The task's knowledge round (0-based).
+    pub round: usize,
+    /// The optimisation step after which the latents were encoded.
+    pub step: usize,
+    /// Seed of memoVB's moves for this task (used when its first round starts).
+    pub moves_seed: u64,
+    /// Task-level latents, `n x D`.
+    pub z_task: Arc<Array2<f64>>,
+    /// TS-Stellar's skill latents, `n x D`.
+    pub z_skill: Option<Array2<f64>>,
+    /// Time the encoding took.
+    pub encode_time: Duration,
+}
+
+/// The knowledge space after a round: what the trainer installs and the sinks record.
+#[derive(Debug, Clone)]
+pub struct KnowledgeUpdate {
+    /// Dataset index of the task.
+    pub task: usize,
+    /// The round.
+    pub round: usize,
+    /// The optimisation step it followed.
+    pub step: usize,
+    /// The task-level snapshot, from the collection's global statistics.
+    pub snapshot: KnowledgeSnapshot,
+    /// TS-Stellar's skill space after the round (each task's skill mixture).
+    pub skills: Option<Arc<SkillKnowledge>>,
+    /// The task-level latents it was fitted to.
+    pub latents: Arc<Array2<f64>>,
+    /// Encoding plus fitting time.
+    pub took: Duration,
+    /// The whole state, for checkpoints: memoVB's and (TS-Stellar) the skill space's.
+    pub state: Arc<(MemoVbState, Option<SkillState>)>,
+}
+
+/// A knowledge update that failed.
+#[derive(Debug, Clone)]
+pub struct KnowledgeFailure {
+    /// Dataset index of the task.
+    pub task: usize,
+    /// What went wrong.
+    pub error: Arc<Error>,
+}
+
+/// What `fit` tells `publish` about a round besides the statistics.
+#[derive(Debug, Clone)]
+struct RoundMeta {
+    task: usize,
+    round: usize,
+    step: usize,
+    version: u64,
+    k: usize,
+    skills: Option<Arc<SkillKnowledge>>,
+    latents: Arc<Array2<f64>>,
+    took: Duration,
+    state: Arc<(MemoVbState, Option<SkillState>)>,
+}
+
+type StatUpdate = ((BatchId, StatKey), TaskRound, i128);
+
+/// The knowledge stage on a stream of round latents.
+pub trait FitKnowledge<'scope> {
+    /// Updates `space` with every round's latents and publishes the snapshot of each round;
+    /// the second stream has the updates that failed (the run stops at the first).
+    ///
+    /// # Examples
+    ///
+    /// ```
+    /// use std::sync::{Arc, Mutex};
+    /// use ndarray::Array2;
+    /// use stellar_knowledge::{KnowledgeConfig, KnowledgeSpace, SpaceKind};
+    /// use stellar_memovb::{FitKnowledge, RoundLatents};
+    /// use timely::dataflow::operators::{Inspect, ToStream};
+    ///
+    /// let seen = Arc::new(Mutex::new(Vec::new()));
+    /// let sink = Arc::clone(&seen);
+    /// timely::example(move |scope| {
+    ///     let z = Array2::from_shape_fn((40, 2), |(i, j)| (i % 2) as f64 * 5.0 + 0.01 * (i * 2 + j) as f64);
+    ///     let latents = RoundLatents {
+    ///         task: 0, round: 0, step: 0, moves_seed: 7,
+    ///         z_task: Arc::new(z), z_skill: None, encode_time: Default::default(),
+    ///     };
+    ///     let space = KnowledgeSpace::new(KnowledgeConfig::default(), 2, SpaceKind::Tasks).unwrap();
+    ///     let (updates, _failures) = vec![latents].to_stream(scope).container::<Vec<_>>().fit_knowledge(space);
+    ///     updates.inspect(move |u| sink.lock().unwrap().push(u.snapshot.k));
+    /// });
+    /// assert_eq!(seen.lock().unwrap().len(), 1);
+    /// ```
+    fn fit_knowledge(
+        self,
+        space: KnowledgeSpace,
+    ) -> (
+        Stream<'scope, TaskRound, Vec<KnowledgeUpdate>>,
+        Stream<'scope, TaskRound, Vec<KnowledgeFailure>>,
+    );
+
+    /// [`FitKnowledge::fit_knowledge`] with a name for the dataflow graph.
+    fn fit_knowledge_named(
+        self,
+        name: &str,
+        space: KnowledgeSpace,
+    ) -> (
+        Stream<'scope, TaskRound, Vec<KnowledgeUpdate>>,
+        Stream<'scope, TaskRound, Vec<KnowledgeFailure>>,
+    );
+}
+
+impl<'scope> FitKnowledge<'scope> for Stream<'scope, TaskRound, Vec<RoundLatents>> {
+    fn fit_knowledge(
+        self,
+        space: KnowledgeSpace,
+    ) -> (
+        Stream<'scope, TaskRound, Vec<KnowledgeUpdate>>,
+        Stream<'scope, TaskRound, Vec<KnowledgeFailure>>,
+    ) {
+        self.fit_knowledge_named("Knowledge", space)
+    }
+
+    fn fit_knowledge_named(
+        self,
+        name: &str,
+        space: KnowledgeSpace,
+    ) -> (
+        Stream<'scope, TaskRound, Vec<KnowledgeUpdate>>,
+        Stream<'scope, TaskRound, Vec<KnowledgeFailure>>,
+    ) {
+        let cfg = space.memo().config().clone();
+        let d = space.memo().d();
+        let (stats, meta, failures) = fit(self, name, space);
+        let global = stats
+            .as_collection()
+            .global_stats_named(&format!("MemoStats: {name}"))
+            .inner;
+        let updates = global.binary_frontier(
+            meta,
+            Exchange::new(|_: &((StatKey, i128), TaskRound, isize)| 0u64),
+            Pipeline,
+            &format!("Publish: {name}"),
+            move |_, _| {
+                // The collection's accumulated content, and changes not yet complete.
+                let mut total: BTreeMap<StatKey, i128> = BTreeMap::new();
+                let mut pending: Vec<((StatKey, i128), TaskRound, isize)> = Vec::new();
+                let mut rounds: BTreeMap<TaskRound, (Capability<TaskRound>, RoundMeta)> =
+                    BTreeMap::new();
+                move |(stats_in, stats_frontier), (meta_in, meta_frontier), output| {
+                    stats_in.for_each(|_, data| pending.append(data));
+                    meta_in.for_each_stamp(|cap, data| {
+                        let Some(cap) = cap.retain_least(output.output_index()) else {
+                            return;
+                        };
+                        for batch in data {
+                            for m in batch.drain(..) {
+                                rounds.insert(*cap.time(), (cap.clone(), m));
+                            }
+                        }
+                    });
+                    while let Some((&time, _)) = rounds.iter().next() {
+                        if stats_frontier.less_equal(&time) || meta_frontier.less_equal(&time) {
+                            break;
+                        }
+                        let Some((cap, m)) = rounds.remove(&time) else {
+                            break;
+                        };
+                        // Every change at or before this round is final: fold it in.
+                        let (mut now, later): (Vec<_>, Vec<_>) =
+                            pending.drain(..).partition(|(_, t, _)| *t <= time);
+                        pending = later;
+                        now.sort_by_key(|(_, t, _)| *t);
+                        for ((key, value), _, diff) in now {
+                            match diff {
+                                1 => {
+                                    total.insert(key, value);
+                                }
+                                -1 => {
+                                    if total.get(&key) == Some(&value) {
+                                        total.remove(&key);
+                                    }
+                                }
+                                _ => {}
+                            }
+                        }
+                        match snapshot_from_total(&cfg, d, m.k, m.version, &total) {
+                            Ok(snapshot) => output.session(&cap).give(KnowledgeUpdate {
+                                task: m.task,
+                                round: m.round,
+                                step: m.step,
+                                snapshot,
+                                skills: m.skills,
+                                latents: m.latents,
+                                took: m.took,
+                                state: m.state,
+                            }),
+                            // The global step on the exact sum of a state memoVB accepted
+                            // cannot fail where memoVB's own did not; should it, the round
+                            // is not published and the trainer's wait reports it.
+                            Err(_) => {}
+                        }
+                    }
+                }
+            },
+        );
+        (updates.container::<Vec<KnowledgeUpdate>>(), failures)
+    }
+}
+
+/// The `fit` operator: (statistics changes, round meta, failures).
+#[allow(clippy::type_complexity)]
+fn fit<'scope>(
+    latents: Stream<'scope, TaskRound, Vec<RoundLatents>>,
+    name: &str,
+    mut space: KnowledgeSpace,
+) -> (
+    Stream<'scope, TaskRound, Vec<StatUpdate>>,
+    Stream<'scope, TaskRound, Vec<RoundMeta>>,
+    Stream<'scope, TaskRound, Vec<KnowledgeFailure>>,
+) {
+    let mut builder = OperatorBuilder::new(format!("Fit: {name}"), latents.scope());
+    // The latents arrive on the worker that trains; the statistics are sharded from here.
+    let mut input = builder.new_input(latents, Pipeline);
+    let (stats_out, stats) = builder.new_output::<Vec<StatUpdate>>();
+    let (meta_out, meta) = builder.new_output::<Vec<RoundMeta>>();
+    let (fail_out, failures) = builder.new_output::<Vec<KnowledgeFailure>>();
+    let mut stats_out = OutputBuilder::<_, CapacityContainerBuilder<Vec<StatUpdate>>>::from(stats_out);
+    let mut meta_out = OutputBuilder::<_, CapacityContainerBuilder<Vec<RoundMeta>>>::from(meta_out);
+    let mut fail_out =
+        OutputBuilder::<_, CapacityContainerBuilder<Vec<KnowledgeFailure>>>::from(fail_out);
+    // What the collection holds for each batch (fixed point), to retract on its next change.
+    let mut published: Vec<Vec<(StatKey, i128)>> = Vec::new();
+    builder.build(move |_capabilities| {
+        move |_frontiers| {
+            let mut stats_s = stats_out.activate();
+            let mut meta_s = meta_out.activate();
+            let mut fail_s = fail_out.activate();
+            input.for_each_stamp(|cap, data| {
+                let Some(time) = cap.least().copied() else {
+                    return;
+                };
+                for batch in data {
+                    for l in batch.drain(..) {
+                        let started = Instant::now();
+                        let task = l.task;
+                        let result = space
+                            .update(task, l.moves_seed, l.z_task.view(), l.z_skill)
+                            .map_err(Error::from)
+                            .and_then(|round| {
+                                let memo = space.memo();
+                                let mut changes = Vec::new();
+                                let mut now = Vec::with_capacity(memo.batches().len());
+                                for (b, batch) in memo.batches().iter().enumerate() {
+                                    let enc = encode(&batch.ss)?;
+                                    if published.get(b) != Some(&enc) {
+                                        for (key, v) in published.get(b).into_iter().flatten() {
+                                            changes.push(((b as BatchId, *key), time, -*v));
+                                        }
+                                        for (key, v) in &enc {
+                                            changes.push(((b as BatchId, *key), time, *v));
+                                        }
+                                    }
+                                    now.push(enc);
+                                }
+                                // Batches memoVB no longer has (none today) leave entirely.
+                                for (b, old) in published.iter().enumerate().skip(now.len()) {
+                                    for (key, v) in old {
+                                        changes.push(((b as BatchId, *key), time, -*v));
+                                    }
+                                }
+                                let state = Arc::new((
+                                    memo.to_state(),
+                                    space.skills().map(SkillKnowledge::state),
+                                ));
+                                Ok((round, changes, now, state))
+                            });
+                        match result {
+                            Ok((round, changes, now, state)) => {
+                                published = now;
+                                let stats_cap = cap.delayed(&time, stats_s.output_index());
+                                stats_s.session(&stats_cap).give_iterator(changes.into_iter());
+                                let meta_cap = cap.delayed(&time, meta_s.output_index());
+                                meta_s.session(&meta_cap).give(RoundMeta {
+                                    task,
+                                    round: l.round,
+                                    step: l.step,
+                                    version: space.memo().version(),
+                                    k: round.k,
+                                    skills: space.skills().cloned().map(Arc::new),
+                                    latents: l.z_task,
+                                    took: l.encode_time + started.elapsed(),
+                                    state,
+                                });
+                            }
+                            Err(error) => {
+                                let fail_cap = cap.delayed(&time, fail_s.output_index());
+                                fail_s.session(&fail_cap).give(KnowledgeFailure {
+                                    task,
+                                    error: Arc::new(error),
+                                });
+                            }
+                        }
+                    }
+                }
+            });
+        }
+    });
+    (stats, meta, failures)
+}

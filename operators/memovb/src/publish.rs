@@ -1,0 +1,67 @@
+//! The knowledge snapshot the policy reads, computed from the exact (fixed-point) global
+//! statistics: the differential collection's sum in the dataflow, the same integer sum
+//! ([`exact_total`]) outside it, so both give the same bits.
+
+use std::collections::BTreeMap;
+
+use stellar_knowledge::{
+    DpmmModel, KnowledgeConfig, KnowledgeSnapshot, MemoVb, Prior, Summary,
+};
+
+use crate::error::Result;
+use crate::fixed::{StatKey, decode, encode};
+
+/// The fixed-point sum of every memoized batch summary of `memo` (what the collection holds).
+pub fn exact_total(memo: &MemoVb) -> Result<BTreeMap<StatKey, i128>> {
+    let mut total: BTreeMap<StatKey, i128> = BTreeMap::new();
+    for batch in memo.batches() {
+        add_summary(&mut total, &batch.ss, 1)?;
+    }
+    total.retain(|_, v| *v != 0);
+    Ok(total)
+}
+
+/// Adds `sign` times `ss`'s fixed-point statistics into `total`.
+pub fn add_summary(total: &mut BTreeMap<StatKey, i128>, ss: &Summary, sign: i128) -> Result<()> {
+    for (key, v) in encode(ss)? {
+        *total.entry(key).or_insert(0) += sign * v;
+    }
+    Ok(())
+}
+
+/// The versioned snapshot of the DP mixture whose global statistics are `total` (K at least
+/// `k`): the global step (bnpy's) from the decoded summary, its ELBO, the counts.
+pub fn snapshot_from_total(
+    cfg: &KnowledgeConfig,
+    d: usize,
+    k: usize,
+    version: u64,
+    total: &BTreeMap<StatKey, i128>,
+) -> Result<KnowledgeSnapshot> {
+    let ss = decode(cfg.obs, d, k, total.iter());
+    let prior = Prior::new(cfg.obs, d, cfg.sf, cfg.kappa0);
+    let model = DpmmModel::global_step(&prior, cfg.gamma1, cfg.gamma0, &ss)?;
+    let elbo = model.elbo(&ss)?;
+    Ok(KnowledgeSnapshot::from_dpmm(
+        &model,
+        &ss.n.to_vec(),
+        version,
+        Some(elbo),
+    ))
+}
+
+/// [`snapshot_from_total`] of [`exact_total`]: the snapshot the dataflow publishes for
+/// `memo`'s current state (None before any data).
+pub fn exact_snapshot(memo: &MemoVb) -> Result<Option<KnowledgeSnapshot>> {
+    if memo.model().is_none() {
+        return Ok(None);
+    }
+    let total = exact_total(memo)?;
+    Ok(Some(snapshot_from_total(
+        memo.config(),
+        memo.d(),
+        memo.k(),
+        memo.version(),
+        &total,
+    )?))
+}

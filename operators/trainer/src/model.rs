@@ -1,0 +1,327 @@
+//! The policy being learned, as every stage that uses it sees it: the networks, the cached
+//! frozen text encoder, and the knowledge priors the latest knowledge update installed.
+//!
+//! The `train` stage owns it and lends it (an `Rc<RefCell<_>>`, on the one worker that
+//! trains) to `latent` and `evaluate` with each request; it takes no optimisation step until
+//! the reply is back, so a lent model is never changed under a reader.
+
+use std::sync::Arc;
+
+use ndarray::Array2;
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use stellar_data::{Observation as EnvObservation, Task};
+use stellar_eval::ChunkPolicy;
+use stellar_knowledge::{KnowledgeSnapshot, SkillKnowledge};
+use stellar_policy::{
+    CachedTextEncoder, KnowledgeSnapshotTensors, Policy, PolicyConfig, RoutingSensitivity,
+    StellarPolicy, TextEncoder,
+};
+use stellar_replay::ChunkSample;
+use tch::{Device, Tensor};
+
+use crate::batch::observation;
+use crate::error::{Error, Result};
+
+/// What [`PolicyModel::inspect`] saw on a few samples.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Inspection {
+    /// Mean router probability of each expert.
+    pub expert_usage: Vec<f64>,
+    /// One predicted chunk per sample: `chunk` rows of `A` actions.
+    pub predicted: Vec<Vec<Vec<f32>>>,
+    /// Each sample's demonstrated chunk (its valid steps only), rows of `A`.
+    pub demonstrated: Vec<Vec<Vec<f32>>>,
+}
+
+/// The policy networks with their text encoder and knowledge priors.
+pub struct PolicyModel<E: TextEncoder> {
+    policy: StellarPolicy,
+    text: CachedTextEncoder<E>,
+    cameras: Vec<String>,
+    device: Device,
+    /// TS-Stellar: the skill space of the latest update and the task it was trained for.
+    skills: Option<(Arc<SkillKnowledge>, usize)>,
+}
+
+impl<E: TextEncoder> std::fmt::Debug for PolicyModel<E> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PolicyModel")
+            .field("variant", &self.policy.config().variant)
+            .field("cameras", &self.cameras)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<E: TextEncoder> PolicyModel<E> {
+    /// Builds the networks of `cfg` (initialised from torch's generator: seed it first).
+    pub fn new(cfg: PolicyConfig, text: E) -> Result<Self> {
+        let cameras = cfg.data.cameras.iter().map(|c| c.name.clone()).collect();
+        let policy = StellarPolicy::new(cfg)?;
+        let device = policy.device();
+        Ok(Self {
+            policy,
+            text: CachedTextEncoder::new(text),
+            cameras,
+            device,
+            skills: None,
+        })
+    }
+
+    /// The networks.
+    pub fn policy(&self) -> &StellarPolicy {
+        &self.policy
+    }
+
+    /// The networks, mutably (the optimiser's steps).
+    pub fn policy_mut(&mut self) -> &mut StellarPolicy {
+        &mut self.policy
+    }
+
+    /// The policy's knowledge-component slots (priors keep the heaviest this many).
+    pub fn max_components(&self) -> usize {
+        self.policy.config().knowledge.max_components as usize
+    }
+
+    /// The cameras the policy reads, in order.
+    pub fn cameras(&self) -> &[String] {
+        &self.cameras
+    }
+
+    /// The device the networks live on.
+    pub fn device(&self) -> Device {
+        self.device
+    }
+
+    /// The text encoder (with its cache).
+    pub fn text_mut(&mut self) -> &mut CachedTextEncoder<E> {
+        &mut self.text
+    }
+
+    /// Replaces the networks (a checkpoint's); priors stay to be installed again.
+    pub fn replace_policy(&mut self, policy: StellarPolicy) -> Result<()> {
+        if policy.config() != self.policy.config() {
+            return Err(Error::Data(
+                "the checkpoint's policy configuration differs from this run's".into(),
+            ));
+        }
+        self.policy = policy;
+        self.policy.set_training(true);
+        Ok(())
+    }
+
+    /// Installs a knowledge update: the task-level snapshot as the task prior and, for
+    /// TS-Stellar, `task`'s skill mixture as the skill prior (training goes on under it).
+    pub fn install_knowledge(
+        &mut self,
+        snapshot: &KnowledgeSnapshot,
+        skills: Option<Arc<SkillKnowledge>>,
+        task: usize,
+    ) -> Result<()> {
+        let prior = prior_tensors(snapshot, self.max_components(), self.device)?;
+        self.policy.set_task_prior(Box::new(prior))?;
+        if let Some(space) = skills {
+            self.skills = Some((space, task));
+            self.use_skill_prior_of(task)?;
+        }
+        Ok(())
+    }
+
+    /// TS-Stellar: installs task `task`'s skill mixture (its HDP group's weights over the
+    /// shared skills; the top-level mixture for a task without a group) as the skill prior.
+    /// Does nothing for the other variants or before the first knowledge update.
+    pub fn use_skill_prior_of(&mut self, task: usize) -> Result<()> {
+        let Some((space, _)) = &self.skills else {
+            return Ok(());
+        };
+        let Some(snapshot) = space.snapshot_for(task)? else {
+            return Ok(());
+        };
+        let prior = prior_tensors(&snapshot, self.max_components(), self.device)?;
+        self.policy.set_skill_prior(Box::new(prior))?;
+        Ok(())
+    }
+
+    /// The skill mixture training runs under (TS-Stellar, after an update).
+    pub fn training_skill_prior(&self) -> Result<Option<KnowledgeSnapshot>> {
+        match &self.skills {
+            Some((space, task)) => Ok(space.snapshot_for(*task)?),
+            None => Ok(None),
+        }
+    }
+
+    /// The current VAE's latents of `samples` at latent level `level` (0 = task, 1 = skill):
+    /// posterior samples when `sample`, posterior means otherwise; `n x D`, on the CPU.
+    pub fn encode_latents(
+        &mut self,
+        samples: &[&ChunkSample],
+        level: usize,
+        sample: bool,
+    ) -> Result<Array2<f64>> {
+        let mut rows: Vec<f64> = Vec::with_capacity(samples.len() * 10);
+        let mut d = 0;
+        for part in samples.chunks(256) {
+            let obs = observation(part, &self.cameras, &mut self.text, self.device)?;
+            let levels = self.policy.latents(&obs, sample)?;
+            let z = levels
+                .get(level)
+                .ok_or_else(|| Error::Data(format!("this variant has no latent level {level}")))?
+                .to_device(Device::Cpu)
+                .to_kind(tch::Kind::Double)
+                .contiguous();
+            d = z.size()[1] as usize;
+            let values: Vec<f64> = Vec::<f64>::try_from(z.view([-1]))?;
+            rows.extend(values);
+        }
+        let n = rows.len() / d.max(1);
+        Array2::from_shape_vec((n, d), rows).map_err(|e| Error::Data(format!("latents: {e}")))
+    }
+
+    /// The policy on a few `samples` for inspection (Rerun), in evaluation mode: the mean
+    /// routing weight per expert and a predicted chunk per sample beside its demonstration.
+    /// The sampling noise comes from a generator seeded by `seed`, not torch's, so inspecting
+    /// changes nothing that training or evaluation draws.
+    pub fn inspect(&mut self, samples: &[&ChunkSample], seed: u64) -> Result<Inspection> {
+        if samples.is_empty() {
+            return Err(Error::Data("inspect: no samples".into()));
+        }
+        let was_training = self.policy.is_training();
+        self.policy.set_training(false);
+        let result = self.inspect_eval(samples, seed);
+        self.policy.set_training(was_training);
+        result
+    }
+
+    fn inspect_eval(&mut self, samples: &[&ChunkSample], seed: u64) -> Result<Inspection> {
+        let o = observation(samples, &self.cameras, &mut self.text, self.device)?;
+        let expert_usage = self.policy.expert_usage(&o)?;
+        let cfg = self.policy.config();
+        let (chunk, a) = (cfg.chunk as usize, cfg.data.action_dim as usize);
+        let mut rng = StdRng::seed_from_u64(seed);
+        let noise: Vec<f32> = (0..samples.len() * chunk * a)
+            .map(|_| standard_normal(&mut rng))
+            .collect();
+        let noise = Tensor::from_slice(&noise).view([samples.len() as i64, chunk as i64, a as i64]);
+        let pred = self
+            .policy
+            .predict_action_chunk_from(&o, &noise)?
+            .to_device(Device::Cpu)
+            .to_kind(tch::Kind::Float)
+            .contiguous();
+        let flat: Vec<f32> = Vec::<f32>::try_from(pred.view([-1]))?;
+        let rows = |v: &[f32], dim: usize| -> Vec<Vec<f32>> {
+            v.chunks(dim.max(1)).map(<[f32]>::to_vec).collect()
+        };
+        let predicted = flat.chunks(chunk * a).map(|c| rows(c, a)).collect();
+        let demonstrated = samples
+            .iter()
+            .map(|s| {
+                let valid = s.valid.min(s.chunk()) * s.action_dim;
+                rows(&s.actions[..valid], s.action_dim)
+            })
+            .collect();
+        Ok(Inspection {
+            expert_usage,
+            predicted,
+            demonstrated,
+        })
+    }
+
+    /// How much the routers listen to e_know versus e_lang, on paired samples `a` and `b` (the
+    /// same number; typically of two tasks): see [`StellarPolicy::routing_sensitivity`]. None
+    /// for ER.
+    pub fn routing_sensitivity(
+        &mut self,
+        a: &[&ChunkSample],
+        b: &[&ChunkSample],
+    ) -> Result<Option<RoutingSensitivity>> {
+        if a.is_empty() || a.len() != b.len() {
+            return Err(Error::Data(format!(
+                "routing_sensitivity: {} and {} samples; give the same number, at least one",
+                a.len(),
+                b.len()
+            )));
+        }
+        let oa = observation(a, &self.cameras, &mut self.text, self.device)?;
+        let ob = observation(b, &self.cameras, &mut self.text, self.device)?;
+        Ok(self.policy.routing_sensitivity(&oa, &ob)?)
+    }
+
+    /// One action chunk for an environment observation of `task`.
+    pub fn act(&mut self, task: &Task, obs: &EnvObservation) -> Result<Vec<Vec<f32>>> {
+        let sample = ChunkSample {
+            task: Arc::new(task.clone()),
+            episode: 0,
+            frame: 0,
+            state: obs.state.clone(),
+            images: obs.images.clone(),
+            actions: Vec::new(),
+            action_dim: 1,
+            valid: 0,
+        };
+        let o = observation(&[&sample], &self.cameras, &mut self.text, self.device)?;
+        let chunk: Tensor = tch::no_grad(|| self.policy.predict_action_chunk(&o))?;
+        let chunk = chunk
+            .squeeze_dim(0)
+            .to_device(Device::Cpu)
+            .to_kind(tch::Kind::Float);
+        let a = chunk.size()[1] as usize;
+        let flat: Vec<f32> = Vec::<f32>::try_from(chunk.contiguous().view([-1]))?;
+        Ok(flat.chunks(a).map(<[f32]>::to_vec).collect())
+    }
+}
+
+/// Rollouts: each task is rolled out in evaluation mode under its own skill mixture (the
+/// instruction names the task); afterwards training resumes under the trained task's.
+impl<E: TextEncoder> ChunkPolicy for PolicyModel<E> {
+    fn prepare(&mut self, task: &Task) -> std::result::Result<(), String> {
+        self.policy.set_training(false);
+        self.use_skill_prior_of(task.index)
+            .map_err(|e| e.to_string())
+    }
+
+    fn finish(&mut self) -> std::result::Result<(), String> {
+        let training = self.skills.as_ref().map(|(_, t)| *t);
+        let restored = match training {
+            Some(t) => self.use_skill_prior_of(t).map_err(|e| e.to_string()),
+            None => Ok(()),
+        };
+        self.policy.set_training(true);
+        restored
+    }
+
+    fn act(
+        &mut self,
+        task: &Task,
+        observation: &EnvObservation,
+    ) -> std::result::Result<Vec<Vec<f32>>, String> {
+        PolicyModel::act(self, task, observation).map_err(|e| e.to_string())
+    }
+}
+
+/// A knowledge snapshot as the policy's prior tensors on `device`: its `max_components`
+/// heaviest components (the policy's component slots; see [`KnowledgeSnapshot::heaviest`]).
+pub fn prior_tensors(
+    snapshot: &KnowledgeSnapshot,
+    max_components: usize,
+    device: Device,
+) -> Result<KnowledgeSnapshotTensors> {
+    let snapshot = &snapshot.heaviest(max_components);
+    let means: Vec<f64> = snapshot.means.iter().flatten().copied().collect();
+    let variances: Vec<f64> = snapshot.variances.iter().flatten().copied().collect();
+    Ok(KnowledgeSnapshotTensors::new(
+        &snapshot.weights,
+        &means,
+        &variances,
+        snapshot.d as i64,
+        device,
+    )?)
+}
+
+/// One N(0, 1) draw by Box-Muller (rand alone has no normal distribution).
+fn standard_normal(rng: &mut StdRng) -> f32 {
+    use rand::Rng;
+    let u1: f64 = 1.0 - rng.random::<f64>();
+    let u2: f64 = rng.random::<f64>();
+    ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
+}

@@ -1,0 +1,310 @@
+//! The dataflow's sink operators: the checkpoint writer, the Rerun recording and the progress
+//! display. Each consumes streams of the graph; none feeds anything back.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use stellar_data::{Task, TaskRound, position_of, task_round};
+use stellar_eval::EvalRow;
+use stellar_knowledge::{MemoVbState, SkillState};
+use stellar_memovb::KnowledgeUpdate;
+use stellar_replay::ReplaySaved;
+use stellar_trainer::{StepLog, TaskDone};
+use timely::container::CapacityContainerBuilder;
+use timely::dataflow::Stream;
+use timely::dataflow::channels::pact::Pipeline;
+use timely::dataflow::operators::Capability;
+use timely::dataflow::operators::Inspect;
+use timely::dataflow::operators::generic::OutputBuilder;
+use timely::dataflow::operators::generic::builder_rc::OperatorBuilder;
+
+use crate::checkpoint::{CheckpointParts, Checkpointer};
+use crate::dataflow::StageResult;
+use crate::error::StageError;
+use crate::rerun_log::{SharedRunLog, with_log};
+
+/// Where a run's results go besides the captured outcome.
+pub struct Sinks {
+    /// Checkpoints after every task (None: none, e.g. the multitask bound).
+    pub checkpoints: Option<Checkpointer>,
+    /// The run's Rerun recording.
+    pub rerun: Option<SharedRunLog>,
+    /// Progress bars and lines.
+    pub progress: Progress,
+}
+
+/// Progress bars of one run.
+#[derive(Clone)]
+pub struct Progress {
+    /// The bars.
+    pub bars: MultiProgress,
+    /// The run's label (`T-Stellar s0`).
+    pub label: String,
+    /// Steps per task (the bar's length).
+    pub steps_per_task: usize,
+}
+
+/// Prints a line above the bars, or to stderr when the bars are hidden (not a terminal), so
+/// logs of unattended runs still show progress.
+pub fn say(bars: &MultiProgress, line: String) {
+    if bars.is_hidden() {
+        eprintln!("{line}");
+    } else {
+        let _ = bars.println(line);
+    }
+}
+
+/// [`say`] for a single bar.
+pub fn say_bar(pb: &ProgressBar, line: String) {
+    if pb.is_hidden() {
+        eprintln!("{line}");
+    } else {
+        pb.println(line);
+    }
+}
+
+fn bar(bars: &MultiProgress, len: u64, prefix: String) -> ProgressBar {
+    let pb = bars.add(ProgressBar::new(len));
+    pb.set_style(
+        ProgressStyle::with_template("{prefix:>24} [{bar:30}] {pos}/{len} {msg} ({elapsed})")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    pb.set_prefix(prefix);
+    pb
+}
+
+impl Progress {
+    /// A training bar per task, fed by the step logs.
+    pub fn steps_sink(&self, steps: &Stream<'_, TaskRound, Vec<StepLog>>) {
+        let me = self.clone();
+        let mut current: Option<(usize, ProgressBar)> = None;
+        steps.clone().inspect(move |s| {
+            if current.as_ref().map(|(t, _)| *t) != Some(s.task) {
+                if let Some((_, pb)) = current.take() {
+                    pb.finish();
+                }
+                let pb = bar(
+                    &me.bars,
+                    me.steps_per_task as u64,
+                    format!("{} train task {}", me.label, s.task),
+                );
+                current = Some((s.task, pb));
+            }
+            if let Some((_, pb)) = current.as_ref() {
+                pb.inc(1);
+                if s.step % 10 == 0 {
+                    let k = s.components.map_or(String::new(), |k| format!(" K={k}"));
+                    pb.set_message(format!("loss {:.3}{k}", s.loss.total));
+                }
+                if s.step + 1 >= me.steps_per_task {
+                    pb.finish_with_message(format!("loss {:.3}", s.loss.total));
+                }
+            }
+        });
+    }
+
+    /// Called by the evaluate stage after each task's rollouts.
+    pub fn eval_callback(&self) -> Box<dyn FnMut(&Task, f64)> {
+        let me = self.clone();
+        Box::new(move |task, rate| {
+            let name = task.name.clone().unwrap_or_else(|| task.instruction.clone());
+            say(
+                &me.bars,
+                format!("{}: {name}: {:.0}% success", me.label, rate * 100.0),
+            );
+        })
+    }
+
+    /// A line per finished task.
+    pub fn done_line(&self, d: &TaskDone) {
+        let name = d
+            .task
+            .name
+            .clone()
+            .unwrap_or_else(|| format!("\"{}\"", d.task.instruction));
+        let pct: Vec<String> = d.row.row.iter().map(|v| format!("{:.0}%", v * 100.0)).collect();
+        let k = d
+            .log
+            .knowledge
+            .last()
+            .map_or(String::new(), |u| format!(", {} knowledge components", u.snapshot.k));
+        say(
+            &self.bars,
+            format!(
+                "{}: learned {name} in {:.0} s (loss {:.3}{k}, replay {} samples); success on \
+                 the seen tasks: {} ({:.0} s)",
+                self.label,
+                d.log.train_time.as_secs_f64(),
+                d.log.final_loss.total,
+                d.log.replay_len,
+                pct.join(", "),
+                d.row.took.as_secs_f64()
+            ),
+        );
+    }
+}
+
+/// The Rerun sink: every step's losses and K, every knowledge update, each task's inspection
+/// and each row of R.
+pub fn rerun_sink<'s>(
+    sinks: &Arc<Sinks>,
+    steps: &Stream<'s, TaskRound, Vec<StepLog>>,
+    updates: &Stream<'s, TaskRound, Vec<KnowledgeUpdate>>,
+    done: &Stream<'s, TaskRound, Vec<TaskDone>>,
+    rows: &Stream<'s, TaskRound, Vec<EvalRow>>,
+) {
+    let Some(log) = sinks.rerun.clone() else {
+        return;
+    };
+    let bars = sinks.progress.bars.clone();
+    let (l, b) = (log.clone(), bars.clone());
+    steps
+        .clone()
+        .inspect(move |s| with_log(Some(&l), &b, |r| r.step(s)));
+    let (l, b) = (log.clone(), bars.clone());
+    updates
+        .clone()
+        .inspect(move |u| with_log(Some(&l), &b, |r| r.knowledge(u)));
+    let (l, b) = (log.clone(), bars.clone());
+    done.clone().inspect(move |d| {
+        if let Some(ins) = &d.inspection {
+            with_log(Some(&l), &b, |r| r.inspection(&d.task, ins));
+        }
+    });
+    rows.clone().inspect(move |row| {
+        with_log(Some(&log), &bars, |r| {
+            r.add_task(&row.learned)?;
+            r.evaluation(&row.row)
+        })
+    });
+}
+
+/// What the checkpoint sink emits.
+pub struct Checkpointed<'s> {
+    /// The stage of every task whose checkpoint is written (or, without checkpoints, that is
+    /// complete), once written.
+    pub done: Stream<'s, TaskRound, Vec<usize>>,
+    /// Checkpoints that could not be written.
+    pub failures: Stream<'s, TaskRound, Vec<StageError>>,
+}
+
+type KnowledgeState = Arc<(MemoVbState, Option<SkillState>)>;
+
+/// The checkpoint sink: once the frontier of all three inputs has passed a task, everything
+/// about it is known (the trainer's policy and row, the replay buffer after it, the knowledge
+/// space's last state at or before it): it writes the checkpoint after that task, a
+/// consistent cut at the task boundary.
+pub fn checkpoint_sink<'s>(
+    sinks: &Arc<Sinks>,
+    done_before: &[StageResult],
+    done: &Stream<'s, TaskRound, Vec<TaskDone>>,
+    saved: &Stream<'s, TaskRound, Vec<ReplaySaved>>,
+    updates: &Stream<'s, TaskRound, Vec<KnowledgeUpdate>>,
+) -> Checkpointed<'s> {
+    let mut builder = OperatorBuilder::new("Checkpoint".to_owned(), done.scope());
+    let mut done_in = builder.new_input(done.clone(), Pipeline);
+    let mut saved_in = builder.new_input(saved.clone(), Pipeline);
+    let mut updates_in = builder.new_input(updates.clone(), Pipeline);
+    let (written_out, written) = builder.new_output::<Vec<usize>>();
+    let (fail_out, failures) = builder.new_output::<Vec<StageError>>();
+    let mut written_out =
+        OutputBuilder::<_, CapacityContainerBuilder<Vec<usize>>>::from(written_out);
+    let mut fail_out = OutputBuilder::<_, CapacityContainerBuilder<Vec<StageError>>>::from(fail_out);
+    let sinks = Arc::clone(sinks);
+    let mut stages: Vec<StageResult> = done_before.to_vec();
+    builder.build(move |_| {
+        let mut pending: BTreeMap<usize, ([Capability<TaskRound>; 2], TaskDone)> = BTreeMap::new();
+        let mut replay: BTreeMap<usize, ReplaySaved> = BTreeMap::new();
+        let mut knowledge: BTreeMap<TaskRound, KnowledgeState> = BTreeMap::new();
+        let mut stopped = false;
+        move |frontiers| {
+            let (mut written_s, mut fail_s) = (written_out.activate(), fail_out.activate());
+            let ports = [written_s.output_index(), fail_s.output_index()];
+            done_in.for_each_stamp(|cap, data| {
+                let Some(time) = cap.least().copied() else {
+                    return;
+                };
+                for batch in data {
+                    for d in batch.drain(..) {
+                        pending.insert(d.stage, (ports.map(|p| cap.delayed(&time, p)), d));
+                    }
+                }
+            });
+            saved_in.for_each_stamp(|cap, data| {
+                let Some(time) = cap.least().copied() else {
+                    return;
+                };
+                for batch in data {
+                    for s in batch.drain(..) {
+                        replay.insert(position_of(time), s);
+                    }
+                }
+            });
+            updates_in.for_each_stamp(|cap, data| {
+                let Some(time) = cap.least().copied() else {
+                    return;
+                };
+                for batch in data {
+                    for u in batch.drain(..) {
+                        knowledge.insert(time, u.state);
+                    }
+                }
+            });
+            while let Some((&stage, _)) = pending.iter().next() {
+                let boundary = task_round(stage + 1, 0);
+                if frontiers.iter().any(|f| f.less_than(&boundary)) {
+                    break;
+                }
+                let Some(([written_cap, fail_cap], d)) = pending.remove(&stage) else {
+                    break;
+                };
+                sinks.progress.done_line(&d);
+                stages.push(StageResult {
+                    stage,
+                    task: d.task.clone(),
+                    row: d.row.row.clone(),
+                });
+                let state = knowledge
+                    .range(..boundary)
+                    .next_back()
+                    .map(|(_, s)| Arc::clone(s));
+                // Older states are no longer needed: keep the last one at or before the cut.
+                if let Some((&latest, _)) = knowledge.range(..boundary).next_back() {
+                    knowledge = knowledge.split_off(&latest);
+                }
+                let written = match (&sinks.checkpoints, stopped) {
+                    (Some(ck), false) => {
+                        let Some(saved) = replay.remove(&stage) else {
+                            fail_s.session(&fail_cap).give(StageError::checkpoint(
+                                stage,
+                                anyhow::anyhow!("the replay buffer after the task never arrived"),
+                            ));
+                            stopped = true;
+                            continue;
+                        };
+                        let parts = CheckpointParts {
+                            policy: Arc::clone(&d.policy),
+                            knowledge: state,
+                            replay: saved.buffer,
+                        };
+                        ck.write(&parts, &stages).map(|_| ())
+                    }
+                    _ => Ok(()),
+                };
+                match written {
+                    Ok(()) => written_s.session(&written_cap).give(stage),
+                    Err(e) => {
+                        fail_s.session(&fail_cap).give(StageError::checkpoint(stage, e));
+                        stopped = true;
+                    }
+                }
+            }
+        }
+    });
+    Checkpointed {
+        done: written,
+        failures,
+    }
+}

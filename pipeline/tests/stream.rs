@@ -1,0 +1,240 @@
+//! An open task stream and a continued run learn exactly what a batch run learns.
+//!
+//! Four Meta-World tasks arrive one at a time: a writer process appends each task's scripted
+//! demonstrations to the dataset (`stellar export --append`) while `stellar run --follow`
+//! learns them as they complete, and `stellar close --end` ends the stream. The batch run on
+//! the finished dataset (on 1 and on 2 workers), the followed run, and a 2-task run continued
+//! with the other 2 tasks (`stellar continue`) end with the same R (not all zeros), the same
+//! policy weights and replay buffer (tensor digests), and the same knowledge space, byte for
+//! byte.
+#![allow(clippy::unwrap_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// Tasks a briefly trained state-only policy already solves sometimes, so R is not all zeros.
+const TASKS: [&str; 4] = [
+    "drawer-close-v3",
+    "reach-v3",
+    "button-press-topdown-v3",
+    "window-close-v3",
+];
+const EPISODES: usize = 3;
+
+fn config(dir: &Path) -> PathBuf {
+    let path = dir.join("stream.toml");
+    std::fs::write(
+        &path,
+        r#"
+        preset = "cw10-cpu"
+        [train]
+        steps_per_task = 120
+        n_dp = 40
+        n_max = 120
+        k_know = 128
+        torch_threads = 1
+        [eval]
+        episodes_per_task = 3
+        max_steps = 100
+        "#,
+    )
+    .unwrap();
+    path
+}
+
+fn stellar() -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_stellar"));
+    cmd.current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join(".."));
+    cmd
+}
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+fn ok(out: Output, what: &str) -> String {
+    let text = format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "{what} failed:\n{text}");
+    text
+}
+
+fn export(dataset: &Path, tasks: &[&str], append: bool) {
+    let mut cmd = stellar();
+    cmd.args(["export", "--no-images", "--tasks", &tasks.join(",")])
+        .args(["--episodes-per-task", &EPISODES.to_string(), "--out", &s(dataset)]);
+    if append {
+        cmd.arg("--append");
+    }
+    ok(cmd.output().unwrap(), "stellar export");
+}
+
+fn run(dataset: &Path, config: &Path, out: &Path, extra: &[&str]) -> Command {
+    let mut cmd = stellar();
+    cmd.args(["run", "--dataset", &s(dataset), "--config", &s(config)])
+        .args(["--variants", "t_stellar", "--seeds", "0", "--out", &s(out)])
+        .args(["--rerun", "none"])
+        .args(extra);
+    cmd
+}
+
+fn wait(mut child: Child, limit: Duration, what: &str) -> Output {
+    let started = Instant::now();
+    loop {
+        if child.try_wait().unwrap().is_some() {
+            return child.wait_with_output().unwrap();
+        }
+        if started.elapsed() > limit {
+            let _ = child.kill();
+            let out = child.wait_with_output().unwrap();
+            panic!(
+                "{what} did not finish in {limit:?}:\n{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+/// What must agree: R, and the last checkpoint's tensors and knowledge space.
+#[derive(Debug, PartialEq)]
+struct Learned {
+    r: String,
+    tensors: String,
+    knowledge: Vec<u8>,
+}
+
+fn learned(out: &Path) -> Learned {
+    let run = out.join("checkpoints/t_stellar_seed0");
+    let last = run.join(std::fs::read_to_string(run.join("latest")).unwrap().trim());
+    let digest = Command::new("python3")
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/python/tensor_digest.py"))
+        .args(["policy.safetensors", "replay.safetensors"])
+        .current_dir(&last)
+        .output()
+        .unwrap();
+    Learned {
+        r: std::fs::read_to_string(out.join("R_t_stellar_seed0.csv")).unwrap(),
+        tensors: ok(digest, "tensor_digest.py"),
+        knowledge: std::fs::read(last.join("knowledge.json")).unwrap(),
+    }
+}
+
+#[test]
+fn a_followed_stream_and_a_continued_run_learn_what_a_batch_run_learns() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path());
+    let grow = dir.path().join("grow");
+
+    // The open stream: the learner follows the dataset while a writer appends to it.
+    let followed = dir.path().join("followed");
+    let follower = run(&grow, &cfg, &followed, &["--follow", "--episodes-per-task", "3"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    for (i, task) in TASKS.iter().enumerate() {
+        export(&grow, &[task], i > 0);
+    }
+    ok(
+        stellar()
+            .args(["close", "--dataset", &s(&grow), "--end"])
+            .output()
+            .unwrap(),
+        "stellar close",
+    );
+    let log = ok(
+        wait(follower, Duration::from_secs(900), "run --follow"),
+        "run --follow",
+    );
+    assert!(log.contains("learned"), "{log}");
+
+    // The batch run on the finished dataset, on 1 and 2 workers.
+    let batch = dir.path().join("batch");
+    ok(run(&grow, &cfg, &batch, &[]).output().unwrap(), "batch run");
+    let batch2 = dir.path().join("batch2");
+    ok(
+        run(&grow, &cfg, &batch2, &["-w", "2"]).output().unwrap(),
+        "batch run -w 2",
+    );
+
+    // Two tasks, then `continue` once the dataset holds all four.
+    let half = dir.path().join("half");
+    export(&half, &TASKS[..2], false);
+    let continued = dir.path().join("continued");
+    ok(run(&half, &cfg, &continued, &[]).output().unwrap(), "2-task run");
+    assert_eq!(
+        std::fs::read_to_string(continued.join("R_t_stellar_seed0.csv"))
+            .unwrap()
+            .lines()
+            .count(),
+        3,
+        "header and 2 rows"
+    );
+    export(&half, &TASKS[2..], true);
+    ok(
+        stellar()
+            .args(["continue", "--from", &s(&continued), "--dataset", &s(&half)])
+            .args(["--rerun", "none"])
+            .output()
+            .unwrap(),
+        "stellar continue",
+    );
+
+    let reference = learned(&batch);
+    let rows: Vec<&str> = reference.r.lines().skip(1).collect();
+    assert_eq!(rows.len(), 4, "{}", reference.r);
+    let nonzero = rows
+        .iter()
+        .flat_map(|r| r.split(',').skip(1))
+        .filter_map(|v| v.parse::<f64>().ok())
+        .any(|v| v > 0.0);
+    assert!(nonzero, "R is all zeros: the setting cannot tell runs apart\n{}", reference.r);
+    assert_eq!(learned(&batch2), reference, "-w 2");
+    assert_eq!(learned(&followed), reference, "run --follow");
+    assert_eq!(learned(&continued), reference, "run + continue");
+}
+
+#[test]
+fn follow_refuses_the_multitask_bound_and_a_second_run_on_the_same_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path());
+    let data = dir.path().join("data");
+    export(&data, &TASKS[..1], false);
+    let out = dir.path().join("out");
+    let multitask = run(&data, &cfg, &out, &["--follow", "--variants", "multitask"])
+        .output()
+        .unwrap();
+    assert!(!multitask.status.success());
+    let err = String::from_utf8_lossy(&multitask.stderr);
+    assert!(err.contains("multitask") && err.contains("--follow"), "{err}");
+
+    // A run holds its folder: a second one is refused with the holder's pid.
+    let first = run(&data, &cfg, &out, &["--follow", "--episodes-per-task", "3"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let lock = out.join(".stellar.lock");
+    let started = Instant::now();
+    while !std::fs::read_to_string(&lock).is_ok_and(|t| !t.trim().is_empty()) {
+        assert!(started.elapsed() < Duration::from_secs(60), "no lock file");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let second = run(&data, &cfg, &out, &[]).output().unwrap();
+    assert!(!second.status.success());
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert!(
+        err.contains(&format!("pid {}", first.id())),
+        "the error names the holder: {err}"
+    );
+    // SIGTERM stops the follower cleanly: it exits on its own, with its checkpoint complete.
+    let pid = first.id().to_string();
+    Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+    let out_first = wait(first, Duration::from_secs(300), "the follower after SIGTERM");
+    assert!(out_first.status.success(), "a stopped follower exits cleanly");
+}
