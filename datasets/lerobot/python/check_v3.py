@@ -9,7 +9,8 @@ Checked: meta/info.json keys and features; data files at `data_path` for every e
 (chunk, file), with one column per non-video feature and the types LeRobot's
 `get_hf_features_from_features` gives (Sequence(length=n) -> fixed_size_list, Value -> scalar,
 Image -> struct<bytes: binary, path: string> holding PNG bytes) and the `huggingface` schema
-metadata; meta/episodes rows (contiguous dataset_from/to_index, lengths, data location);
+metadata; meta/episodes rows, over every meta/episodes/*/*.parquet (contiguous dataset_from/to_index,
+lengths, data location);
 meta/tasks.parquet with task text as pandas index `__index_level_0__`; meta/stats.json.
 """
 
@@ -42,7 +43,8 @@ def main(root):
         if feats.get(k, {}).get("dtype") != dt:
             errors.append(f"feature {k} must be {dt}")
 
-    eps = pq.read_table(root / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    # Every episode-metadata file, as LeRobot's loader globs them (one per writer commit).
+    eps = [e for p in sorted(root.glob("meta/episodes/*/*.parquet")) for e in pq.read_table(p).to_pylist()]
     eps.sort(key=lambda e: e["episode_index"])
     expect_from = 0
     for e in eps:

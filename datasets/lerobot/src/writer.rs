@@ -632,7 +632,9 @@ impl LeRobotWriter {
             .collect();
         replaced.extend(self.staged_meta.keys().map(PathBuf::from));
         let staging = begin_staging(&self.root, &replaced)?;
-        if !self.pending.is_empty() {
+        // A new dataset gets its first episode-metadata file even when empty: readers expect one.
+        let new_episodes_file = !self.pending.is_empty() || !self.has_meta;
+        if new_episodes_file {
             write_episodes(
                 &staging.join(in_meta(&episodes_rel)),
                 &self.cfg,
@@ -659,7 +661,7 @@ impl LeRobotWriter {
         self.committed_episodes = episodes;
         self.committed_frames = self.frames;
         self.committed_tasks = self.tasks.len();
-        if !self.pending.is_empty() {
+        if new_episodes_file {
             (self.ep_chunk, self.ep_file) =
                 next_index(Some((self.ep_chunk, self.ep_file)), self.cfg.chunks_size);
         }

@@ -153,6 +153,17 @@ fn per_episode_commits_publish_one_episode_at_a_time() -> Result<()> {
     Ok(())
 }
 
+#[test]
+fn an_empty_dataset_takes_appends() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let (reference, root) = (dir.path().join("reference"), dir.path().join("empty"));
+    write_new(&reference, &first_batch()?)?;
+    write_new(&root, &[])?;
+    assert_eq!(LeRobotDataset::open(&root)?.spec().num_episodes, 0);
+    append(&root, &first_batch()?)?;
+    assert_same_dataset(&root, &reference)
+}
+
 /// Appends with `cfg` and returns the error text (empty if it was accepted).
 fn refusal(root: &Path, cfg: WriterConfig) -> String {
     LeRobotWriter::append(root, cfg)

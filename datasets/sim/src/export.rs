@@ -169,8 +169,9 @@ fn earlier_exports(cfg: &ExportConfig) -> Result<Vec<serde_json::Value>> {
         .map_err(|e| Error::Export(format!("{}: invalid JSON: {e}", path.display())))?;
     let seed = report.get("seed").and_then(serde_json::Value::as_u64);
     if seed != Some(cfg.seed) {
+        let seed = seed.map_or("none".to_string(), |s| s.to_string());
         return Err(Error::Export(format!(
-            "{}: field `seed`: the dataset was exported with seed {seed:?}, this export has {}; \
+            "{}: field `seed`: the dataset was exported with seed {seed}, this export has {}; \
              appended episodes would not be those of one export of all the tasks",
             path.display(),
             cfg.seed
@@ -183,7 +184,24 @@ fn earlier_exports(cfg: &ExportConfig) -> Result<Vec<serde_json::Value>> {
         .ok_or_else(|| Error::Export(format!("{}: field `tasks`: missing list", path.display())))
 }
 
+/// The export report of the earlier exports' tasks and `reports`.
+fn report_json(
+    cfg: &ExportConfig,
+    earlier: &[serde_json::Value],
+    reports: &[TaskExport],
+) -> Result<Vec<u8>> {
+    let ser = |e: serde_json::Error| Error::Export(format!("serialising the report: {e}"));
+    let mut tasks = earlier.to_vec();
+    for r in reports {
+        tasks.push(serde_json::to_value(r).map_err(ser)?);
+    }
+    let v = json!({"tasks": tasks, "seed": cfg.seed, "cameras": cfg.sim.cameras, "image_size": cfg.sim.image_size});
+    Ok(serde_json::to_string_pretty(&v).map_err(ser)?.into_bytes())
+}
+
 /// Runs the export; `on_event` is called after every rollout and task (for progress bars).
+/// Every finished task is committed to the dataset (with the report listing the tasks so
+/// far), so readers see whole tasks and a killed export keeps the tasks it finished.
 pub fn export_demos(
     cfg: &ExportConfig,
     on_event: &mut dyn FnMut(ExportEvent<'_>),
@@ -293,22 +311,15 @@ pub fn export_demos(
         rep.seconds = tt.elapsed().as_secs_f64();
         on_event(ExportEvent::TaskDone(&rep));
         reports.push(rep);
+        // Each finished task is committed with the report so far: a killed export keeps the
+        // tasks it finished, and an export with `append` goes on from them.
+        let name = EXPORT_REPORT_PATH
+            .strip_prefix("meta/")
+            .unwrap_or(EXPORT_REPORT_PATH);
+        writer.stage_meta_file(name, report_json(cfg, &earlier, &reports)?)?;
+        writer.commit()?;
     }
     env.shutdown()?;
-    let mut all_tasks = earlier;
-    for r in &reports {
-        all_tasks.push(
-            serde_json::to_value(r)
-                .map_err(|e| Error::Export(format!("serialising the report: {e}")))?,
-        );
-    }
-    let text = serde_json::to_string_pretty(&json!({"tasks": all_tasks, "seed": cfg.seed, "cameras": cfg.sim.cameras, "image_size": cfg.sim.image_size}))
-        .map_err(|e| Error::Export(format!("serialising the report: {e}")))?;
-    // Published with the episodes, in the same commit.
-    let name = EXPORT_REPORT_PATH
-        .strip_prefix("meta/")
-        .unwrap_or(EXPORT_REPORT_PATH);
-    writer.stage_meta_file(name, text.into_bytes())?;
     let summary = writer.finish()?;
     Ok(ExportReport {
         tasks: reports,
