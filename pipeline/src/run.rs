@@ -489,6 +489,10 @@ pub fn run_experiment_with(
             results.push(result);
         }
     }
+    if results.is_empty() {
+        // Stopped (or an open stream ended) before any task was learned: nothing to report.
+        return Ok(results);
+    }
     let table = summary_rows(&results);
     let md = report_markdown(&results, &table);
     crate::lock::write_atomic(&exp.out.join("metrics.md"), |p| Ok(std::fs::write(p, &md)?))?;

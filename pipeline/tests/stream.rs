@@ -74,9 +74,13 @@ fn export(dataset: &Path, tasks: &[&str], append: bool) {
 }
 
 fn run(dataset: &Path, config: &Path, out: &Path, extra: &[&str]) -> Command {
+    run_variant(dataset, config, out, "t_stellar", extra)
+}
+
+fn run_variant(dataset: &Path, config: &Path, out: &Path, variant: &str, extra: &[&str]) -> Command {
     let mut cmd = stellar();
     cmd.args(["run", "--dataset", &s(dataset), "--config", &s(config)])
-        .args(["--variants", "t_stellar", "--seeds", "0", "--out", &s(out)])
+        .args(["--variants", variant, "--seeds", "0", "--out", &s(out)])
         .args(["--rerun", "none"])
         .args(extra);
     cmd
@@ -206,7 +210,7 @@ fn follow_refuses_the_multitask_bound_and_a_second_run_on_the_same_folder() {
     let data = dir.path().join("data");
     export(&data, &TASKS[..1], false);
     let out = dir.path().join("out");
-    let multitask = run(&data, &cfg, &out, &["--follow", "--variants", "multitask"])
+    let multitask = run_variant(&data, &cfg, &out, "multitask", &["--follow"])
         .output()
         .unwrap();
     assert!(!multitask.status.success());
@@ -221,7 +225,8 @@ fn follow_refuses_the_multitask_bound_and_a_second_run_on_the_same_folder() {
         .unwrap();
     let lock = out.join(".stellar.lock");
     let started = Instant::now();
-    while !std::fs::read_to_string(&lock).is_ok_and(|t| !t.trim().is_empty()) {
+    let holder = first.id().to_string();
+    while !std::fs::read_to_string(&lock).is_ok_and(|t| t.trim() == holder) {
         assert!(started.elapsed() < Duration::from_secs(60), "no lock file");
         std::thread::sleep(Duration::from_millis(100));
     }

@@ -139,6 +139,10 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     }
     let start = if args.resume { Start::Resume } else { Start::Fresh };
     let results = run_experiment_with(&cfg, &exp, &start)?;
+    if results.is_empty() {
+        println!("stopped before any task was learned; nothing to report");
+        return Ok(());
+    }
     print_results(&results);
     println!("report: {}", args.out.join("metrics.md").display());
     Ok(())
