@@ -250,7 +250,11 @@ impl Checkpointer {
 
     /// Writes the checkpoint after `stages` (every stage so far, in order) atomically and
     /// points `latest` at it; returns its folder.
-    pub fn write(&self, parts: &CheckpointParts, stages: &[StageResult]) -> anyhow::Result<PathBuf> {
+    pub fn write(
+        &self,
+        parts: &CheckpointParts,
+        stages: &[StageResult],
+    ) -> anyhow::Result<PathBuf> {
         let m = stages
             .len()
             .checked_sub(1)
@@ -303,6 +307,8 @@ impl Checkpointer {
         for file in manifest.files.keys().map(String::as_str).chain([MANIFEST]) {
             sync_file(&tmp.join(file))?;
         }
+        // Every file is written and synced; the rename into place is the commit point.
+        stellar_data::crash_point("checkpoint-before-rename");
         let done = self.dir.join(&name);
         if done.exists() {
             // A resumed run redoes the task after `latest`; an older copy may be there.
@@ -363,8 +369,10 @@ impl Checkpointer {
     /// its instruction, is); the dataset may differ (a dataset with more tasks).
     pub fn continue_from(&self, from: &Path) -> anyhow::Result<Resume> {
         let pointer = from.join(LATEST);
-        let name = std::fs::read_to_string(&pointer)
-            .map_err(io_err(&pointer, "reading (is it a finished run's checkpoint folder?)"))?;
+        let name = std::fs::read_to_string(&pointer).map_err(io_err(
+            &pointer,
+            "reading (is it a finished run's checkpoint folder?)",
+        ))?;
         let name = name.trim();
         let dir = from.join(name);
         let path = dir.join(MANIFEST);
@@ -392,7 +400,10 @@ impl Checkpointer {
             );
         }
         let done = manifest.tasks_done;
-        if done > ours.tasks.len() || done > stored.tasks.len() || stored.tasks[..done] != ours.tasks[..done] {
+        if done > ours.tasks.len()
+            || done > stored.tasks.len()
+            || stored.tasks[..done] != ours.tasks[..done]
+        {
             anyhow::bail!(
                 "{}: field `run.tasks` starts {:?}, but the dataset's tasks start {:?}: a                  continued run must see the learned tasks first, in the same order",
                 path.display(),

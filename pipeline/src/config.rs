@@ -459,7 +459,10 @@ impl StellarConfig {
         }
         // A variant with a knowledge space must fit it at least once per task.
         if self.variant.has_knowledge_space() {
-            for (key, v) in [("train.n_max", self.train.n_max), ("train.k_know", self.train.k_know)] {
+            for (key, v) in [
+                ("train.n_max", self.train.n_max),
+                ("train.k_know", self.train.k_know),
+            ] {
                 if v == 0 {
                     return Err(bad(
                         key,

@@ -16,34 +16,28 @@
 //! the snapshot, which comes back through the feedback edge (summary `(0, 1)`) at round r + 1.
 //! Only one task trains at a time; the next one is read, encoded and planned meanwhile.
 
-use std::cell::RefCell;
-use std::rc::Rc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
-use std::time::Duration;
 
 use stellar_data::{Environment, Episode, Task, TaskRound, task_round};
 use stellar_encode::{Encode, Rejected};
 use stellar_eval::{EvalRow, EvalStage, Evaluate};
-use stellar_knowledge::{KnowledgeConfig, KnowledgeSpace, SpaceKind};
+use stellar_knowledge::{KnowledgeConfig, SpaceKind};
 use stellar_memovb::{FitKnowledge, KnowledgeUpdate};
 use stellar_policy::{PolicyConfig, TextEncoder};
 use stellar_replay::{Replay, ReplayBuffer, ReplayStage};
-use stellar_trainer::{
-    EncodeLatents, PolicyModel, TaskDone, Train, TrainStage, TrainerConfig, install_restored,
-};
+use stellar_trainer::{EncodeLatents, TaskDone, Train, TrainStage, TrainerConfig};
 use timely::container::CapacityContainerBuilder;
 use timely::dataflow::operators::capture::{Capture, Event};
 use timely::dataflow::operators::vec::Map;
-use timely::dataflow::operators::{
-    Concat, ConnectLoop, Feedback, Input, Inspect, Probe,
-};
+use timely::dataflow::operators::{Concat, ConnectLoop, Feedback, Input, Inspect, Probe};
 use timely::dataflow::{InputHandle, ProbeHandle};
 use timely::progress::Stamp;
 
-use crate::checkpoint::load_parts;
 use crate::error::StageError;
-use crate::feed::{FeedPoll, TaskFeed};
+use crate::feed::TaskFeed;
+use crate::feeder::{Decided, feed_tasks};
+use crate::learner::{empty_space, learner_state};
 use crate::sinks::{Sinks, checkpoint_sink, rerun_sink};
 
 /// One learning stage's outcome: the row of R after learning `task`.
@@ -128,6 +122,9 @@ where
         Mutex::new(fail_tx),
         Mutex::new(skip_tx),
     );
+    // Raised by the first failure (or by `spec.stop`): the feeders stop reading, and `train`
+    // abandons its task instead of waiting for a reply that will not come.
+    let halt = Arc::new(AtomicBool::new(false));
     let config = if workers <= 1 {
         timely::Config::thread()
     } else {
@@ -136,7 +133,7 @@ where
     let guards = timely::execute(config, move |worker| {
         let index = worker.index();
         let peers = worker.peers();
-        let failed = Arc::new(AtomicBool::new(false));
+        let failed = Arc::clone(&halt);
         let (done_tx, fail_tx, skip_tx) = (
             done_tx.lock().map(|t| t.clone()),
             fail_tx.lock().map(|t| t.clone()),
@@ -163,7 +160,8 @@ where
         } else {
             None
         };
-        let mut episodes_in = InputHandle::<TaskRound, CapacityContainerBuilder<Vec<Episode>>>::new();
+        let mut episodes_in =
+            InputHandle::<TaskRound, CapacityContainerBuilder<Vec<Episode>>>::new();
         let mut tasks_in = InputHandle::<TaskRound, CapacityContainerBuilder<Vec<Task>>>::new();
         let probe = ProbeHandle::new();
         let failed_w = Arc::clone(&failed);
@@ -196,7 +194,7 @@ where
                     evaluate_on: spec.evaluate_on.clone(),
                     components,
                     inspect: spec.inspect,
-                    stop: Arc::clone(&spec.stop),
+                    stop: Arc::clone(&failed),
                 },
             );
             let (latents, latent_failures) = train
@@ -291,154 +289,8 @@ fn messages<D>(rx: &mpsc::Receiver<Event<TaskRound, Vec<D>>>) -> Vec<(TaskRound,
 }
 
 fn done_before_of<E, Env>(spec: &RunSpec<E, Env>) -> Vec<StageResult> {
-    spec.restore.as_ref().map(|r| r.1.clone()).unwrap_or_default()
-}
-
-/// The learner's state on worker 0: the model (restored when a checkpoint is given), the
-/// knowledge space and the replay buffer.
-struct LearnerState<E: TextEncoder> {
-    model: Rc<RefCell<PolicyModel<E>>>,
-    space: Option<KnowledgeSpace>,
-    replay: ReplayBuffer,
-    components: Option<usize>,
-}
-
-fn learner_state<E: TextEncoder, Env>(spec: &RunSpec<E, Env>) -> anyhow::Result<LearnerState<E>> {
-    let text = (spec.text)()?;
-    // Initialisation draws from torch's generator: seeded by the run's seed.
-    tch::manual_seed(spec.trainer.seed as i64);
-    let mut model = PolicyModel::new(spec.policy.clone(), text)?;
-    let latent_dim = spec.policy.vae.latent_dim as usize;
-    let mut space = spec
-        .space
-        .map(|k| KnowledgeSpace::new(spec.knowledge.clone(), latent_dim, k))
-        .transpose()?;
-    let mut replay = ReplayBuffer::new(spec.trainer.replay_fraction)?;
-    if let Some((dir, _)) = &spec.restore {
-        let parts = load_parts(dir, spec.policy.device)?;
-        model.replace_policy(parts.policy)?;
-        match (space.as_mut(), parts.knowledge) {
-            (Some(space), Some(memo)) => {
-                space.restore(memo, parts.skills)?;
-                install_restored(&mut model, space)?;
-            }
-            (None, None) => {}
-            (Some(_), None) => anyhow::bail!(
-                "{}: the checkpoint has no knowledge space; this variant needs one",
-                dir.display()
-            ),
-            (None, Some(_)) => anyhow::bail!(
-                "{}: the checkpoint has a knowledge space; this variant has none",
-                dir.display()
-            ),
-        }
-        if parts.replay.fraction() != spec.trainer.replay_fraction {
-            anyhow::bail!(
-                "{}: the replay buffer keeps {} of each task, this run `replay.fraction` = {}",
-                dir.display(),
-                parts.replay.fraction(),
-                spec.trainer.replay_fraction
-            );
-        }
-        replay = parts.replay;
-    }
-    let components = space.as_ref().map(|s| s.memo().k());
-    Ok(LearnerState {
-        model: Rc::new(RefCell::new(model)),
-        space,
-        replay,
-        components,
-    })
-}
-
-/// The knowledge stage of a worker that does not train: an empty space that never gets data
-/// (its `memo_stats` shard still sums statistics).
-fn empty_space<E, Env>(spec: &RunSpec<E, Env>) -> KnowledgeSpace {
-    let d = spec.policy.vae.latent_dim.max(1) as usize;
-    KnowledgeSpace::new(spec.knowledge.clone(), d, SpaceKind::Tasks)
-        .or_else(|_| KnowledgeSpace::new(KnowledgeConfig::default(), d, SpaceKind::Tasks))
-        .unwrap_or_else(|_| unreachable!("the default knowledge configuration is valid"))
-}
-
-/// The tasks decided so far (by worker 0, from the feed) and whether the stream has ended.
-#[derive(Debug, Default)]
-struct Decided {
-    tasks: Vec<Task>,
-    ended: bool,
-}
-
-/// Feeds the graph task after task: worker 0 polls the feed for the next complete task and
-/// records it; every worker then sends its shard of the task's episodes and closes the task's
-/// round 0. At most one task is read ahead of the one training. While it waits (for the feed
-/// or for the graph) a worker keeps stepping its dataflow, so the sharded statistics go on.
-#[allow(clippy::too_many_arguments)]
-fn feed_tasks<F: TaskFeed + ?Sized>(
-    worker: &mut timely::worker::Worker,
-    feed: &F,
-    decided: &Mutex<Decided>,
-    stop: &AtomicBool,
-    failed: &AtomicBool,
-    first: usize,
-    (index, peers): (usize, usize),
-    mut episodes_in: InputHandle<TaskRound, CapacityContainerBuilder<Vec<Episode>>>,
-    mut tasks_in: InputHandle<TaskRound, CapacityContainerBuilder<Vec<Task>>>,
-    probe: &ProbeHandle<TaskRound>,
-) {
-    let mut next = first;
-    episodes_in.advance_to(task_round(next, 0));
-    tasks_in.advance_to(task_round(next, 0));
-    let idle = Some(Duration::from_millis(50));
-    loop {
-        if index == 0 {
-            let mut d = decided.lock().unwrap_or_else(|p| p.into_inner());
-            if stop.load(Ordering::SeqCst) || failed.load(Ordering::SeqCst) {
-                d.ended = true;
-            } else if !d.ended && d.tasks.len() == next - first {
-                match feed.poll(next) {
-                    Ok(FeedPoll::Ready(task)) => d.tasks.push(task),
-                    Ok(FeedPoll::Ended) => d.ended = true,
-                    Ok(FeedPoll::Pending) => {}
-                    Err(e) => {
-                        // The feed itself failed (an unreadable dataset): end the stream; the
-                        // tasks learned so far stay checkpointed.
-                        eprintln!("stopping: {e:#}");
-                        d.ended = true;
-                    }
-                }
-            }
-        }
-        let (task, ended) = {
-            let d = decided.lock().unwrap_or_else(|p| p.into_inner());
-            (d.tasks.get(next - first).cloned(), d.ended)
-        };
-        match task {
-            // One task ahead at most: task `next - 2` must be done before `next` is read.
-            Some(_) if next > first && probe.less_than(&task_round(next - 1, 0)) => {
-                worker.step_or_park(idle);
-            }
-            Some(task) => {
-                for episode in feed.episodes(&task, index, peers) {
-                    match episode {
-                        Ok(e) => episodes_in.send(e),
-                        Err(e) => eprintln!("skipped an unreadable episode: {e}"),
-                    }
-                }
-                if index == 0 {
-                    tasks_in.send(task);
-                }
-                next += 1;
-                episodes_in.advance_to(task_round(next, 0));
-                tasks_in.advance_to(task_round(next, 0));
-                worker.step();
-            }
-            None if ended => break,
-            None => {
-                worker.step_or_park(idle);
-            }
-        }
-    }
-    // Closing the inputs lets the frontier pass the last task; then drain the graph.
-    episodes_in.close();
-    tasks_in.close();
-    while worker.step_or_park(idle) {}
+    spec.restore
+        .as_ref()
+        .map(|r| r.1.clone())
+        .unwrap_or_default()
 }

@@ -41,7 +41,13 @@ pub trait TaskFeed: Send + Sync {
 
 /// The episodes of `task` in `dataset` (at most the first `limit`), worker `worker`'s shard
 /// (positions `p % workers == worker`).
-fn shard(dataset: &Path, task: &Task, limit: Option<usize>, worker: usize, workers: usize) -> TaskEpisodes {
+fn shard(
+    dataset: &Path,
+    task: &Task,
+    limit: Option<usize>,
+    worker: usize,
+    workers: usize,
+) -> TaskEpisodes {
     let ds = match LeRobotDataset::open(dataset) {
         Ok(ds) => ds,
         Err(e) => return Box::new(std::iter::once(Err(e.to_string()))),

@@ -8,6 +8,8 @@ pub mod config;
 pub mod dataflow;
 pub mod error;
 pub mod feed;
+mod feeder;
+mod learner;
 pub mod lock;
 pub mod rerun_log;
 pub mod run;

@@ -123,7 +123,11 @@ pub enum Start {
 
 /// Waits (polling once a second) until `dataset` can be opened: an open stream may start
 /// before its first task is written. None when `stop` is set first.
-fn wait_for_dataset(dataset: &Path, stop: &std::sync::atomic::AtomicBool, bars: &MultiProgress) -> Option<LeRobotDataset> {
+fn wait_for_dataset(
+    dataset: &Path,
+    stop: &std::sync::atomic::AtomicBool,
+    bars: &MultiProgress,
+) -> Option<LeRobotDataset> {
     let mut said = false;
     loop {
         if let Ok(ds) = LeRobotDataset::open(dataset) {
@@ -133,7 +137,10 @@ fn wait_for_dataset(dataset: &Path, stop: &std::sync::atomic::AtomicBool, bars: 
             return None;
         }
         if !said {
-            say(bars, format!("waiting for the first task in {}", dataset.display()));
+            say(
+                bars,
+                format!("waiting for the first task in {}", dataset.display()),
+            );
             said = true;
         }
         std::thread::sleep(std::time::Duration::from_secs(1));
@@ -255,7 +262,11 @@ pub fn run_one(
         eval_episodes: cfg.eval.episodes_per_task,
         eval_max_steps: cfg.eval.max_steps,
         restore: resume_from.map(|r| (r.dir, r.stages)),
-        inspect: if run_log.is_some() { INSPECTED_SAMPLES } else { 0 },
+        inspect: if run_log.is_some() {
+            INSPECTED_SAMPLES
+        } else {
+            0
+        },
         text: Box::new(|| {
             Ok(stellar_policy::MiniLm::from_dir(
                 &stellar_policy::text::minilm_model_dir()?,
@@ -317,7 +328,10 @@ pub fn run_one(
         );
     }
     if outcome.stages.is_empty() && outcome.failure.is_none() {
-        say(bars, format!("{label}: stopped before any task was learned"));
+        say(
+            bars,
+            format!("{label}: stopped before any task was learned"),
+        );
         return Ok(None);
     }
     if let Some(failure) = &outcome.failure {
@@ -467,9 +481,7 @@ pub fn run_experiment_with(
                 .as_ref()
                 .map(|t| run_target(t, variant.slug(), seed, several));
             let start = match start {
-                Start::Continue(from) => {
-                    Start::Continue(run_dir(from, variant.slug(), seed))
-                }
+                Start::Continue(from) => Start::Continue(run_dir(from, variant.slug(), seed)),
                 other => other.clone(),
             };
             let Some(result) = run_one(&cfg, exp, &tasks, &bars, &start, target.as_ref())? else {
@@ -497,7 +509,9 @@ pub fn run_experiment_with(
     let md = report_markdown(&results, &table);
     crate::lock::write_atomic(&exp.out.join("metrics.md"), |p| Ok(std::fs::write(p, &md)?))?;
     let csv = metrics_csv(&table);
-    crate::lock::write_atomic(&exp.out.join("metrics.csv"), |p| Ok(std::fs::write(p, &csv)?))?;
+    crate::lock::write_atomic(&exp.out.join("metrics.csv"), |p| {
+        Ok(std::fs::write(p, &csv)?)
+    })?;
     plot_metric_bars(
         &table,
         "metrics: mean ± std over seeds",

@@ -109,7 +109,10 @@ impl Progress {
     pub fn eval_callback(&self) -> Box<dyn FnMut(&Task, f64)> {
         let me = self.clone();
         Box::new(move |task, rate| {
-            let name = task.name.clone().unwrap_or_else(|| task.instruction.clone());
+            let name = task
+                .name
+                .clone()
+                .unwrap_or_else(|| task.instruction.clone());
             say(
                 &me.bars,
                 format!("{}: {name}: {:.0}% success", me.label, rate * 100.0),
@@ -124,12 +127,15 @@ impl Progress {
             .name
             .clone()
             .unwrap_or_else(|| format!("\"{}\"", d.task.instruction));
-        let pct: Vec<String> = d.row.row.iter().map(|v| format!("{:.0}%", v * 100.0)).collect();
-        let k = d
-            .log
-            .knowledge
-            .last()
-            .map_or(String::new(), |u| format!(", {} knowledge components", u.snapshot.k));
+        let pct: Vec<String> = d
+            .row
+            .row
+            .iter()
+            .map(|v| format!("{:.0}%", v * 100.0))
+            .collect();
+        let k = d.log.knowledge.last().map_or(String::new(), |u| {
+            format!(", {} knowledge components", u.snapshot.k)
+        });
         say(
             &self.bars,
             format!(
@@ -211,7 +217,8 @@ pub fn checkpoint_sink<'s>(
     let (fail_out, failures) = builder.new_output::<Vec<StageError>>();
     let mut written_out =
         OutputBuilder::<_, CapacityContainerBuilder<Vec<usize>>>::from(written_out);
-    let mut fail_out = OutputBuilder::<_, CapacityContainerBuilder<Vec<StageError>>>::from(fail_out);
+    let mut fail_out =
+        OutputBuilder::<_, CapacityContainerBuilder<Vec<StageError>>>::from(fail_out);
     let sinks = Arc::clone(sinks);
     let mut stages: Vec<StageResult> = done_before.to_vec();
     builder.build(move |_| {
@@ -296,7 +303,9 @@ pub fn checkpoint_sink<'s>(
                 match written {
                     Ok(()) => written_s.session(&written_cap).give(stage),
                     Err(e) => {
-                        fail_s.session(&fail_cap).give(StageError::checkpoint(stage, e));
+                        fail_s
+                            .session(&fail_cap)
+                            .give(StageError::checkpoint(stage, e));
                         stopped = true;
                     }
                 }

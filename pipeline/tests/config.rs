@@ -89,6 +89,32 @@ fn out_of_range_values_name_the_key_and_the_file() {
 }
 
 #[test]
+fn values_that_cannot_run_are_refused_naming_the_key_and_the_file() {
+    for (text, key) in [
+        ("[train]\nsteps_per_task = 0\n", "train.steps_per_task"),
+        ("[eval]\nepisodes_per_task = 0\n", "eval.episodes_per_task"),
+        ("[eval]\nmax_steps = 0\n", "eval.max_steps"),
+        (
+            "variant = \"t_stellar\"\n[train]\nn_max = 0\n",
+            "train.n_max",
+        ),
+        (
+            "variant = \"ts_stellar\"\n[train]\nk_know = 0\n",
+            "train.k_know",
+        ),
+        (
+            "variant = \"multitask\"\n[train]\nn_max = 0\n",
+            "train.n_max",
+        ),
+    ] {
+        let e = error(text);
+        assert!(e.contains("run.toml") && e.contains(key), "{text}: {e}");
+    }
+    // ER has no knowledge space: n_max = 0 is fine there.
+    StellarConfig::from_toml("variant = \"er\"\n[train]\nn_max = 0\n", "run.toml").unwrap();
+}
+
+#[test]
 fn wrong_types_and_bad_toml_are_errors() {
     let e = error("[train]\nlr = \"fast\"\n");
     assert!(e.contains("run.toml") && e.contains("`train.lr`"), "{e}");

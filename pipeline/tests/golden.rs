@@ -32,6 +32,13 @@ fn the_graph_reproduces_the_golden_values_of_the_e2e_setting() {
         .unwrap();
     let report = String::from_utf8_lossy(&compared.stdout);
     println!("{report}");
-    assert!(compared.status.success(), "differs from the golden values:\n{report}");
-    assert_eq!(report.lines().filter(|l| l.starts_with("ok")).count(), 11, "{report}");
+    assert!(
+        compared.status.success(),
+        "differs from the golden values:\n{report}"
+    );
+    assert_eq!(
+        report.lines().filter(|l| l.starts_with("ok")).count(),
+        11,
+        "{report}"
+    );
 }

@@ -91,7 +91,8 @@ fn a_run_log_records_steps_knowledge_inspections_and_evaluations() {
             })
             .unwrap();
         }
-        let latents = ndarray::Array2::from_shape_fn((4, d), |(i, j)| ((i * d + j) % 7) as f64 * 0.1);
+        let latents =
+            ndarray::Array2::from_shape_fn((4, d), |(i, j)| ((i * d + j) % 7) as f64 * 0.1);
         let memo = stellar_knowledge::MemoVb::new(stellar_knowledge::KnowledgeConfig::default(), d)
             .unwrap();
         log.knowledge(&KnowledgeUpdate {

@@ -316,3 +316,84 @@ fn ts_stellar_resumes_with_its_skill_space() {
     assert!(log.contains(SKILLS) && log.contains("truncated"), "{log}");
     assert!(!broken.join("R_ts_stellar_seed0.csv").exists());
 }
+
+/// A run aborted at a named crash point (`STELLAR_CRASH_AT`) during its second task, mid-training,
+/// mid-evaluation and mid-checkpoint-write, resumes from its first task's checkpoint (the
+/// only complete one: asserted) to the R and weights of an uninterrupted run.
+#[test]
+fn runs_aborted_at_named_crash_points_resume_to_the_same_results() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("cw2");
+    export_two_tasks(&data);
+    let config = dir.path().join("tiny.toml");
+    let steps = 12;
+    std::fs::write(&config, tiny_config(steps)).unwrap();
+    let ckpt = |out: &Path| out.join("checkpoints").join("t_stellar_seed0");
+    let full = dir.path().join("full");
+    let out = run(&run_args(&data, &config, &full), &[]);
+    assert!(out.status.success(), "{}", text(&out));
+    let r_full = read_csv(&full.join("R_t_stellar_seed0.csv")).unwrap();
+
+    for point in [
+        // Step 4 of the second task; its second evaluation's first task; its checkpoint.
+        format!("train-step@{}", steps + 4),
+        "evaluate-task@2".to_string(),
+        "checkpoint-before-rename@2".to_string(),
+    ] {
+        let part = dir.path().join(format!("part-{}", point.replace('@', "-")));
+        let crashed = stellar()
+            .args(run_args(&data, &config, &part))
+            .env("STELLAR_CRASH_AT", &point)
+            .output()
+            .unwrap();
+        assert!(
+            !crashed.status.success(),
+            "{point}: the run was not aborted"
+        );
+        assert!(
+            text(&crashed).contains(&format!(
+                "crash point `{}`",
+                point.split('@').next().unwrap()
+            )),
+            "{point}: {}",
+            text(&crashed)
+        );
+        assert_eq!(
+            std::fs::read_to_string(ckpt(&part).join(LATEST))
+                .unwrap()
+                .trim(),
+            "task_0",
+            "{point}: the last complete checkpoint is the first task's"
+        );
+        assert!(
+            !ckpt(&part).join("task_1").exists(),
+            "{point}: no second checkpoint"
+        );
+        assert!(!part.join("R_t_stellar_seed0.csv").exists());
+        let resumed = run(&run_args(&data, &config, &part), &["--resume"]);
+        let log = text(&resumed);
+        assert!(resumed.status.success(), "{point}: {log}");
+        assert!(log.contains("1 of 2 tasks done"), "{point}: {log}");
+        assert_eq!(
+            read_csv(&part.join("R_t_stellar_seed0.csv")).unwrap(),
+            r_full,
+            "{point}"
+        );
+        for file in [POLICY] {
+            assert!(
+                same_parameters(
+                    &ckpt(&full).join("task_1").join(file),
+                    &ckpt(&part).join("task_1").join(file)
+                ),
+                "{point}: {file} differs from the uninterrupted run's"
+            );
+        }
+        for file in [KNOWLEDGE] {
+            assert_eq!(
+                std::fs::read(ckpt(&full).join("task_1").join(file)).unwrap(),
+                std::fs::read(ckpt(&part).join("task_1").join(file)).unwrap(),
+                "{point}: {file}"
+            );
+        }
+    }
+}

@@ -66,7 +66,12 @@ fn ok(out: Output, what: &str) -> String {
 fn export(dataset: &Path, tasks: &[&str], append: bool) {
     let mut cmd = stellar();
     cmd.args(["export", "--no-images", "--tasks", &tasks.join(",")])
-        .args(["--episodes-per-task", &EPISODES.to_string(), "--out", &s(dataset)]);
+        .args([
+            "--episodes-per-task",
+            &EPISODES.to_string(),
+            "--out",
+            &s(dataset),
+        ]);
     if append {
         cmd.arg("--append");
     }
@@ -77,7 +82,13 @@ fn run(dataset: &Path, config: &Path, out: &Path, extra: &[&str]) -> Command {
     run_variant(dataset, config, out, "t_stellar", extra)
 }
 
-fn run_variant(dataset: &Path, config: &Path, out: &Path, variant: &str, extra: &[&str]) -> Command {
+fn run_variant(
+    dataset: &Path,
+    config: &Path,
+    out: &Path,
+    variant: &str,
+    extra: &[&str],
+) -> Command {
     let mut cmd = stellar();
     cmd.args(["run", "--dataset", &s(dataset), "--config", &s(config)])
         .args(["--variants", variant, "--seeds", "0", "--out", &s(out)])
@@ -136,11 +147,16 @@ fn a_followed_stream_and_a_continued_run_learn_what_a_batch_run_learns() {
 
     // The open stream: the learner follows the dataset while a writer appends to it.
     let followed = dir.path().join("followed");
-    let follower = run(&grow, &cfg, &followed, &["--follow", "--episodes-per-task", "3"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let follower = run(
+        &grow,
+        &cfg,
+        &followed,
+        &["--follow", "--episodes-per-task", "3"],
+    )
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap();
     for (i, task) in TASKS.iter().enumerate() {
         export(&grow, &[task], i > 0);
     }
@@ -170,7 +186,10 @@ fn a_followed_stream_and_a_continued_run_learn_what_a_batch_run_learns() {
     let half = dir.path().join("half");
     export(&half, &TASKS[..2], false);
     let continued = dir.path().join("continued");
-    ok(run(&half, &cfg, &continued, &[]).output().unwrap(), "2-task run");
+    ok(
+        run(&half, &cfg, &continued, &[]).output().unwrap(),
+        "2-task run",
+    );
     assert_eq!(
         std::fs::read_to_string(continued.join("R_t_stellar_seed0.csv"))
             .unwrap()
@@ -197,7 +216,11 @@ fn a_followed_stream_and_a_continued_run_learn_what_a_batch_run_learns() {
         .flat_map(|r| r.split(',').skip(1))
         .filter_map(|v| v.parse::<f64>().ok())
         .any(|v| v > 0.0);
-    assert!(nonzero, "R is all zeros: the setting cannot tell runs apart\n{}", reference.r);
+    assert!(
+        nonzero,
+        "R is all zeros: the setting cannot tell runs apart\n{}",
+        reference.r
+    );
     assert_eq!(learned(&batch2), reference, "-w 2");
     assert_eq!(learned(&followed), reference, "run --follow");
     assert_eq!(learned(&continued), reference, "run + continue");
@@ -215,7 +238,10 @@ fn follow_refuses_the_multitask_bound_and_a_second_run_on_the_same_folder() {
         .unwrap();
     assert!(!multitask.status.success());
     let err = String::from_utf8_lossy(&multitask.stderr);
-    assert!(err.contains("multitask") && err.contains("--follow"), "{err}");
+    assert!(
+        err.contains("multitask") && err.contains("--follow"),
+        "{err}"
+    );
 
     // A run holds its folder: a second one is refused with the holder's pid.
     let first = run(&data, &cfg, &out, &["--follow", "--episodes-per-task", "3"])
@@ -240,6 +266,13 @@ fn follow_refuses_the_multitask_bound_and_a_second_run_on_the_same_folder() {
     // SIGTERM stops the follower cleanly: it exits on its own, with its checkpoint complete.
     let pid = first.id().to_string();
     Command::new("kill").args(["-TERM", &pid]).status().unwrap();
-    let out_first = wait(first, Duration::from_secs(300), "the follower after SIGTERM");
-    assert!(out_first.status.success(), "a stopped follower exits cleanly");
+    let out_first = wait(
+        first,
+        Duration::from_secs(300),
+        "the follower after SIGTERM",
+    );
+    assert!(
+        out_first.status.success(),
+        "a stopped follower exits cleanly"
+    );
 }

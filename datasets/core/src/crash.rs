@@ -17,6 +17,10 @@
 //! - `lerobot-before-commit`: every new file of a commit is written and synced, the commit
 //!   point (the swap of `meta/`) is next.
 //! - `lerobot-after-commit`: the commit point has passed; the old metadata is not yet removed.
+//! - `train-step`: the trainer has taken an optimisation step (mid-training).
+//! - `evaluate-task`: the evaluator is about to roll out one task (mid-evaluation).
+//! - `checkpoint-before-rename`: a checkpoint's files are written and synced into its temporary
+//!   folder; renaming it into place is next (mid-checkpoint-write).
 
 use std::collections::BTreeMap;
 use std::sync::Mutex;

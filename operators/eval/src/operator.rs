@@ -115,7 +115,8 @@ impl<'scope, P: ChunkPolicy + 'static> Evaluate<'scope, P>
         let mut input = builder.new_input(self, Pipeline);
         let (rows_out, rows) = builder.new_output::<Vec<EvalRow>>();
         let (fail_out, failures) = builder.new_output::<Vec<EvalFailure>>();
-        let mut rows_out = OutputBuilder::<_, CapacityContainerBuilder<Vec<EvalRow>>>::from(rows_out);
+        let mut rows_out =
+            OutputBuilder::<_, CapacityContainerBuilder<Vec<EvalRow>>>::from(rows_out);
         let mut fail_out =
             OutputBuilder::<_, CapacityContainerBuilder<Vec<EvalFailure>>>::from(fail_out);
         let mut env: Option<E> = None;
@@ -136,14 +137,14 @@ impl<'scope, P: ChunkPolicy + 'static> Evaluate<'scope, P>
                                 let Some(env) = env.as_mut() else {
                                     return Ok(Vec::new());
                                 };
-                                let mut policy = request.policy.try_borrow_mut().map_err(|_| {
-                                    Error::Policy {
+                                let mut policy =
+                                    request.policy.try_borrow_mut().map_err(|_| Error::Policy {
                                         task: request.learned.instruction.clone(),
                                         message: "the lent policy is in use elsewhere".into(),
-                                    }
-                                })?;
+                                    })?;
                                 let mut row = Vec::with_capacity(request.tasks.len());
                                 for task in &request.tasks {
+                                    stellar_data::crash_point("evaluate-task");
                                     policy.prepare(task).map_err(|message| Error::Policy {
                                         task: task.instruction.clone(),
                                         message,

@@ -7,12 +7,12 @@
 
 use std::path::Path;
 
-use ndarray::{Array2, concatenate};
-use serde::{Deserialize, Serialize};
 use crate::config::{KnowledgeConfig, ModelKind};
 use crate::error::{Error, Result};
 use crate::hdp::{HdpModel, fit_hdp};
 use crate::snapshot::KnowledgeSnapshot;
+use ndarray::{Array2, concatenate};
+use serde::{Deserialize, Serialize};
 
 /// The skill-level HDP and the per-task skill latents it is fitted to.
 #[derive(Debug, Clone)]

@@ -25,14 +25,17 @@ use std::time::{Duration, Instant};
 use differential_dataflow::AsCollection;
 use ndarray::Array2;
 use stellar_data::TaskRound;
-use stellar_knowledge::{KnowledgeSnapshot, KnowledgeSpace, MemoVbState, SkillKnowledge, SkillState};
+use stellar_knowledge::{
+    KnowledgeSnapshot, KnowledgeSpace, MemoVbState, SkillKnowledge, SkillState,
+};
+use timely::container::CapacityContainerBuilder;
+use timely::dataflow::Stream;
 use timely::dataflow::channels::pact::{Exchange, Pipeline};
 use timely::dataflow::operators::Capability;
 use timely::dataflow::operators::generic::OutputBuilder;
 use timely::dataflow::operators::generic::builder_rc::OperatorBuilder;
 use timely::dataflow::operators::generic::operator::Operator;
-use timely::dataflow::Stream;
-use timely::container::CapacityContainerBuilder;
+use timely::dataflow::operators::{Concat, OkErr};
 
 use crate::error::Error;
 use crate::fixed::{StatKey, encode};
@@ -225,8 +228,8 @@ impl<'scope> FitKnowledge<'scope> for Stream<'scope, TaskRound, Vec<RoundLatents
                                 _ => {}
                             }
                         }
-                        match snapshot_from_total(&cfg, d, m.k, m.version, &total) {
-                            Ok(snapshot) => output.session(&cap).give(KnowledgeUpdate {
+                        let published = snapshot_from_total(&cfg, d, m.k, m.version, &total)
+                            .map(|snapshot| KnowledgeUpdate {
                                 task: m.task,
                                 round: m.round,
                                 step: m.step,
@@ -235,17 +238,20 @@ impl<'scope> FitKnowledge<'scope> for Stream<'scope, TaskRound, Vec<RoundLatents
                                 latents: m.latents,
                                 took: m.took,
                                 state: m.state,
-                            }),
-                            // The global step on the exact sum of a state memoVB accepted
-                            // cannot fail where memoVB's own did not; should it, the round
-                            // is not published and the trainer's wait reports it.
-                            Err(_) => {}
-                        }
+                            })
+                            .map_err(|error| KnowledgeFailure {
+                                task: m.task,
+                                error: Arc::new(error),
+                            });
+                        output.session(&cap).give(published);
                     }
                 }
             },
         );
-        (updates.container::<Vec<KnowledgeUpdate>>(), failures)
+        let (updates, unpublished) = updates
+            .container::<Vec<Result<KnowledgeUpdate, KnowledgeFailure>>>()
+            .ok_err(|r| r);
+        (updates, failures.concat(unpublished))
     }
 }
 
@@ -266,7 +272,8 @@ fn fit<'scope>(
     let (stats_out, stats) = builder.new_output::<Vec<StatUpdate>>();
     let (meta_out, meta) = builder.new_output::<Vec<RoundMeta>>();
     let (fail_out, failures) = builder.new_output::<Vec<KnowledgeFailure>>();
-    let mut stats_out = OutputBuilder::<_, CapacityContainerBuilder<Vec<StatUpdate>>>::from(stats_out);
+    let mut stats_out =
+        OutputBuilder::<_, CapacityContainerBuilder<Vec<StatUpdate>>>::from(stats_out);
     let mut meta_out = OutputBuilder::<_, CapacityContainerBuilder<Vec<RoundMeta>>>::from(meta_out);
     let mut fail_out =
         OutputBuilder::<_, CapacityContainerBuilder<Vec<KnowledgeFailure>>>::from(fail_out);
@@ -320,7 +327,9 @@ fn fit<'scope>(
                             Ok((round, changes, now, state)) => {
                                 published = now;
                                 let stats_cap = cap.delayed(&time, stats_s.output_index());
-                                stats_s.session(&stats_cap).give_iterator(changes.into_iter());
+                                stats_s
+                                    .session(&stats_cap)
+                                    .give_iterator(changes.into_iter());
                                 let meta_cap = cap.delayed(&time, meta_s.output_index());
                                 meta_s.session(&meta_cap).give(RoundMeta {
                                     task,

@@ -4,9 +4,7 @@
 
 use std::collections::BTreeMap;
 
-use stellar_knowledge::{
-    DpmmModel, KnowledgeConfig, KnowledgeSnapshot, MemoVb, Prior, Summary,
-};
+use stellar_knowledge::{DpmmModel, KnowledgeConfig, KnowledgeSnapshot, MemoVb, Prior, Summary};
 
 use crate::error::Result;
 use crate::fixed::{StatKey, decode, encode};

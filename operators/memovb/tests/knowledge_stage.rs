@@ -13,7 +13,7 @@ use stellar_memovb::{
     FitKnowledge, RoundLatents, Update, decode, exact_snapshot, exact_total, run_rounds_fixed,
     snapshot_from_total,
 };
-use timely::dataflow::operators::{Inspect, Input, Probe};
+use timely::dataflow::operators::{Input, Inspect, Probe};
 use timely::dataflow::{InputHandle, ProbeHandle};
 
 /// Two clusters per task, tasks far apart: a space that grows a component or two per task.
@@ -43,7 +43,12 @@ fn sequential() -> Vec<KnowledgeSnapshot> {
         .iter()
         .map(|&(task, round)| {
             space
-                .update(task, 17 + task as u64, latents(task, round, 60).view(), None)
+                .update(
+                    task,
+                    17 + task as u64,
+                    latents(task, round, 60).view(),
+                    None,
+                )
                 .unwrap();
             exact_snapshot(space.memo()).unwrap().unwrap()
         })
@@ -65,7 +70,11 @@ fn through_the_graph(workers: usize) -> Vec<KnowledgeSnapshot> {
                 .fit_knowledge(space);
             failures.inspect(|f| panic!("knowledge update failed: {:?}", f.error));
             updates
-                .inspect(move |u| sink.lock().unwrap().push((u.task, u.round, u.snapshot.clone())))
+                .inspect(move |u| {
+                    sink.lock()
+                        .unwrap()
+                        .push((u.task, u.round, u.snapshot.clone()))
+                })
                 .probe_with(&probe);
         });
         for (i, &(task, round)) in ROUNDS.iter().enumerate() {
@@ -99,7 +108,10 @@ fn through_the_graph(workers: usize) -> Vec<KnowledgeSnapshot> {
 #[test]
 fn the_published_snapshots_are_the_exact_sequential_ones_on_one_worker() {
     let expected = sequential();
-    assert!(expected.last().unwrap().k > expected[0].k, "the space grows");
+    assert!(
+        expected.last().unwrap().k > expected[0].k,
+        "the space grows"
+    );
     assert_eq!(through_the_graph(1), expected);
 }
 
@@ -116,7 +128,12 @@ fn the_exact_snapshot_agrees_with_memovb_to_float_precision() {
     let exact = exact_snapshot(space.memo()).unwrap().unwrap();
     let float = space.memo().snapshot().unwrap();
     assert_eq!(exact.k, float.k);
-    for (a, b) in exact.means.iter().flatten().zip(float.means.iter().flatten()) {
+    for (a, b) in exact
+        .means
+        .iter()
+        .flatten()
+        .zip(float.means.iter().flatten())
+    {
         assert!((a - b).abs() <= 1e-12 * a.abs().max(1.0), "{a} vs {b}");
     }
     for (a, b) in exact.counts.iter().zip(&float.counts) {
@@ -155,7 +172,10 @@ fn perturbing_the_collections_input_changes_the_snapshot() {
             snapshot_from_total(&cfg, memo.d(), memo.k(), memo.version(), &totals[1]).unwrap();
         assert_eq!(totals[0], exact_total(memo).unwrap(), "{workers} worker(s)");
         assert_eq!(before, exact_snapshot(memo).unwrap().unwrap());
-        assert_ne!(before.means, after.means, "the perturbation reaches the snapshot");
+        assert_ne!(
+            before.means, after.means,
+            "the perturbation reaches the snapshot"
+        );
         // Only the components batch 0 holds mass in move, by the shift of that mass.
         let shift: Vec<f64> = (0..memo.k())
             .map(|k| after.means[k][0] - before.means[k][0])

@@ -156,23 +156,29 @@ impl<'scope> Replay<'scope> for Stream<'scope, TaskRound, Vec<ChunkSample>> {
             type Open = ([Capability<TaskRound>; 3], Option<Task>, Vec<ChunkSample>);
             let mut open: BTreeMap<TaskRound, Open> = BTreeMap::new();
             move |frontiers| {
-                let (mut plans_s, mut saved_s, mut fail_s) =
-                    (plans_out.activate(), saved_out.activate(), fail_out.activate());
+                let (mut plans_s, mut saved_s, mut fail_s) = (
+                    plans_out.activate(),
+                    saved_out.activate(),
+                    fail_out.activate(),
+                );
                 let ports = [
                     plans_s.output_index(),
                     saved_s.output_index(),
                     fail_s.output_index(),
                 ];
                 let entry = |cap: &timely::dataflow::operators::InputCapability<TaskRound>,
-                                 open: &mut BTreeMap<TaskRound, Open>|
+                             open: &mut BTreeMap<TaskRound, Open>|
                  -> Option<TaskRound> {
                     let time = *cap.least()?;
-                    open.entry(time)
-                        .or_insert_with(|| (ports.map(|p| cap.delayed(&time, p)), None, Vec::new()));
+                    open.entry(time).or_insert_with(|| {
+                        (ports.map(|p| cap.delayed(&time, p)), None, Vec::new())
+                    });
                     Some(time)
                 };
                 samples_in.for_each_stamp(|cap, data| {
-                    let Some(time) = entry(&cap, &mut open) else { return };
+                    let Some(time) = entry(&cap, &mut open) else {
+                        return;
+                    };
                     if let Some(o) = open.get_mut(&time) {
                         for batch in data {
                             o.2.append(batch);
@@ -180,7 +186,9 @@ impl<'scope> Replay<'scope> for Stream<'scope, TaskRound, Vec<ChunkSample>> {
                     }
                 });
                 tasks_in.for_each_stamp(|cap, data| {
-                    let Some(time) = entry(&cap, &mut open) else { return };
+                    let Some(time) = entry(&cap, &mut open) else {
+                        return;
+                    };
                     if let Some(o) = open.get_mut(&time) {
                         for batch in data {
                             if let Some(t) = batch.drain(..).next_back() {

@@ -43,7 +43,9 @@ impl BatchSchedule {
         ];
         for (key, v) in positive {
             if v == 0 {
-                return Err(Error::Invalid(format!("`{key}` is 0; it must be at least 1")));
+                return Err(Error::Invalid(format!(
+                    "`{key}` is 0; it must be at least 1"
+                )));
             }
         }
         if knowledge {
@@ -66,7 +68,9 @@ impl BatchSchedule {
 
     /// The update steps of a task, in order.
     pub fn update_steps(&self) -> Vec<usize> {
-        (0..self.steps_per_task).filter(|&s| self.is_update(s)).collect()
+        (0..self.steps_per_task)
+            .filter(|&s| self.is_update(s))
+            .collect()
     }
 }
 

@@ -148,3 +148,93 @@ fn knowledge_buffer_samples_without_replacement_and_clears() {
     assert!(know.is_empty());
     assert!(know.sample(5, &mut rng).is_empty());
 }
+
+#[test]
+fn a_task_without_samples_is_an_error_naming_it() {
+    let task = std::sync::Arc::new(stellar_data::Task {
+        index: 7,
+        instruction: "Open the drawer.".into(),
+        name: None,
+    });
+    let mut buffer = ReplayBuffer::new(0.1).unwrap();
+    buffer.add_task(
+        0,
+        &chunk_samples(&episode(0, 0, 20), 2).unwrap(),
+        &mut StdRng::seed_from_u64(0),
+    );
+    let schedule = stellar_replay::BatchSchedule {
+        steps_per_task: 4,
+        batch_size: 2,
+        n_dp: 2,
+        n_max: 4,
+        k_know: 3,
+    };
+    // Replay alone could fill the batches; a task whose every episode was rejected must not
+    // silently train on it.
+    let err = stellar_replay::TaskPlan::draw(
+        task,
+        Vec::new(),
+        &mut buffer,
+        &schedule,
+        true,
+        &mut StdRng::seed_from_u64(1),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("task 7") && err.contains("Open the drawer."),
+        "{err}"
+    );
+    assert_eq!(buffer.len(), 2, "the buffer is untouched");
+}
+
+#[test]
+fn a_plan_draws_what_the_mixer_and_the_knowledge_buffer_draw_in_algorithm_order() {
+    let old = chunk_samples(&episode(0, 0, 30), 2).unwrap();
+    let mut buffer = ReplayBuffer::new(0.1).unwrap();
+    buffer.add_task(0, &old, &mut StdRng::seed_from_u64(0));
+    let before = buffer.clone();
+    let current = chunk_samples(&episode(1, 0, 40), 2).unwrap();
+    let schedule = stellar_replay::BatchSchedule {
+        steps_per_task: 7,
+        batch_size: 5,
+        n_dp: 3,
+        n_max: 6,
+        k_know: 4,
+    };
+    let task = std::sync::Arc::new(current[0].task.as_ref().clone());
+    let plan = stellar_replay::TaskPlan::draw(
+        task,
+        current.clone(),
+        &mut buffer,
+        &schedule,
+        true,
+        &mut StdRng::seed_from_u64(9),
+    )
+    .unwrap();
+    // The same draws by hand, in Algorithm 2's order, from the same stream.
+    let mut rng = StdRng::seed_from_u64(9);
+    let mixer = BatchMixer::new(&current, &before).unwrap();
+    let mut know = KnowledgeBuffer::new();
+    let mut updates = Vec::new();
+    for step in 0..7 {
+        let drawn = mixer.batch(5, &mut rng);
+        assert_eq!(plan.batch(step), drawn, "step {step}");
+        know.extend(&drawn);
+        if step % 3 == 0 && step < 6 {
+            updates.push((step, know.sample(4, &mut rng)));
+        }
+    }
+    assert_eq!(plan.updates.len(), updates.len());
+    for (u, (step, items)) in updates.into_iter().enumerate() {
+        assert_eq!(plan.update(u), Some((step, items)));
+    }
+    let mut by_hand = before.clone();
+    by_hand.add_task(1, &current, &mut rng);
+    assert_eq!(
+        buffer.task(1),
+        by_hand.task(1),
+        "the replay share comes last"
+    );
+    assert_eq!(plan.replay_after, buffer.len());
+}

@@ -62,9 +62,13 @@ impl<'scope, E: TextEncoder + 'static> EncodeLatents<'scope>
                         for request in batch.drain(..) {
                             let started = Instant::now();
                             let encoded = (|| {
-                                let (_, items) = request.plan.update(request.update).ok_or_else(
-                                    || Error::Data(format!("the plan has no update {}", request.update)),
-                                )?;
+                                let (_, items) =
+                                    request.plan.update(request.update).ok_or_else(|| {
+                                        Error::Data(format!(
+                                            "the plan has no update {}",
+                                            request.update
+                                        ))
+                                    })?;
                                 let mut model = request.model.try_borrow_mut().map_err(|_| {
                                     Error::Data("the lent model is in use elsewhere".into())
                                 })?;

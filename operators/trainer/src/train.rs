@@ -146,6 +146,7 @@ impl TaskTraining {
             self.opt.clip_grad_norm(self.grad_clip);
         }
         self.opt.step();
+        stellar_data::crash_point("train-step");
         if step >= self.tail_from {
             self.tail.push(terms);
         }
@@ -246,7 +247,9 @@ pub struct TrainStage<E: TextEncoder> {
     pub components: Option<usize>,
     /// Samples to inspect at each task's end (0: no inspection).
     pub inspect: usize,
-    /// Set to stop: the task in training is abandoned at the next slice of steps.
+    /// Set to stop (a signal, or a failure elsewhere in the graph): the task in training is
+    /// abandoned at the next slice of steps, or while it waits for a reply (checked every
+    /// 100 ms then).
     pub stop: Arc<AtomicBool>,
 }
 
@@ -326,7 +329,8 @@ impl<'scope> Train<'scope> for Stream<'scope, TaskRound, Vec<TaskPlan>> {
         >::from(evals_out);
         let mut steps_out =
             OutputBuilder::<_, CapacityContainerBuilder<Vec<StepLog>>>::from(steps_out);
-        let mut done_out = OutputBuilder::<_, CapacityContainerBuilder<Vec<TaskDone>>>::from(done_out);
+        let mut done_out =
+            OutputBuilder::<_, CapacityContainerBuilder<Vec<TaskDone>>>::from(done_out);
         let mut fail_out =
             OutputBuilder::<_, CapacityContainerBuilder<Vec<TrainFailure>>>::from(fail_out);
         let TrainStage {
@@ -398,12 +402,17 @@ impl<'scope> Train<'scope> for Stream<'scope, TaskRound, Vec<TaskPlan>> {
                         if !matches!(a.waiting, Waiting::Knowledge(r) if r == update.round) {
                             continue;
                         }
-                        let installed = model.try_borrow_mut().map_err(|_| {
-                            Error::Data("the model is still lent out".into())
-                        }).and_then(|mut m| {
-                            m.install_knowledge(&update.snapshot, update.skills.clone(), update.task)?;
-                            m.training_skill_prior()
-                        });
+                        let installed = model
+                            .try_borrow_mut()
+                            .map_err(|_| Error::Data("the model is still lent out".into()))
+                            .and_then(|mut m| {
+                                m.install_knowledge(
+                                    &update.snapshot,
+                                    update.skills.clone(),
+                                    update.task,
+                                )?;
+                                m.training_skill_prior()
+                            });
                         match installed {
                             Ok(skill_prior) => {
                                 components = Some(update.snapshot.k);
@@ -489,7 +498,13 @@ impl<'scope> Train<'scope> for Stream<'scope, TaskRound, Vec<TaskPlan>> {
                                 });
                             }
                             Err(e) => {
-                                emit_failure(&mut fail_s, &caps[4], position_of(time), &plan.task, e);
+                                emit_failure(
+                                    &mut fail_s,
+                                    &caps[4],
+                                    position_of(time),
+                                    &plan.task,
+                                    e,
+                                );
                                 failed = true;
                                 queue.clear();
                                 return;
@@ -498,6 +513,8 @@ impl<'scope> Train<'scope> for Stream<'scope, TaskRound, Vec<TaskPlan>> {
                     }
                     let Some(a) = active.as_mut() else { break };
                     if !matches!(a.waiting, Waiting::Nothing) {
+                        // A reply is due; look at the stop flag now and then meanwhile.
+                        activator.activate_after(Duration::from_millis(100));
                         break;
                     }
                     match run_steps(a, model, &cfg, knowledge, components, inspect) {

@@ -137,7 +137,11 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     if args.follow && !args.tasks.is_empty() {
         anyhow::bail!("--follow learns the tasks in the order they arrive; drop --tasks");
     }
-    let start = if args.resume { Start::Resume } else { Start::Fresh };
+    let start = if args.resume {
+        Start::Resume
+    } else {
+        Start::Fresh
+    };
     let results = run_experiment_with(&cfg, &exp, &start)?;
     if results.is_empty() {
         println!("stopped before any task was learned; nothing to report");

@@ -1,0 +1,81 @@
+//! The learner's state as the graph starts: built fresh, or restored from a checkpoint, on the
+//! worker that trains.
+
+use std::cell::RefCell;
+use std::rc::Rc;
+
+use stellar_knowledge::{KnowledgeConfig, KnowledgeSpace, SpaceKind};
+use stellar_policy::TextEncoder;
+use stellar_replay::ReplayBuffer;
+use stellar_trainer::{PolicyModel, install_restored};
+
+use crate::checkpoint::load_parts;
+use crate::dataflow::RunSpec;
+
+/// The learner's state on worker 0: the model (restored when a checkpoint is given), the
+/// knowledge space and the replay buffer.
+pub(crate) struct LearnerState<E: TextEncoder> {
+    pub(crate) model: Rc<RefCell<PolicyModel<E>>>,
+    pub(crate) space: Option<KnowledgeSpace>,
+    pub(crate) replay: ReplayBuffer,
+    pub(crate) components: Option<usize>,
+}
+
+pub(crate) fn learner_state<E: TextEncoder, Env>(
+    spec: &RunSpec<E, Env>,
+) -> anyhow::Result<LearnerState<E>> {
+    let text = (spec.text)()?;
+    // Initialisation draws from torch's generator: seeded by the run's seed.
+    tch::manual_seed(spec.trainer.seed as i64);
+    let mut model = PolicyModel::new(spec.policy.clone(), text)?;
+    let latent_dim = spec.policy.vae.latent_dim as usize;
+    let mut space = spec
+        .space
+        .map(|k| KnowledgeSpace::new(spec.knowledge.clone(), latent_dim, k))
+        .transpose()?;
+    let mut replay = ReplayBuffer::new(spec.trainer.replay_fraction)?;
+    if let Some((dir, _)) = &spec.restore {
+        let parts = load_parts(dir, spec.policy.device)?;
+        model.replace_policy(parts.policy)?;
+        match (space.as_mut(), parts.knowledge) {
+            (Some(space), Some(memo)) => {
+                space.restore(memo, parts.skills)?;
+                install_restored(&mut model, space)?;
+            }
+            (None, None) => {}
+            (Some(_), None) => anyhow::bail!(
+                "{}: the checkpoint has no knowledge space; this variant needs one",
+                dir.display()
+            ),
+            (None, Some(_)) => anyhow::bail!(
+                "{}: the checkpoint has a knowledge space; this variant has none",
+                dir.display()
+            ),
+        }
+        if parts.replay.fraction() != spec.trainer.replay_fraction {
+            anyhow::bail!(
+                "{}: the replay buffer keeps {} of each task, this run `replay.fraction` = {}",
+                dir.display(),
+                parts.replay.fraction(),
+                spec.trainer.replay_fraction
+            );
+        }
+        replay = parts.replay;
+    }
+    let components = space.as_ref().map(|s| s.memo().k());
+    Ok(LearnerState {
+        model: Rc::new(RefCell::new(model)),
+        space,
+        replay,
+        components,
+    })
+}
+
+/// The knowledge stage of a worker that does not train: an empty space that never gets data
+/// (its `memo_stats` shard still sums statistics).
+pub(crate) fn empty_space<E, Env>(spec: &RunSpec<E, Env>) -> KnowledgeSpace {
+    let d = spec.policy.vae.latent_dim.max(1) as usize;
+    KnowledgeSpace::new(spec.knowledge.clone(), d, SpaceKind::Tasks)
+        .or_else(|_| KnowledgeSpace::new(KnowledgeConfig::default(), d, SpaceKind::Tasks))
+        .unwrap_or_else(|_| unreachable!("the default knowledge configuration is valid"))
+}
