@@ -8,7 +8,7 @@
 
 use std::path::PathBuf;
 
-use stellar::config::{StellarConfig, Variant};
+use stellar::config::{PolicyVariant, StellarConfig, Variant};
 use stellar::run::{Experiment, run_experiment, summary_rows};
 use stellar_rerun::SinkTarget;
 
@@ -20,12 +20,15 @@ fn main() -> anyhow::Result<()> {
     );
     let mut cfg = StellarConfig::preset("cpu-small")?;
     if let Some(steps) = args.next() {
-        cfg.train.steps_per_task = steps.parse()?;
+        cfg.train.schedule.steps_per_task = steps.parse()?;
     }
     let exp = Experiment {
         dataset,
         tasks: Vec::new(),
-        variants: vec![Variant::TStellar, Variant::Er],
+        variants: vec![
+            Variant::Continual(PolicyVariant::TStellar),
+            Variant::Continual(PolicyVariant::Er),
+        ],
         seeds: vec![0],
         workers: 1,
         out: PathBuf::from("runs/example"), // One recording per run: runs/example/stellar_<variant>_seed0.rrd.

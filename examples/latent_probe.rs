@@ -61,7 +61,10 @@ fn main() -> anyhow::Result<()> {
         let mut samples = Vec::new();
         for (p, meta) in ds.episodes().iter().enumerate() {
             if meta.tasks.contains(&task.instruction) {
-                samples.extend(chunk_samples(&ds.read_episode(p)?, cfg.model.chunk)?);
+                samples.extend(chunk_samples(
+                    &ds.read_episode(p)?,
+                    cfg.model.chunk as usize,
+                )?);
             }
         }
         let started = std::time::Instant::now();

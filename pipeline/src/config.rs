@@ -11,12 +11,28 @@
 //! ```
 //!
 //! The preset's tables are merged key by key under the file's. Unknown keys and out-of-range
-//! values are errors that name the key and the file. Every network size lives here, so the same
-//! code runs the CPU demo and the paper-scale model.
+//! values are errors that name the key and the file; a key that moved names its new place.
+//!
+//! Each table is the configuration type of the crate that uses it, embedded whole:
+//! `[model]` is [`stellar_policy::NetworkConfig`], `[knowledge]`
+//! [`stellar_knowledge::KnowledgeConfig`], `[train]` [`stellar_trainer::TrainerConfig`] (with
+//! `stellar_replay::BatchSchedule`'s keys in it). What only the pipeline knows is modelled here:
+//! the [`Variant`] a run trains (a policy variant learned task after task, or the multitask
+//! bound), `[eval]`, and the run's `seed`, which seeds the trainer and the knowledge space
+//! (`train.seed` and `knowledge.seed` are not keys). The dataset's layout and the device are
+//! joined at run time (`crate::setup`).
 
+use std::fmt;
 use std::path::{Path, PathBuf};
+use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
+use stellar_knowledge::{KnowledgeConfig, ModelKind};
+use stellar_policy::{DeviceSpec, NetworkConfig, RoutingAblation};
+use stellar_trainer::TrainerConfig;
+
+/// The policy's variants (what [`Variant::Continual`] learns), re-exported for callers.
+pub use stellar_policy::Variant as PolicyVariant;
 
 /// The presets that ship with Stellar, by name.
 pub const PRESETS: &[(&str, &str)] = &[
@@ -57,6 +73,26 @@ pub enum ConfigError {
         /// The rule it breaks.
         why: String,
     },
+    /// A value is out of its range (the operator crate's check, with its message).
+    #[error("{origin}: `{key}`: {why}")]
+    Rejected {
+        /// File path or preset name.
+        origin: String,
+        /// Dotted key, e.g. `knowledge.gamma0`.
+        key: String,
+        /// The rule it breaks, with the value.
+        why: String,
+    },
+    /// A key of an older layout: it moved, or it is gone.
+    #[error("{origin}: `{old}` is no longer a key: {instead}")]
+    Moved {
+        /// File path.
+        origin: String,
+        /// The old dotted key.
+        old: String,
+        /// What to write instead (names the new key).
+        instead: String,
+    },
     /// The named preset does not exist.
     #[error("{origin}: unknown preset `{name}` (known: {known})")]
     UnknownPreset {
@@ -69,212 +105,85 @@ pub enum ConfigError {
     },
 }
 
-/// Which Stellar variant (or baseline) to train; the network and data stay the same.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
+/// What a run trains: a policy variant learned task after task, or the multitask bound.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Variant {
-    /// Experience replay only: the same network without VAE and knowledge token.
-    Er,
-    /// The knowledge token without the VAE: routing on the raw embeddings.
-    WoVae,
-    /// The VAE with an N(0, I) prior instead of the knowledge space.
-    WoKs,
-    /// Task-centric knowledge space (DP mixture).
-    TStellar,
-    /// Task-skill hierarchical knowledge space (HDP).
-    TsStellar,
-    /// Upper bound: T-Stellar trained on all tasks at once.
+    /// Continual learning with one of the policy's variants (spelled as it: `t_stellar`, ...).
+    Continual(stellar_policy::Variant),
+    /// Upper bound (`multitask`): T-Stellar trained on all tasks at once.
     Multitask,
 }
 
 impl Variant {
-    /// The name reports use ("T-Stellar", "ER", ...).
+    /// The name reports use ("T-Stellar", "ER", ..., "Multitask").
     pub fn label(self) -> &'static str {
         match self {
-            Variant::Er => "ER",
-            Variant::WoVae => "w/o VAE",
-            Variant::WoKs => "w/o KS",
-            Variant::TStellar => "T-Stellar",
-            Variant::TsStellar => "TS-Stellar",
+            Variant::Continual(v) => v.label(),
             Variant::Multitask => "Multitask",
+        }
+    }
+
+    /// The configuration's spelling (`t_stellar`, ..., `multitask`), used in file names.
+    pub fn slug(self) -> &'static str {
+        match self {
+            Variant::Continual(v) => v.slug(),
+            Variant::Multitask => "multitask",
+        }
+    }
+
+    /// The policy variant it trains (the multitask bound trains T-Stellar).
+    pub fn policy(self) -> stellar_policy::Variant {
+        match self {
+            Variant::Continual(v) => v,
+            Variant::Multitask => stellar_policy::Variant::TStellar,
         }
     }
 
     /// Whether the variant fits a knowledge space (T-Stellar, TS-Stellar, w/o VAE, and the
     /// multitask bound, which trains T-Stellar).
     pub fn has_knowledge_space(self) -> bool {
-        matches!(
-            self,
-            Variant::TStellar | Variant::TsStellar | Variant::WoVae | Variant::Multitask
-        )
+        stellar_trainer::space_kind(self.policy()).is_some()
     }
+}
 
-    /// The configuration's spelling (`t_stellar`, ...), used in file names.
-    pub fn slug(self) -> &'static str {
-        match self {
-            Variant::Er => "er",
-            Variant::WoVae => "wo_vae",
-            Variant::WoKs => "wo_ks",
-            Variant::TStellar => "t_stellar",
-            Variant::TsStellar => "ts_stellar",
-            Variant::Multitask => "multitask",
+impl fmt::Display for Variant {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.slug())
+    }
+}
+
+impl FromStr for Variant {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s == "multitask" {
+            return Ok(Variant::Multitask);
         }
+        stellar_policy::Variant::ALL
+            .into_iter()
+            .find(|v| v.slug() == s)
+            .map(Variant::Continual)
+            .ok_or_else(|| {
+                let known: Vec<&str> = stellar_policy::Variant::ALL
+                    .iter()
+                    .map(|v| v.slug())
+                    .chain(["multitask"])
+                    .collect();
+                format!("unknown variant `{s}` (known: {})", known.join(", "))
+            })
     }
 }
 
-/// Which knowledge features reach the router (the paper's routing ablation).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Routing {
-    /// `[z || f_R || f_S]`.
-    Full,
-    /// No knowledge token in the router (MoDE-style noise routing plus language).
-    NoKnow,
-    /// The relation embedding `f_R` only.
-    FROnly,
-    /// The top-K semantic embedding `f_S` only.
-    FSOnly,
+impl Serialize for Variant {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.slug())
+    }
 }
 
-/// The network: encoders, VAE and the MoE diffusion transformer (paper Table 6).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ModelConfig {
-    /// Token width of the transformer and every projected embedding.
-    pub width: usize,
-    /// Transformer blocks.
-    pub layers: usize,
-    /// Attention heads (must divide `width`).
-    pub heads: usize,
-    /// Hidden size of each SwiGLU expert.
-    pub mlp_hidden: usize,
-    /// Experts per MoE layer.
-    pub experts: usize,
-    /// Experts chosen per token.
-    pub top_k: usize,
-    /// Dimension of the task-centric latent z.
-    pub latent_dim: usize,
-    /// Actions predicted per chunk.
-    pub chunk: usize,
-    /// Attention dropout.
-    pub attn_dropout: f64,
-    /// Residual dropout.
-    pub resid_dropout: f64,
-    /// Dropout inside the experts.
-    pub mlp_dropout: f64,
-    /// VAE hidden width.
-    pub vae_hidden: usize,
-    /// MLP layers of the task encoder (T-Stellar 4, TS-Stellar 2).
-    pub task_encoder_layers: usize,
-    /// MLP layers of the skill encoder (TS-Stellar).
-    pub skill_encoder_layers: usize,
-    /// MLP layers of the VAE decoder.
-    pub decoder_layers: usize,
-    /// Hidden layers of the router.
-    pub router_hidden_layers: usize,
-    /// Width of the router's hidden layers.
-    pub router_hidden: usize,
-    /// Hidden width of the action projection.
-    pub action_hidden: usize,
-    /// Channels of each stage of the FiLM-ResNet (from scratch).
-    pub vision_channels: Vec<usize>,
-    /// Residual blocks per FiLM-ResNet stage.
-    pub vision_blocks_per_stage: usize,
-    /// Visual tokens per camera.
-    pub tokens_per_camera: usize,
-    /// Side of the static camera's image.
-    pub image_size: usize,
-    /// Side of the wrist camera's image.
-    pub wrist_image_size: usize,
-    /// Top-K components in the semantic embedding f_S.
-    pub semantic_top_k: usize,
-    /// Size of the learnable component-embedding table (the most components f_S can name).
-    pub max_components: usize,
-    /// Width of a component embedding in f_S.
-    pub component_embed_dim: usize,
-}
-
-/// Which Dirichlet-process model the knowledge space is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum KnowledgeModel {
-    /// DP mixture (bnpy `DPMixtureModel`), T-Stellar.
-    Dpmm,
-    /// HDP topic model (bnpy `HDPTopicModel`), TS-Stellar.
-    Hdp,
-}
-
-/// Observation model of each knowledge component.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ObsModel {
-    /// Diagonal Gaussian (Normal-Gamma per dimension), bnpy `DiagGauss`.
-    Diag,
-    /// Full Gaussian (Normal-Wishart), bnpy `Gauss`.
-    Full,
-}
-
-/// The knowledge space and its memoized VB (paper Table 6, Appendix B).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct KnowledgeConfig {
-    /// DPMM or HDP.
-    pub model: KnowledgeModel,
-    /// Component observation model.
-    pub obs: ObsModel,
-    /// Stick-breaking concentration gamma0.
-    pub gamma0: f64,
-    /// Stick-breaking gamma1.
-    pub gamma1: f64,
-    /// Prior covariance scale sF.
-    pub sf: f64,
-    /// Prior mean precision kappa0.
-    pub kappa0: f64,
-    /// Fewest points a born component needs.
-    pub birth_threshold: usize,
-    /// Batches memoVB splits the knowledge sample into.
-    pub batches: usize,
-    /// memoVB laps per knowledge update.
-    pub laps: usize,
-}
-
-/// Optimisation and Algorithm 2's schedule.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TrainConfig {
-    /// AdamW learning rate.
-    pub lr: f64,
-    /// AdamW weight decay.
-    pub weight_decay: f64,
-    /// Batch size.
-    pub batch_size: usize,
-    /// Training steps per task.
-    pub steps_per_task: usize,
-    /// Weight of the language reconstruction loss.
-    pub beta_lang: f64,
-    /// Weight of the observation reconstruction loss.
-    pub beta_obs: f64,
-    /// Weight of the knowledge KL.
-    pub beta_kl: f64,
-    /// Weight of the load-balancing loss.
-    pub beta_bal: f64,
-    /// Update the knowledge space every `n_dp` steps ...
-    pub n_dp: usize,
-    /// ... while the step is below `n_max`.
-    pub n_max: usize,
-    /// Latents sampled from the knowledge buffer per update.
-    pub k_know: usize,
-    /// Torch intra-op threads (0: torch's default). On a 2-core machine shared with the
-    /// simulator, one thread is fastest.
-    pub torch_threads: usize,
-}
-
-/// The experience-replay buffer.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ReplayConfig {
-    /// Fraction of each finished task's demonstrations kept (paper: 1%).
-    pub fraction: f64,
+impl<'de> Deserialize<'de> for Variant {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let s = String::deserialize(d)?;
+        s.parse().map_err(serde::de::Error::custom)
+    }
 }
 
 /// Closed-loop evaluation after each task.
@@ -296,21 +205,118 @@ pub struct StellarConfig {
     /// Variant or baseline.
     pub variant: Variant,
     /// Routing features.
-    pub routing: Routing,
+    pub routing: RoutingAblation,
     /// `cpu`, `cuda` or `auto` (CUDA when available).
-    pub device: String,
-    /// Seed of every random number generator.
+    pub device: DeviceSpec,
+    /// Seed of every random number generator (the trainer's and the knowledge space's).
     pub seed: u64,
-    /// Network sizes.
-    pub model: ModelConfig,
-    /// Knowledge space.
+    /// The policy networks.
+    pub model: NetworkConfig,
+    /// Knowledge space and its memoized VB.
     pub knowledge: KnowledgeConfig,
-    /// Training.
-    pub train: TrainConfig,
-    /// Replay.
-    pub replay: ReplayConfig,
+    /// Algorithm 2's schedule, the optimiser and the replay share.
+    pub train: TrainerConfig,
     /// Evaluation.
     pub eval: EvalConfig,
+}
+
+/// Keys of the layout before each table was its operator's type: (old key, what to write).
+const MOVED: &[(&str, &str)] = &[
+    ("model.layers", "`model.transformer.layers`"),
+    ("model.heads", "`model.transformer.heads`"),
+    ("model.mlp_hidden", "`model.transformer.mlp_hidden`"),
+    ("model.attn_dropout", "`model.transformer.attn_dropout`"),
+    ("model.resid_dropout", "`model.transformer.resid_dropout`"),
+    ("model.mlp_dropout", "`model.transformer.mlp_dropout`"),
+    ("model.experts", "`model.moe.experts`"),
+    ("model.top_k", "`model.moe.top_k`"),
+    (
+        "model.router_hidden_layers",
+        "`model.moe.router_hidden_layers`",
+    ),
+    ("model.router_hidden", "`model.moe.router_hidden`"),
+    ("model.latent_dim", "`model.vae.latent_dim`"),
+    ("model.vae_hidden", "`model.vae.hidden`"),
+    (
+        "model.task_encoder_layers",
+        "`model.vae.task_encoder_layers`",
+    ),
+    (
+        "model.skill_encoder_layers",
+        "`model.vae.skill_encoder_layers`",
+    ),
+    ("model.decoder_layers", "`model.vae.decoder_layers`"),
+    ("model.action_hidden", "`model.action_head.hidden`"),
+    ("model.vision_channels", "`model.vision.channels`"),
+    (
+        "model.vision_blocks_per_stage",
+        "`model.vision.blocks_per_stage`",
+    ),
+    (
+        "model.tokens_per_camera",
+        "`model.vision.tokens_per_camera`",
+    ),
+    ("model.semantic_top_k", "`model.knowledge.top_k`"),
+    ("model.max_components", "`model.knowledge.max_components`"),
+    ("model.component_embed_dim", "`model.knowledge.embed_dim`"),
+    ("train.beta_lang", "`model.loss.beta_lang`"),
+    ("train.beta_obs", "`model.loss.beta_obs`"),
+    ("train.beta_kl", "`model.loss.beta_kl`"),
+    ("train.beta_bal", "`model.loss.beta_bal`"),
+    ("replay.fraction", "`train.replay_fraction`"),
+    (
+        "model.image_size",
+        "remove it: camera image sizes come from the dataset",
+    ),
+    (
+        "model.wrist_image_size",
+        "remove it: camera image sizes come from the dataset",
+    ),
+];
+
+/// Operator fields the run fills from the top-level `seed`: not keys of a file.
+const RUN_TIME: &[(&str, &str)] = &[("train", "seed"), ("knowledge", "seed")];
+
+/// `StellarConfig`'s keys in order, `[knowledge]` and `[train]` without their seed.
+#[derive(Serialize)]
+struct Rendered<'a> {
+    preset: &'a str,
+    variant: Variant,
+    routing: RoutingAblation,
+    device: DeviceSpec,
+    seed: u64,
+    model: &'a NetworkConfig,
+    knowledge: toml::Table,
+    train: toml::Table,
+    eval: &'a EvalConfig,
+}
+
+/// The value at a dotted key of `table`, if any.
+fn lookup<'a>(table: &'a toml::Table, key: &str) -> Option<&'a toml::Value> {
+    let (first, rest) = key.split_once('.').unwrap_or((key, ""));
+    let value = table.get(first)?;
+    if rest.is_empty() {
+        Some(value)
+    } else {
+        lookup(value.as_table()?, rest)
+    }
+}
+
+/// The first key of `given` that `known` (the configuration rendered back) lacks.
+fn unknown_key(given: &toml::Table, known: &toml::Table, prefix: &str) -> Option<String> {
+    for (key, value) in given {
+        let path = format!("{prefix}{key}");
+        match (value, known.get(key)) {
+            (_, None) => return Some(path),
+            (toml::Value::Table(g), Some(toml::Value::Table(k))) => {
+                if let Some(bad) = unknown_key(g, k, &format!("{path}.")) {
+                    return Some(bad);
+                }
+            }
+            _ => {}
+        }
+    }
+    None
 }
 
 fn preset_table(name: &str, origin: &str) -> Result<toml::Table, ConfigError> {
@@ -361,6 +367,19 @@ impl StellarConfig {
                 origin: origin.to_string(),
                 message: e.to_string(),
             })?;
+        for (old, instead) in MOVED {
+            if lookup(&over, old).is_some() {
+                return Err(ConfigError::Moved {
+                    origin: origin.to_string(),
+                    old: old.to_string(),
+                    instead: if instead.starts_with('`') {
+                        format!("it is now {instead}")
+                    } else {
+                        instead.to_string()
+                    },
+                });
+            }
+        }
         let name = match over.get("preset") {
             None => "cpu-small".to_string(),
             Some(toml::Value::String(s)) => s.clone(),
@@ -389,9 +408,18 @@ impl StellarConfig {
     }
 
     fn from_table(table: toml::Table, origin: &str) -> Result<Self, ConfigError> {
+        for (section, field) in RUN_TIME {
+            if lookup(&table, &format!("{section}.{field}")).is_some() {
+                return Err(ConfigError::Rejected {
+                    origin: origin.to_string(),
+                    key: format!("{section}.{field}"),
+                    why: "is not a key: it is the run's `seed` (set `seed` at the top)".into(),
+                });
+            }
+        }
         // The path-tracking deserializer names the key of a type error ("train.lr: ...").
-        let config: Self = serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(
-            |e: serde_path_to_error::Error<toml::de::Error>| {
+        let mut config: Self = serde_path_to_error::deserialize(toml::Value::Table(table.clone()))
+            .map_err(|e: serde_path_to_error::Error<toml::de::Error>| {
                 let path = e.path().to_string();
                 let message = e.into_inner().message().to_string();
                 ConfigError::Parse {
@@ -402,18 +430,56 @@ impl StellarConfig {
                         format!("`{path}`: {message}")
                     },
                 }
-            },
-        )?;
+            })?;
+        // `[train]` flattens the batch schedule, so serde cannot refuse its unknown keys:
+        // every key given must come back when the configuration is rendered.
+        if let Some(key) = unknown_key(&table, &config.table(), "") {
+            return Err(ConfigError::Parse {
+                origin: origin.to_string(),
+                message: format!("unknown key `{key}`"),
+            });
+        }
+        config.train.seed = config.seed;
+        config.knowledge.seed = config.seed;
         config.validate(origin)?;
         Ok(config)
     }
 
-    /// The configuration as TOML (every key, the preset's values resolved).
-    pub fn to_toml(&self) -> String {
-        toml::to_string_pretty(self).unwrap_or_else(|e| format!("# cannot render: {e}"))
+    /// The configuration as a TOML table, without the fields the run fills.
+    fn table(&self) -> toml::Table {
+        toml::Table::try_from(self.rendered()).unwrap_or_default()
     }
 
-    /// Checks every range; the error names the key.
+    /// The configuration in the file's order, without the fields the run fills.
+    fn rendered(&self) -> Rendered<'_> {
+        let without = |section: &str, value: Result<toml::Table, toml::ser::Error>| {
+            let mut table = value.unwrap_or_default();
+            for (s, field) in RUN_TIME {
+                if *s == section {
+                    table.remove(*field);
+                }
+            }
+            table
+        };
+        Rendered {
+            preset: &self.preset,
+            variant: self.variant,
+            routing: self.routing,
+            device: self.device,
+            seed: self.seed,
+            model: &self.model,
+            knowledge: without("knowledge", toml::Table::try_from(&self.knowledge)),
+            train: without("train", toml::Table::try_from(self.train)),
+            eval: &self.eval,
+        }
+    }
+
+    /// The configuration as TOML (every key, the preset's values resolved).
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(&self.rendered()).unwrap_or_else(|e| format!("# cannot render: {e}"))
+    }
+
+    /// Checks every range, each table with its operator crate's check; the error names the key.
     pub fn validate(&self, origin: &str) -> Result<(), ConfigError> {
         let bad = |key: &str, value: String, why: &str| ConfigError::Invalid {
             origin: origin.to_string(),
@@ -421,147 +487,52 @@ impl StellarConfig {
             value,
             why: why.to_string(),
         };
-        let positive: [(&str, usize); 26] = [
-            ("train.steps_per_task", self.train.steps_per_task),
+        let rejected = |key: String, why: String| ConfigError::Rejected {
+            origin: origin.to_string(),
+            key,
+            why,
+        };
+        self.model
+            .validate(self.variant.policy())
+            .map_err(|e| match e {
+                stellar_policy::Error::Config {
+                    field,
+                    value,
+                    reason,
+                } => bad(&format!("model.{field}"), value, &reason),
+                other => rejected("model".into(), other.to_string()),
+            })?;
+        self.knowledge.validate().map_err(|e| match e {
+            stellar_knowledge::Error::Config { field, reason } => {
+                rejected(format!("knowledge.{field}"), reason)
+            }
+            other => rejected("knowledge".into(), other.to_string()),
+        })?;
+        self.train
+            .validate(self.variant.has_knowledge_space())
+            .map_err(|e| match e {
+                stellar_trainer::Error::Config { key, value, reason } => bad(key, value, &reason),
+                // The schedule's message names its key and, for a knowledge space, the rule.
+                other => ConfigError::Parse {
+                    origin: origin.to_string(),
+                    message: format!("{} ({})", other, self.variant.label()),
+                },
+            })?;
+        for (key, v) in [
             ("eval.episodes_per_task", self.eval.episodes_per_task),
             ("eval.max_steps", self.eval.max_steps),
-            ("model.router_hidden", self.model.router_hidden),
-            (
-                "model.vision_blocks_per_stage",
-                self.model.vision_blocks_per_stage,
-            ),
-            ("model.component_embed_dim", self.model.component_embed_dim),
-            ("model.width", self.model.width),
-            ("model.layers", self.model.layers),
-            ("model.heads", self.model.heads),
-            ("model.mlp_hidden", self.model.mlp_hidden),
-            ("model.experts", self.model.experts),
-            ("model.top_k", self.model.top_k),
-            ("model.latent_dim", self.model.latent_dim),
-            ("model.chunk", self.model.chunk),
-            ("model.vae_hidden", self.model.vae_hidden),
-            ("model.task_encoder_layers", self.model.task_encoder_layers),
-            ("model.decoder_layers", self.model.decoder_layers),
-            ("model.action_hidden", self.model.action_hidden),
-            ("model.tokens_per_camera", self.model.tokens_per_camera),
-            ("model.image_size", self.model.image_size),
-            ("model.wrist_image_size", self.model.wrist_image_size),
-            ("model.max_components", self.model.max_components),
-            ("knowledge.batches", self.knowledge.batches),
-            ("knowledge.laps", self.knowledge.laps),
-            ("train.batch_size", self.train.batch_size),
-            ("train.n_dp", self.train.n_dp),
-        ];
-        for (key, v) in positive {
+        ] {
             if v == 0 {
                 return Err(bad(key, v.to_string(), "must be at least 1"));
             }
         }
-        // A variant with a knowledge space must fit it at least once per task.
-        if self.variant.has_knowledge_space() {
-            for (key, v) in [("train.n_max", self.train.n_max), ("train.k_know", self.train.k_know)] {
-                if v == 0 {
-                    return Err(bad(
-                        key,
-                        "0".into(),
-                        &format!(
-                            "{} fits its knowledge space every train.n_dp steps below \
-                             train.n_max on train.k_know latents: it must be at least 1",
-                            self.variant.label()
-                        ),
-                    ));
-                }
-            }
-        }
-        if !self.model.width.is_multiple_of(self.model.heads) {
-            return Err(bad(
-                "model.heads",
-                self.model.heads.to_string(),
-                &format!("must divide model.width = {}", self.model.width),
-            ));
-        }
-        if self.model.top_k > self.model.experts {
-            return Err(bad(
-                "model.top_k",
-                self.model.top_k.to_string(),
-                &format!("cannot exceed model.experts = {}", self.model.experts),
-            ));
-        }
-        if self.model.semantic_top_k == 0 || self.model.semantic_top_k > self.model.max_components {
-            return Err(bad(
-                "model.semantic_top_k",
-                self.model.semantic_top_k.to_string(),
-                &format!(
-                    "must be in 1..=model.max_components = {}",
-                    self.model.max_components
-                ),
-            ));
-        }
-        if self.variant == Variant::TsStellar && self.model.skill_encoder_layers == 0 {
-            return Err(bad(
-                "model.skill_encoder_layers",
-                "0".into(),
-                "TS-Stellar needs a skill encoder (at least 1 layer)",
-            ));
-        }
-        let unit: [(&str, f64); 4] = [
-            ("model.attn_dropout", self.model.attn_dropout),
-            ("model.resid_dropout", self.model.resid_dropout),
-            ("model.mlp_dropout", self.model.mlp_dropout),
-            ("replay.fraction", self.replay.fraction),
-        ];
-        for (key, v) in unit {
-            if !(0.0..=1.0).contains(&v) || (key.contains("dropout") && v >= 1.0) {
-                return Err(bad(
-                    key,
-                    v.to_string(),
-                    "must be in [0, 1) for dropout, [0, 1] for fractions",
-                ));
-            }
-        }
-        let strictly_positive: [(&str, f64); 5] = [
-            ("knowledge.gamma0", self.knowledge.gamma0),
-            ("knowledge.gamma1", self.knowledge.gamma1),
-            ("knowledge.sf", self.knowledge.sf),
-            ("knowledge.kappa0", self.knowledge.kappa0),
-            ("train.lr", self.train.lr),
-        ];
-        for (key, v) in strictly_positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(bad(key, v.to_string(), "must be a finite number > 0"));
-            }
-        }
-        let non_negative: [(&str, f64); 5] = [
-            ("train.weight_decay", self.train.weight_decay),
-            ("train.beta_lang", self.train.beta_lang),
-            ("train.beta_obs", self.train.beta_obs),
-            ("train.beta_kl", self.train.beta_kl),
-            ("train.beta_bal", self.train.beta_bal),
-        ];
-        for (key, v) in non_negative {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(bad(key, v.to_string(), "must be a finite number >= 0"));
-            }
-        }
-        if self.knowledge.model == KnowledgeModel::Hdp && self.variant == Variant::TStellar {
+        if self.knowledge.model == ModelKind::Hdp
+            && self.variant == Variant::Continual(stellar_policy::Variant::TStellar)
+        {
             return Err(bad(
                 "knowledge.model",
                 "\"hdp\"".into(),
                 "T-Stellar uses the DP mixture; set variant = \"ts_stellar\" for the HDP",
-            ));
-        }
-        if !matches!(self.device.as_str(), "cpu" | "cuda" | "auto") {
-            return Err(bad(
-                "device",
-                format!("{:?}", self.device),
-                "must be \"cpu\", \"cuda\" or \"auto\"",
-            ));
-        }
-        if self.model.vision_channels.is_empty() || self.model.vision_channels.contains(&0) {
-            return Err(bad(
-                "model.vision_channels",
-                format!("{:?}", self.model.vision_channels),
-                "needs at least one stage, each with at least 1 channel",
             ));
         }
         Ok(())

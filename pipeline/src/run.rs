@@ -246,7 +246,7 @@ pub fn run_one(
     sim.cameras = cameras;
     sim.image_size = image_size;
     let spec = Arc::new(RunSpec {
-        chunk: cfg.model.chunk,
+        chunk: cfg.model.chunk as usize,
         policy: policy_cfg,
         knowledge: knowledge_cfg,
         space,

@@ -6,7 +6,7 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use stellar::config::{StellarConfig, Variant};
+use stellar::config::{PolicyVariant, StellarConfig, Variant};
 use stellar::run::{Experiment, RunResult, run_experiment};
 use stellar_report::{ClMetrics, read_csv};
 use stellar_rerun::SinkTarget;
@@ -48,7 +48,7 @@ fn run(dataset: &Path, out: &Path, workers: usize, rerun: Option<SinkTarget>) ->
     let exp = Experiment {
         dataset: dataset.to_path_buf(),
         tasks: Vec::new(),
-        variants: vec![Variant::TStellar],
+        variants: vec![Variant::Continual(PolicyVariant::TStellar)],
         seeds: vec![0],
         workers,
         out: out.to_path_buf(),

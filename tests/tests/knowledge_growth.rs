@@ -3,7 +3,7 @@
 //! trainer's latents, adds components for the second task instead of collapsing to one.
 #![allow(clippy::unwrap_used)]
 
-use stellar::config::{StellarConfig, Variant};
+use stellar::config::{PolicyVariant, StellarConfig, Variant};
 use stellar::run::{Experiment, run_experiment};
 use stellar_sim::{CW10, ExportConfig, export_demos};
 
@@ -36,7 +36,7 @@ fn components_are_born_as_tasks_arrive() {
     let exp = Experiment {
         dataset: data,
         tasks: Vec::new(),
-        variants: vec![Variant::TStellar],
+        variants: vec![Variant::Continual(PolicyVariant::TStellar)],
         seeds: vec![0],
         workers: 1,
         out: dir.path().join("run"),

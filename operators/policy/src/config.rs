@@ -1,6 +1,7 @@
-//! [`PolicyConfig`]: every size, rate and switch of the policy networks, with the two presets
-//! (`cpu_small` for tests and the CPU demo, `paper` for the paper's Table "Network architecture
-//! hyperparameters") and a `validate()` whose errors name the field and the value.
+//! [`PolicyConfig`]: every size, rate and switch of the policy networks. Its
+//! [`NetworkConfig`] is what a configuration file sets (Stellar's `[model]` table; the paper's
+//! values are Stellar's `paper` preset, `pipeline/presets/paper.toml`); `cpu_small` is a tiny
+//! network for tests. Each `validate()` names the field and the value.
 
 use serde::{Deserialize, Serialize};
 
@@ -24,6 +25,37 @@ pub enum Variant {
 }
 
 impl Variant {
+    /// Every variant, in the paper's order.
+    pub const ALL: [Variant; 5] = [
+        Variant::Er,
+        Variant::WoVae,
+        Variant::WoKs,
+        Variant::TStellar,
+        Variant::TsStellar,
+    ];
+
+    /// The name reports use ("T-Stellar", "ER", ...).
+    pub fn label(self) -> &'static str {
+        match self {
+            Variant::Er => "ER",
+            Variant::WoVae => "w/o VAE",
+            Variant::WoKs => "w/o KS",
+            Variant::TStellar => "T-Stellar",
+            Variant::TsStellar => "TS-Stellar",
+        }
+    }
+
+    /// The configuration's spelling (`t_stellar`, ...), also used in file names.
+    pub fn slug(self) -> &'static str {
+        match self {
+            Variant::Er => "er",
+            Variant::WoVae => "wo_vae",
+            Variant::WoKs => "wo_ks",
+            Variant::TStellar => "t_stellar",
+            Variant::TsStellar => "ts_stellar",
+        }
+    }
+
     /// Whether the network has a knowledge token (and a latent encoder).
     pub fn has_knowledge(self) -> bool {
         self != Variant::Er
@@ -281,26 +313,18 @@ pub struct LossWeights {
     pub beta_bal: f64,
 }
 
-/// Everything that sizes and switches the policy networks.
+/// The networks' sizes, rates and loss weights: the part of the policy a configuration file
+/// sets (Stellar's `[model]` table). What a run chooses (variant, routing ablation, device) and
+/// what the dataset fixes ([`DataSpec`]) join it in a [`PolicyConfig`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct PolicyConfig {
-    // Which network.
-    /// Method or ablation.
-    pub variant: Variant,
-    /// Router-feature ablation.
-    pub routing: RoutingAblation,
-    /// Where to build it.
-    pub device: DeviceSpec,
-    // The data.
-    /// Action, proprio and camera layout of the dataset.
-    pub data: DataSpec,
+pub struct NetworkConfig {
     /// Action chunk length.
     pub chunk: i64,
-    // Architecture.
     /// Model width (every token).
     pub width: i64,
-    /// Text embedding input.
+    /// Text embedding input (default: MiniLM's 384).
+    #[serde(default = "TextConfig::minilm")]
     pub text: TextConfig,
     /// Vision encoders.
     pub vision: VisionConfig,
@@ -314,23 +338,51 @@ pub struct PolicyConfig {
     pub moe: MoeConfig,
     /// Action projection.
     pub action_head: ActionHeadConfig,
-    /// Diffusion.
+    /// Diffusion (default: [`EdmConfig::paper`]).
+    #[serde(default = "EdmConfig::paper")]
     pub edm: EdmConfig,
     /// Loss weights.
     pub loss: LossWeights,
 }
 
-impl PolicyConfig {
+/// Everything that sizes and switches the policy networks: the [`NetworkConfig`] (reachable
+/// through `Deref`, so `cfg.transformer.heads` reads it), the run's choices and the dataset's
+/// layout.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicyConfig {
+    /// Method or ablation.
+    pub variant: Variant,
+    /// Router-feature ablation.
+    pub routing: RoutingAblation,
+    /// Where to build it.
+    pub device: DeviceSpec,
+    /// Action, proprio and camera layout of the dataset.
+    pub data: DataSpec,
+    /// Sizes, rates and loss weights.
+    pub network: NetworkConfig,
+}
+
+impl std::ops::Deref for PolicyConfig {
+    type Target = NetworkConfig;
+    fn deref(&self) -> &NetworkConfig {
+        &self.network
+    }
+}
+
+impl std::ops::DerefMut for PolicyConfig {
+    fn deref_mut(&mut self) -> &mut NetworkConfig {
+        &mut self.network
+    }
+}
+
+impl NetworkConfig {
     /// A tiny network that trains in seconds on 2 CPU cores (width 64, 2 blocks).
-    pub fn cpu_small(data: DataSpec, variant: Variant) -> Self {
-        PolicyConfig {
-            variant,
-            routing: RoutingAblation::Full,
-            device: DeviceSpec::Cpu,
-            data,
+    pub fn cpu_small(variant: Variant) -> Self {
+        NetworkConfig {
             chunk: 10,
             width: 64,
-            text: TextConfig { dim: 384 },
+            text: TextConfig::minilm(),
             vision: VisionConfig {
                 channels: vec![16, 32],
                 blocks_per_stage: 1,
@@ -371,81 +423,9 @@ impl PolicyConfig {
         }
     }
 
-    /// The paper's network (Table "Network architecture hyperparameters"): width 1024, 12 blocks,
-    /// 8 heads, MLP hidden 1024, 4 experts top-2, latent 10, chunk 10, dropouts 0.3/0.1/0.1,
-    /// task encoder 4 layers (T-Stellar) or 2 + 2 skill layers (TS-Stellar), 3 decoder layers,
-    /// one router hidden layer, one 1024-wide action-projection hidden layer.
-    /// The vision trunk is a FiLM ResNet-18-shaped stack trained from scratch (the paper's
-    /// FiLM-ResNet50 weights are not obtainable here).
-    pub fn paper(data: DataSpec, variant: Variant) -> Self {
-        let ts = variant == Variant::TsStellar;
-        PolicyConfig {
-            variant,
-            routing: RoutingAblation::Full,
-            device: DeviceSpec::Auto,
-            data,
-            chunk: 10,
-            width: 1024,
-            text: TextConfig { dim: 384 },
-            vision: VisionConfig {
-                channels: vec![64, 128, 256, 512],
-                blocks_per_stage: 2,
-                tokens_per_camera: 4,
-            },
-            vae: VaeConfig {
-                latent_dim: 10,
-                hidden: 1024,
-                task_encoder_layers: if ts { 2 } else { 4 },
-                skill_encoder_layers: 2,
-                decoder_layers: 3,
-            },
-            knowledge: KnowledgeConfig {
-                max_components: 128,
-                top_k: 3,
-                embed_dim: 64,
-            },
-            transformer: TransformerConfig {
-                layers: 12,
-                heads: 8,
-                mlp_hidden: 1024,
-                attn_dropout: 0.3,
-                resid_dropout: 0.1,
-                mlp_dropout: 0.1,
-            },
-            moe: MoeConfig {
-                experts: 4,
-                top_k: 2,
-                router_hidden_layers: 1,
-                router_hidden: 1024,
-            },
-            action_head: ActionHeadConfig {
-                hidden_layers: 1,
-                hidden: 1024,
-            },
-            edm: EdmConfig::paper(),
-            loss: LossWeights::paper(),
-        }
-    }
-
-    /// Parses a JSON configuration (unknown fields are errors) and validates it.
-    pub fn from_json(text: &str) -> Result<Self> {
-        let cfg: PolicyConfig = serde_json::from_str(text)?;
-        cfg.validate()?;
-        Ok(cfg)
-    }
-
-    /// Number of observation tokens: all cameras' tokens, or one state token for a
-    /// state-only dataset (no cameras: the proprio state is the observation).
-    pub fn obs_tokens(&self) -> i64 {
-        if self.data.cameras.is_empty() {
-            1
-        } else {
-            self.vision.tokens_per_camera * self.data.cameras.len() as i64
-        }
-    }
-
-    /// Checks every field; the error names the first bad field and its value.
-    pub fn validate(&self) -> Result<()> {
+    /// Checks every field for `variant`; the error names the first bad field (dotted, as in
+    /// the `[model]` table) and its value.
+    pub fn validate(&self, variant: Variant) -> Result<()> {
         fn pos(field: &str, v: i64) -> Result<()> {
             if v > 0 {
                 Ok(())
@@ -474,37 +454,6 @@ impl PolicyConfig {
                 Err(Error::config(field, v, "must be finite and >= 0"))
             }
         }
-        pos("data.action_dim", self.data.action_dim)?;
-        pos("data.proprio_dim", self.data.proprio_dim)?;
-        let min_side = 1i64 << self.vision.channels.len().max(1);
-        for (i, c) in self.data.cameras.iter().enumerate() {
-            if c.name.is_empty() {
-                return Err(Error::config(
-                    &format!("data.cameras[{i}].name"),
-                    "\"\"",
-                    "must not be empty",
-                ));
-            }
-            if self.data.cameras[..i].iter().any(|o| o.name == c.name) {
-                return Err(Error::config(
-                    &format!("data.cameras[{i}].name"),
-                    &c.name,
-                    "duplicate camera name",
-                ));
-            }
-            for (f, v) in [("height", c.height), ("width", c.width)] {
-                if v < min_side {
-                    return Err(Error::config(
-                        &format!("data.cameras[{i}].{f}"),
-                        v,
-                        &format!(
-                            "must be at least {min_side} for {} vision stages",
-                            self.vision.channels.len()
-                        ),
-                    ));
-                }
-            }
-        }
         pos("chunk", self.chunk)?;
         pos("width", self.width)?;
         pos("text.dim", self.text.dim)?;
@@ -523,7 +472,7 @@ impl PolicyConfig {
         pos("vae.latent_dim", self.vae.latent_dim)?;
         pos("vae.hidden", self.vae.hidden)?;
         pos("vae.task_encoder_layers", self.vae.task_encoder_layers)?;
-        if self.variant == Variant::TsStellar {
+        if variant == Variant::TsStellar {
             pos("vae.skill_encoder_layers", self.vae.skill_encoder_layers)?;
         }
         pos("vae.decoder_layers", self.vae.decoder_layers)?;
@@ -605,6 +554,91 @@ impl PolicyConfig {
         weight("loss.beta_kl", self.loss.beta_kl)?;
         weight("loss.beta_bal", self.loss.beta_bal)?;
         Ok(())
+    }
+}
+
+impl PolicyConfig {
+    /// `network` for `variant` on the dataset `data`, full routing, on the CPU.
+    pub fn new(network: NetworkConfig, data: DataSpec, variant: Variant) -> Self {
+        PolicyConfig {
+            variant,
+            routing: RoutingAblation::Full,
+            device: DeviceSpec::Cpu,
+            data,
+            network,
+        }
+    }
+
+    /// [`NetworkConfig::cpu_small`] on the CPU (for tests and the CPU demo).
+    pub fn cpu_small(data: DataSpec, variant: Variant) -> Self {
+        Self::new(NetworkConfig::cpu_small(variant), data, variant)
+    }
+
+    /// Parses a JSON configuration (unknown fields are errors) and validates it.
+    pub fn from_json(text: &str) -> Result<Self> {
+        let cfg: PolicyConfig = serde_json::from_str(text)?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Number of observation tokens: all cameras' tokens, or one state token for a
+    /// state-only dataset (no cameras: the proprio state is the observation).
+    pub fn obs_tokens(&self) -> i64 {
+        if self.data.cameras.is_empty() {
+            1
+        } else {
+            self.vision.tokens_per_camera * self.data.cameras.len() as i64
+        }
+    }
+
+    /// Checks every field; the error names the first bad field and its value.
+    pub fn validate(&self) -> Result<()> {
+        fn pos(field: &str, v: i64) -> Result<()> {
+            if v > 0 {
+                Ok(())
+            } else {
+                Err(Error::config(field, v, "must be positive"))
+            }
+        }
+        pos("data.action_dim", self.data.action_dim)?;
+        pos("data.proprio_dim", self.data.proprio_dim)?;
+        let min_side = 1i64 << self.vision.channels.len().max(1);
+        for (i, c) in self.data.cameras.iter().enumerate() {
+            if c.name.is_empty() {
+                return Err(Error::config(
+                    &format!("data.cameras[{i}].name"),
+                    "\"\"",
+                    "must not be empty",
+                ));
+            }
+            if self.data.cameras[..i].iter().any(|o| o.name == c.name) {
+                return Err(Error::config(
+                    &format!("data.cameras[{i}].name"),
+                    &c.name,
+                    "duplicate camera name",
+                ));
+            }
+            for (f, v) in [("height", c.height), ("width", c.width)] {
+                if v < min_side {
+                    return Err(Error::config(
+                        &format!("data.cameras[{i}].{f}"),
+                        v,
+                        &format!(
+                            "must be at least {min_side} for {} vision stages",
+                            self.vision.channels.len()
+                        ),
+                    ));
+                }
+            }
+        }
+        self.network.validate(self.variant)
+    }
+}
+
+impl TextConfig {
+    /// all-MiniLM-L6-v2's sentence embeddings (384 wide).
+    pub fn minilm() -> Self {
+        TextConfig { dim: 384 }
     }
 }
 

@@ -25,7 +25,8 @@ pub mod vision;
 
 // ---- the public face ----
 pub use config::{
-    CameraConfig, CameraKind, DataSpec, DeviceSpec, PolicyConfig, RoutingAblation, Variant,
+    CameraConfig, CameraKind, DataSpec, DeviceSpec, NetworkConfig, PolicyConfig, RoutingAblation,
+    Variant,
 };
 pub use error::{Error, Result};
 pub use loss::LossDict;

@@ -15,11 +15,11 @@ fn presets_validate_and_match_the_paper_table() {
         PolicyConfig::cpu_small(common::tiny_spec(), v)
             .validate()
             .expect("cpu_small validates");
-        PolicyConfig::paper(DataSpec::libero(), v)
+        common::paper_cfg(DataSpec::libero(), v)
             .validate()
             .expect("paper validates");
     }
-    let t = PolicyConfig::paper(DataSpec::libero(), Variant::TStellar);
+    let t = common::paper_cfg(DataSpec::libero(), Variant::TStellar);
     assert_eq!(
         (
             t.width,
@@ -58,7 +58,7 @@ fn presets_validate_and_match_the_paper_table() {
         ),
         (1, 1024, 0.001)
     );
-    let ts = PolicyConfig::paper(DataSpec::libero(), Variant::TsStellar);
+    let ts = common::paper_cfg(DataSpec::libero(), Variant::TsStellar);
     assert_eq!(
         (ts.vae.task_encoder_layers, ts.vae.skill_encoder_layers),
         (2, 2)

@@ -86,7 +86,7 @@ fn bad_inputs_are_errors_naming_the_input() {
 fn paper_preset_builds_with_paper_shapes() {
     tch::manual_seed(0);
     for v in [Variant::TStellar, Variant::TsStellar] {
-        let mut cfg = PolicyConfig::paper(DataSpec::libero(), v);
+        let mut cfg = common::paper_cfg(DataSpec::libero(), v);
         cfg.device = stellar_policy::DeviceSpec::Cpu;
         let mut p = StellarPolicy::new(cfg.clone()).expect("paper preset builds");
         let n = p.num_parameters();

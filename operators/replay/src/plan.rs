@@ -17,7 +17,8 @@ use crate::buffer::{BatchMixer, KnowledgeBuffer, ReplayBuffer};
 use crate::error::{Error, Result};
 use crate::sample::ChunkSample;
 
-/// When batches are drawn and knowledge updates run (the paper's hyperparameter table).
+/// When batches are drawn and knowledge updates run (the paper's hyperparameter table); its
+/// keys are part of Stellar's `[train]` table (`stellar_trainer::TrainerConfig` flattens it).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct BatchSchedule {
     /// Optimisation steps per task.

@@ -24,6 +24,16 @@ pub enum Error {
     /// Data do not fit the policy.
     #[error("{0}")]
     Data(String),
+    /// A configuration value is out of its range.
+    #[error("`{key}` = {value}: {reason}")]
+    Config {
+        /// The configuration key, e.g. `train.lr`.
+        key: &'static str,
+        /// The offending value.
+        value: String,
+        /// The rule it breaks.
+        reason: String,
+    },
     /// Training diverged.
     #[error("training diverged at step {step} of task {task}: loss {loss}")]
     Diverged {

@@ -38,21 +38,72 @@ use crate::batch::training_batch;
 use crate::error::{Error, Result};
 use crate::model::{Inspection, PolicyModel};
 
-/// The trainer's schedule and optimiser (paper Algorithm 2 and its hyperparameter table).
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// The trainer's schedule and optimiser (paper Algorithm 2 and its hyperparameter table):
+/// Stellar's `[train]` table. Its schedule's keys sit in the table itself
+/// (`train.steps_per_task`, ...); the flattened schedule means serde cannot refuse unknown
+/// keys here, so a reader that wants that checks the keys itself (Stellar's configuration
+/// does).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TrainerConfig {
     /// Steps, batch size and the knowledge updates' timing.
+    #[serde(flatten)]
     pub schedule: BatchSchedule,
     /// AdamW learning rate.
     pub lr: f64,
     /// AdamW weight decay.
     pub weight_decay: f64,
-    /// Global gradient-norm clip (0 disables it).
+    /// Global gradient-norm clip (0 disables it; default 1).
+    #[serde(default = "default_grad_clip")]
     pub grad_clip: f64,
-    /// Fraction of each finished task kept for replay.
+    /// Fraction of each finished task kept for replay (paper: 1%).
     pub replay_fraction: f64,
+    /// Torch intra-op threads of the process that trains (0: torch's default), applied by
+    /// whoever starts the training (`tch::set_num_threads`). On a 2-core machine shared with
+    /// the simulator, one thread is fastest.
+    #[serde(default)]
+    pub torch_threads: usize,
     /// The run's seed (each task's streams are seeded from it and the task).
+    #[serde(default)]
     pub seed: u64,
+}
+
+fn default_grad_clip() -> f64 {
+    1.0
+}
+
+impl TrainerConfig {
+    /// Checks every field; `knowledge` says whether the variant fits a knowledge space (then
+    /// it must be fitted at least once per task). Errors name the configuration key
+    /// (`train.lr`, ...).
+    pub fn validate(&self, knowledge: bool) -> Result<()> {
+        self.schedule.validate(knowledge)?;
+        let bad = |key: &'static str, v: f64, why: &str| {
+            Err(Error::Config {
+                key,
+                value: v.to_string(),
+                reason: why.to_string(),
+            })
+        };
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return bad("train.lr", self.lr, "must be a finite number > 0");
+        }
+        for (key, v) in [
+            ("train.weight_decay", self.weight_decay),
+            ("train.grad_clip", self.grad_clip),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(key, v, "must be a finite number >= 0");
+            }
+        }
+        if !(0.0..=1.0).contains(&self.replay_fraction) {
+            return bad(
+                "train.replay_fraction",
+                self.replay_fraction,
+                "must be in [0, 1]",
+            );
+        }
+        Ok(())
+    }
 }
 
 /// One optimisation step, for logs and progress bars.

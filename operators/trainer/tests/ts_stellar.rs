@@ -135,6 +135,7 @@ fn trainer_cfg() -> TrainerConfig {
         weight_decay: 0.0,
         grad_clip: 1.0,
         replay_fraction: 0.25,
+        torch_threads: 0,
         seed: 11,
     }
 }

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use indicatif::{ProgressBar, ProgressStyle};
 use stellar_sim::{CW10, ExportConfig, ExportEvent, export_demos};
 
-use crate::config::{StellarConfig, Variant};
+use crate::config::{PolicyVariant, StellarConfig, Variant};
 use crate::run::{Experiment, run_experiment};
 
 /// Arguments of `stellar demo`.
@@ -107,8 +107,8 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     }
     let mut cfg = StellarConfig::preset(&args.preset)?;
     if let Some(steps) = args.steps {
-        cfg.train.steps_per_task = steps;
-        cfg.train.n_max = steps;
+        cfg.train.schedule.steps_per_task = steps;
+        cfg.train.schedule.n_max = steps;
     }
     if let Some(e) = args.eval_episodes {
         cfg.eval.episodes_per_task = e;
@@ -116,7 +116,10 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     let exp = Experiment {
         dataset,
         tasks: Vec::new(),
-        variants: vec![Variant::TStellar, Variant::Er],
+        variants: vec![
+            Variant::Continual(PolicyVariant::TStellar),
+            Variant::Continual(PolicyVariant::Er),
+        ],
         seeds: vec![cfg.seed],
         workers: args.workers.max(1),
         out: args.out.clone(),

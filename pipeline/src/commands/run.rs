@@ -76,16 +76,7 @@ pub struct RunArgs {
 
 /// Parses a variant name as the configuration spells it.
 pub fn parse_variant(s: &str) -> Result<Variant, String> {
-    let quoted = format!("variant = \"{s}\"");
-    #[derive(serde::Deserialize)]
-    struct V {
-        variant: Variant,
-    }
-    toml::from_str::<V>(&quoted)
-        .map(|v| v.variant)
-        .map_err(|_| {
-            format!("unknown variant `{s}` (er, wo_vae, wo_ks, t_stellar, ts_stellar, multitask)")
-        })
+    s.parse()
 }
 
 /// Prints every success matrix and the metrics side by side.

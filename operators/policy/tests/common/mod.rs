@@ -4,7 +4,8 @@
 use std::collections::BTreeMap;
 
 use stellar_policy::{
-    Batch, CameraConfig, CameraKind, DataSpec, Observation, PolicyConfig, Variant,
+    Batch, CameraConfig, CameraKind, DataSpec, DeviceSpec, NetworkConfig, Observation,
+    PolicyConfig, Variant,
 };
 use tch::{Kind, Tensor};
 
@@ -33,6 +34,23 @@ pub fn tiny_spec() -> DataSpec {
 /// cpu_small on the tiny layout.
 pub fn tiny_cfg(variant: Variant) -> PolicyConfig {
     PolicyConfig::cpu_small(tiny_spec(), variant)
+}
+
+/// The paper's network from Stellar's `paper` preset (the one place its values are written),
+/// for `variant` on `data`; TS-Stellar takes 2 task-encoder layers, as the preset says.
+pub fn paper_cfg(data: DataSpec, variant: Variant) -> PolicyConfig {
+    let text = include_str!("../../../../pipeline/presets/paper.toml");
+    let table: toml::Table = text.parse().expect("the paper preset parses");
+    let mut network: NetworkConfig = table["model"]
+        .clone()
+        .try_into()
+        .expect("the paper preset's [model] is a NetworkConfig");
+    if variant == Variant::TsStellar {
+        network.vae.task_encoder_layers = 2;
+    }
+    let mut cfg = PolicyConfig::new(network, data, variant);
+    cfg.device = DeviceSpec::Auto;
+    cfg
 }
 
 /// Random observation of batch size `b` for `cfg`.
