@@ -98,7 +98,7 @@ fn config_of(bytes: &[u8], path: &Path) -> Result<PolicyConfig> {
     let json = m
         .get(CONFIG_KEY)
         .ok_or_else(|| file_err(path, format!("metadata has no `{CONFIG_KEY}`")))?;
-    let cfg: PolicyConfig = serde_json::from_str(json)
+    let cfg = PolicyConfig::parse_json(json)
         .map_err(|e| file_err(path, format!("metadata `{CONFIG_KEY}`: {e}")))?;
     cfg.validate().map_err(|e| file_err(path, e))?;
     Ok(cfg)

@@ -347,9 +347,9 @@ pub struct NetworkConfig {
 
 /// Everything that sizes and switches the policy networks: the [`NetworkConfig`] (reachable
 /// through `Deref`, so `cfg.transformer.heads` reads it), the run's choices and the dataset's
-/// layout.
+/// layout. In JSON the network's fields sit beside the others (flattened); [`Self::from_json`]
+/// refuses unknown fields.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct PolicyConfig {
     /// Method or ablation.
     pub variant: Variant,
@@ -360,6 +360,7 @@ pub struct PolicyConfig {
     /// Action, proprio and camera layout of the dataset.
     pub data: DataSpec,
     /// Sizes, rates and loss weights.
+    #[serde(flatten)]
     pub network: NetworkConfig,
 }
 
@@ -576,8 +577,33 @@ impl PolicyConfig {
 
     /// Parses a JSON configuration (unknown fields are errors) and validates it.
     pub fn from_json(text: &str) -> Result<Self> {
-        let cfg: PolicyConfig = serde_json::from_str(text)?;
+        let cfg = Self::parse_json(text)?;
         cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Parses a JSON configuration without validating it; a field `PolicyConfig` lacks is an
+    /// error naming it (the flattened network keeps serde from refusing it).
+    pub(crate) fn parse_json(text: &str) -> Result<Self> {
+        fn unknown(
+            given: &serde_json::Value,
+            known: &serde_json::Value,
+            at: &str,
+        ) -> Option<String> {
+            let (serde_json::Value::Object(g), serde_json::Value::Object(k)) = (given, known)
+            else {
+                return None;
+            };
+            g.iter().find_map(|(key, v)| match k.get(key) {
+                None => Some(format!("{at}{key}")),
+                Some(kv) => unknown(v, kv, &format!("{at}{key}.")),
+            })
+        }
+        let given: serde_json::Value = serde_json::from_str(text)?;
+        let cfg: PolicyConfig = serde_json::from_value(given.clone())?;
+        if let Some(key) = unknown(&given, &serde_json::to_value(&cfg)?, "") {
+            return Err(Error::config(&key, "(given)", "unknown field"));
+        }
         Ok(cfg)
     }
 
