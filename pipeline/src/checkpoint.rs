@@ -346,21 +346,27 @@ impl Checkpointer {
             })?;
         let dir = self.dir.join(&name);
         let manifest = self.read_manifest(&dir, m)?;
+        Ok(Some(self.resume_at(dir, manifest)))
+    }
+
+    /// A checked checkpoint as a starting point: its rows of R are the first stages.
+    fn resume_at(&self, dir: PathBuf, manifest: Manifest) -> Resume {
         let stages = manifest
             .rows
             .iter()
+            .zip(&self.tasks)
             .enumerate()
-            .map(|(stage, row)| StageResult {
+            .map(|(stage, (row, task))| StageResult {
                 stage,
-                task: self.tasks[stage].clone(),
+                task: task.clone(),
                 row: row.clone(),
             })
             .collect();
-        Ok(Some(Resume {
+        Resume {
             dir,
             manifest,
             stages,
-        }))
+        }
     }
 
     /// The last complete checkpoint of another run's checkpoint folder `from`, to learn the
@@ -416,21 +422,7 @@ impl Checkpointer {
             .checked_sub(1)
             .ok_or_else(|| anyhow::anyhow!("{}: field `tasks_done` is 0", path.display()))?;
         let manifest = other.read_manifest(&dir, m)?;
-        let stages = manifest
-            .rows
-            .iter()
-            .enumerate()
-            .map(|(stage, row)| StageResult {
-                stage,
-                task: self.tasks[stage].clone(),
-                row: row.clone(),
-            })
-            .collect();
-        Ok(Resume {
-            dir,
-            manifest,
-            stages,
-        })
+        Ok(self.resume_at(dir, manifest))
     }
 
     fn read_manifest(&self, dir: &Path, m: usize) -> anyhow::Result<Manifest> {

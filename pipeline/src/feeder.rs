@@ -39,6 +39,8 @@ pub(crate) fn feed_tasks<F: TaskFeed + ?Sized>(
     episodes_in.advance_to(task_round(next, 0));
     tasks_in.advance_to(task_round(next, 0));
     let idle = Some(Duration::from_millis(50));
+    // An open stream can wait long for its next task: say so once per task.
+    let mut announced = None;
     loop {
         if index == 0 {
             let mut d = decided.lock().unwrap_or_else(|p| p.into_inner());
@@ -51,7 +53,15 @@ pub(crate) fn feed_tasks<F: TaskFeed + ?Sized>(
                 match feed.poll(next) {
                     Ok(FeedPoll::Ready(task)) => d.tasks.push(task),
                     Ok(FeedPoll::Ended) => d.ended = true,
-                    Ok(FeedPoll::Pending) => {}
+                    Ok(FeedPoll::Pending) => {
+                        if announced != Some(next) && !probe.less_than(&task_round(next, 0)) {
+                            eprintln!(
+                                "waiting for task {} of the stream (all earlier tasks learned)",
+                                next + 1
+                            );
+                            announced = Some(next);
+                        }
+                    }
                     Err(e) => {
                         // The feed itself failed (an unreadable dataset): end the stream; the
                         // tasks learned so far stay checkpointed.

@@ -99,6 +99,10 @@ impl RunLog {
         }
         self.stages.insert(task.index, self.names.len());
         self.names.push(task_name(task));
+        // Earlier rows of R did not evaluate the new task.
+        for row in &mut self.rows {
+            row.push(None);
+        }
         self.sink()?.log_tasks(&self.names)
     }
 

@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
-use stellar_data::{Task, TaskRound, position_of, task_round};
+use stellar_data::{TaskRound, position_of, task_round};
 use stellar_eval::EvalRow;
 use stellar_knowledge::{MemoVbState, SkillState};
 use stellar_memovb::KnowledgeUpdate;
@@ -106,7 +106,7 @@ impl Progress {
     }
 
     /// Called by the evaluate stage after each task's rollouts.
-    pub fn eval_callback(&self) -> Box<dyn FnMut(&Task, f64)> {
+    pub fn eval_callback(&self) -> stellar_eval::OnTask {
         let me = self.clone();
         Box::new(move |task, rate| {
             let name = task

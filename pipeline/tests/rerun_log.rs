@@ -152,3 +152,38 @@ fn a_run_log_records_steps_knowledge_inspections_and_evaluations() {
     assert_eq!(found["/eval/success/hammer-v3"].rows, 2);
     assert_eq!(found["/eval/success/push"].rows, 1);
 }
+
+#[test]
+fn tasks_of_an_open_stream_join_the_recording_as_they_arrive() {
+    let dir = tempfile::tempdir().unwrap();
+    let rerun = RerunCli::from_venv(dir.path().join("config")).unwrap();
+    let file = dir.path().join("stream.rrd");
+    let task = |index: usize, name: &str| Task {
+        index,
+        instruction: format!("{name} it"),
+        name: Some(name.into()),
+    };
+    // The recording opens before any task is known (`run --follow`).
+    let mut log = RunLog::open(&SinkTarget::File(file.clone()), "stream", &[], 5).unwrap();
+    log.add_task(&task(0, "reach")).unwrap();
+    log.evaluation(&[0.5]).unwrap();
+    log.add_task(&task(1, "push")).unwrap();
+    log.add_task(&task(1, "push")).unwrap(); // once only
+    log.evaluation(&[0.25, 1.0]).unwrap();
+    // A row longer than the tasks known so far is still refused.
+    assert!(log.evaluation(&[0.1, 0.2, 0.3]).is_err());
+    log.close().unwrap();
+    rerun.verify(&file).unwrap();
+    let found = rerun.entities(&file).unwrap();
+    for entity in [
+        "/eval/success_matrix",
+        "/eval/success/reach",
+        "/eval/success/push",
+    ] {
+        assert!(
+            found.contains_key(entity),
+            "{entity} missing: {:?}",
+            found.keys().collect::<Vec<_>>()
+        );
+    }
+}

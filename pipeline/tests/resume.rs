@@ -379,21 +379,17 @@ fn runs_aborted_at_named_crash_points_resume_to_the_same_results() {
             r_full,
             "{point}"
         );
-        for file in [POLICY] {
-            assert!(
-                same_parameters(
-                    &ckpt(&full).join("task_1").join(file),
-                    &ckpt(&part).join("task_1").join(file)
-                ),
-                "{point}: {file} differs from the uninterrupted run's"
-            );
-        }
-        for file in [KNOWLEDGE] {
-            assert_eq!(
-                std::fs::read(ckpt(&full).join("task_1").join(file)).unwrap(),
-                std::fs::read(ckpt(&part).join("task_1").join(file)).unwrap(),
-                "{point}: {file}"
-            );
-        }
+        assert!(
+            same_parameters(
+                &ckpt(&full).join("task_1").join(POLICY),
+                &ckpt(&part).join("task_1").join(POLICY)
+            ),
+            "{point}: the policy differs from the uninterrupted run's"
+        );
+        assert_eq!(
+            std::fs::read(ckpt(&full).join("task_1").join(KNOWLEDGE)).unwrap(),
+            std::fs::read(ckpt(&part).join("task_1").join(KNOWLEDGE)).unwrap(),
+            "{point}: the knowledge space differs"
+        );
     }
 }

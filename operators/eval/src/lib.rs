@@ -8,7 +8,7 @@
 
 mod operator;
 
-pub use operator::{EvalFailure, EvalRequest, EvalRow, EvalStage, Evaluate};
+pub use operator::{EvalFailure, EvalRequest, EvalRow, EvalStage, Evaluate, OnTask};
 
 use stellar_data::{Environment, Observation, ResetRequest, Task};
 

@@ -64,6 +64,9 @@ pub struct EvalFailure {
     pub error: Arc<Error>,
 }
 
+/// Called after each task's rollouts with the task and its success rate.
+pub type OnTask = Box<dyn FnMut(&Task, f64)>;
+
 /// How the evaluate stage rolls out.
 pub struct EvalStage<F> {
     /// Rollouts per task.
@@ -73,7 +76,7 @@ pub struct EvalStage<F> {
     /// Starts the environment on first use (on the worker that evaluates).
     pub environment: F,
     /// Called after each task's rollouts with (task, its success rate) (progress display).
-    pub on_task: Box<dyn FnMut(&Task, f64)>,
+    pub on_task: OnTask,
 }
 
 /// The evaluate stage on a stream of requests.

@@ -219,7 +219,7 @@ fn fit_groups(cfg: &KnowledgeConfig, groups: &[(usize, Array2<f64>)]) -> Result<
         .enumerate()
         .flat_map(|(g, (_, x))| std::iter::repeat_n(g, x.nrows()))
         .collect();
-    Ok(fit_hdp(cfg, x.view(), &ids)?)
+    fit_hdp(cfg, x.view(), &ids)
 }
 
 #[cfg(test)]

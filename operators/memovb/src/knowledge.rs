@@ -220,10 +220,8 @@ impl<'scope> FitKnowledge<'scope> for Stream<'scope, TaskRound, Vec<RoundLatents
                                 1 => {
                                     total.insert(key, value);
                                 }
-                                -1 => {
-                                    if total.get(&key) == Some(&value) {
-                                        total.remove(&key);
-                                    }
+                                -1 if total.get(&key) == Some(&value) => {
+                                    total.remove(&key);
                                 }
                                 _ => {}
                             }

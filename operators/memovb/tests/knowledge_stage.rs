@@ -181,13 +181,12 @@ fn perturbing_the_collections_input_changes_the_snapshot() {
             .map(|k| after.means[k][0] - before.means[k][0])
             .collect();
         let ss_after = decode(cfg.obs, memo.d(), memo.k(), totals[1].iter());
-        for k in 0..memo.k() {
+        for (k, moved) in shift.iter().enumerate() {
             let share = b0.resp.column(k).sum() / ss_after.n[k];
             // The posterior mean moves by kappa-weighted share of the shift (kappa0 tiny).
             assert!(
-                (shift[k] - share).abs() < 1e-3,
-                "component {k}: mean moved {} for a {share} share",
-                shift[k]
+                (moved - share).abs() < 1e-3,
+                "component {k}: mean moved {moved} for a {share} share"
             );
         }
     }

@@ -17,7 +17,8 @@ use crate::buffer::{BatchMixer, KnowledgeBuffer, ReplayBuffer};
 use crate::error::{Error, Result};
 use crate::sample::ChunkSample;
 
-/// When batches are drawn and knowledge updates run (the paper's hyperparameter table).
+/// When batches are drawn and knowledge updates run (the paper's hyperparameter table); its
+/// keys are part of Stellar's `[train]` table (`stellar_trainer::TrainerConfig` flattens it).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct BatchSchedule {
     /// Optimisation steps per task.
@@ -63,7 +64,10 @@ impl BatchSchedule {
 
     /// Whether step `step` (0-based) ends with a knowledge update.
     pub fn is_update(&self, step: usize) -> bool {
-        self.n_dp > 0 && step % self.n_dp == 0 && step < self.n_max && step < self.steps_per_task
+        self.n_dp > 0
+            && step.is_multiple_of(self.n_dp)
+            && step < self.n_max
+            && step < self.steps_per_task
     }
 
     /// The update steps of a task, in order.
