@@ -392,7 +392,8 @@ impl Checkpointer {
         ] {
             if theirs != mine {
                 anyhow::bail!(
-                    "{}: field `run.{field}` is `{theirs}` but this run's is `{mine}`: continue                      with the configuration the run was made with",
+                    "{}: field `run.{field}` is `{theirs}` but this run's is `{mine}`: continue \
+                     with the configuration the run was made with",
                     path.display()
                 );
             }
@@ -411,7 +412,8 @@ impl Checkpointer {
             || stored.tasks[..done] != ours.tasks[..done]
         {
             anyhow::bail!(
-                "{}: field `run.tasks` starts {:?}, but the dataset's tasks start {:?}: a                  continued run must see the learned tasks first, in the same order",
+                "{}: field `run.tasks` starts {:?}, but the dataset's tasks start {:?}: a \
+                 continued run must see the learned tasks first, in the same order",
                 path.display(),
                 &stored.tasks[..done.min(stored.tasks.len())],
                 &ours.tasks[..done.min(ours.tasks.len())],

@@ -208,6 +208,27 @@ fn a_followed_stream_and_a_continued_run_learn_what_a_batch_run_learns() {
         "stellar continue",
     );
 
+    // A dataset whose first tasks are not the run's cannot continue it.
+    let other = dir.path().join("other");
+    export(&other, &[TASKS[1], TASKS[0]], false);
+    let refused = stellar()
+        .args([
+            "continue",
+            "--from",
+            &s(&continued),
+            "--dataset",
+            &s(&other),
+        ])
+        .args(["--rerun", "none", "--out", &s(&dir.path().join("refused"))])
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        err.contains("manifest.json") && err.contains("run.tasks"),
+        "the error names the manifest and the field: {err}"
+    );
+
     let reference = learned(&batch);
     let rows: Vec<&str> = reference.r.lines().skip(1).collect();
     assert_eq!(rows.len(), 4, "{}", reference.r);
