@@ -122,19 +122,22 @@ pub enum Start {
 }
 
 /// Waits (polling once a second) until `dataset` can be opened: an open stream may start
-/// before its first task is written. None when `stop` is set first.
+/// before its first task is written. None when `stop` is set first; an error when the dataset
+/// is there (its `meta/info.json` exists) but cannot be read.
 fn wait_for_dataset(
     dataset: &Path,
     stop: &std::sync::atomic::AtomicBool,
     bars: &MultiProgress,
-) -> Option<LeRobotDataset> {
+) -> anyhow::Result<Option<LeRobotDataset>> {
     let mut said = false;
     loop {
-        if let Ok(ds) = LeRobotDataset::open(dataset) {
-            return Some(ds);
+        match LeRobotDataset::open(dataset) {
+            Ok(ds) => return Ok(Some(ds)),
+            Err(e) if dataset.join("meta").join("info.json").is_file() => return Err(e.into()),
+            Err(_) => {}
         }
         if stop.load(std::sync::atomic::Ordering::SeqCst) {
-            return None;
+            return Ok(None);
         }
         if !said {
             say(
@@ -172,7 +175,7 @@ pub fn run_one(
         );
     }
     let ds = if exp.follow.is_some() {
-        match wait_for_dataset(&exp.dataset, &exp.stop, bars) {
+        match wait_for_dataset(&exp.dataset, &exp.stop, bars)? {
             Some(ds) => ds,
             None => return Ok(None),
         }
