@@ -133,7 +133,7 @@ where
     let guards = timely::execute(config, move |worker| {
         let index = worker.index();
         let peers = worker.peers();
-        let failed = Arc::clone(&halt);
+        let halt = Arc::clone(&halt);
         let (done_tx, fail_tx, skip_tx) = (
             done_tx.lock().map(|t| t.clone()),
             fail_tx.lock().map(|t| t.clone()),
@@ -149,7 +149,7 @@ where
             match learner_state(&spec) {
                 Ok(s) => Some(s),
                 Err(e) => {
-                    failed.store(true, Ordering::SeqCst);
+                    halt.store(true, Ordering::SeqCst);
                     let _ = fail_tx.send(Event::Messages(
                         Stamp::from_elem(task_round(first, 0)),
                         vec![StageError::setup(e)],
@@ -164,7 +164,7 @@ where
             InputHandle::<TaskRound, CapacityContainerBuilder<Vec<Episode>>>::new();
         let mut tasks_in = InputHandle::<TaskRound, CapacityContainerBuilder<Vec<Task>>>::new();
         let probe = ProbeHandle::new();
-        let failed_w = Arc::clone(&failed);
+        let halt_w = Arc::clone(&halt);
         worker.dataflow::<TaskRound, _, _>(|scope| {
             let (model, space, buffer, components) = match state {
                 Some(s) => (Some(s.model), s.space, s.replay, s.components),
@@ -194,7 +194,7 @@ where
                     evaluate_on: spec.evaluate_on.clone(),
                     components,
                     inspect: spec.inspect,
-                    stop: Arc::clone(&failed),
+                    stop: Arc::clone(&halt),
                 },
             );
             let (latents, latent_failures) = train
@@ -232,7 +232,7 @@ where
                 .concat(eval_failures.map(StageError::from))
                 .concat(checkpointed.failures);
             failures
-                .inspect(move |_| failed_w.store(true, Ordering::SeqCst))
+                .inspect(move |_| halt_w.store(true, Ordering::SeqCst))
                 .capture_into(fail_tx);
             rejected.capture_into(skip_tx);
             train.done.capture_into(done_tx);
@@ -243,7 +243,7 @@ where
             &*feed,
             &decided,
             &spec.stop,
-            &failed,
+            &halt,
             first,
             (index, peers),
             episodes_in,

@@ -28,7 +28,7 @@ pub(crate) fn feed_tasks<F: TaskFeed + ?Sized>(
     feed: &F,
     decided: &Mutex<Decided>,
     stop: &AtomicBool,
-    failed: &AtomicBool,
+    halt: &AtomicBool,
     first: usize,
     (index, peers): (usize, usize),
     mut episodes_in: InputHandle<TaskRound, CapacityContainerBuilder<Vec<Episode>>>,
@@ -45,9 +45,9 @@ pub(crate) fn feed_tasks<F: TaskFeed + ?Sized>(
         if index == 0 {
             let mut d = decided.lock().unwrap_or_else(|p| p.into_inner());
             if stop.load(Ordering::SeqCst) {
-                failed.store(true, Ordering::SeqCst);
+                halt.store(true, Ordering::SeqCst);
             }
-            if failed.load(Ordering::SeqCst) {
+            if halt.load(Ordering::SeqCst) {
                 d.ended = true;
             } else if !d.ended && d.tasks.len() == next - first {
                 match feed.poll(next) {
