@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use arrow::datatypes::Schema;
 use serde_json::Value;
 
+use crate::commit::data_file_index;
 use crate::error::{Error, Result};
 use crate::info::{Info, Version};
 use crate::keys;
@@ -105,7 +106,12 @@ pub(crate) fn open_existing(root: &Path, cfg: &WriterConfig) -> Result<Existing>
     }
     let last_data = episodes.iter().map(|e| (e.data_chunk, e.data_file)).max();
     let files = episode_files(root)?;
-    let last_episodes_file = files.iter().filter_map(|p| chunk_file_of(p)).max();
+    let last_episodes_file = files
+        .iter()
+        .filter_map(|p| data_file_index(p))
+        .filter(|(_, _, tmp)| !tmp)
+        .map(|(chunk, file, _)| (chunk, file))
+        .max();
     if let Some(first) = files.first() {
         check_episodes_schema(first, cfg)?;
     }
@@ -126,24 +132,6 @@ pub(crate) fn open_existing(root: &Path, cfg: &WriterConfig) -> Result<Existing>
         last_episodes_file,
         chunks_size: info.chunks_size,
     })
-}
-
-/// (chunk, file) of a `.../chunk-CCC/file-FFF.parquet` path.
-fn chunk_file_of(path: &Path) -> Option<(usize, usize)> {
-    let file = path
-        .file_stem()?
-        .to_str()?
-        .strip_prefix("file-")?
-        .parse()
-        .ok()?;
-    let chunk = path
-        .parent()?
-        .file_name()?
-        .to_str()?
-        .strip_prefix("chunk-")?
-        .parse()
-        .ok()?;
-    Some((chunk, file))
 }
 
 /// Compares the declared features, rate and layout with what `cfg` writes.

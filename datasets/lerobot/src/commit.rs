@@ -192,9 +192,9 @@ pub(crate) fn recover(root: &Path) -> Result<()> {
     remove_tree(&root.join(STAGING_DIR))
 }
 
-/// (chunk, file) of a `data/chunk-CCC/file-FFF.parquet[.stellar-tmp]` path, and whether it is
-/// a temporary file.
-fn data_file_index(path: &Path) -> Option<(usize, usize, bool)> {
+/// (chunk, file) of a `<dir>/chunk-CCC/file-FFF.parquet[.stellar-tmp]` path (data and episode
+/// metadata files are named alike), and whether it is a temporary file.
+pub(crate) fn data_file_index(path: &Path) -> Option<(usize, usize, bool)> {
     let name = path.file_name()?.to_str()?;
     let (stem, tmp) = match name.strip_suffix(TMP_SUFFIX) {
         Some(s) => (s, true),

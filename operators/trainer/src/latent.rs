@@ -72,13 +72,7 @@ impl<'scope, E: TextEncoder + 'static> EncodeLatents<'scope>
                                 let mut model = request.model.try_borrow_mut().map_err(|_| {
                                     Error::Data("the lent model is in use elsewhere".into())
                                 })?;
-                                let z_task = model.encode_latents(&items, 0, true)?;
-                                let z_skill = if skills {
-                                    Some(model.encode_latents(&items, 1, true)?)
-                                } else {
-                                    None
-                                };
-                                Ok::<_, Error>((z_task, z_skill))
+                                model.round_latents(&items, skills)
                             })();
                             match encoded {
                                 Ok((z_task, z_skill)) => {

@@ -177,6 +177,23 @@ impl<E: TextEncoder> PolicyModel<E> {
         Array2::from_shape_vec((n, d), rows).map_err(|e| Error::Data(format!("latents: {e}")))
     }
 
+    /// A knowledge round's latents of `items`: task-level posterior samples and, when `skills`
+    /// (TS-Stellar), skill-level ones, encoded in that order (each draws from torch's
+    /// generator).
+    pub fn round_latents(
+        &mut self,
+        items: &[&ChunkSample],
+        skills: bool,
+    ) -> Result<(Array2<f64>, Option<Array2<f64>>)> {
+        let z_task = self.encode_latents(items, 0, true)?;
+        let z_skill = if skills {
+            Some(self.encode_latents(items, 1, true)?)
+        } else {
+            None
+        };
+        Ok((z_task, z_skill))
+    }
+
     /// The policy on a few `samples` for inspection (Rerun), in evaluation mode: the mean
     /// routing weight per expert and a predicted chunk per sample beside its demonstration.
     /// The sampling noise comes from a generator seeded by `seed`, not torch's, so inspecting

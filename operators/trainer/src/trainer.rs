@@ -131,11 +131,8 @@ impl<E: TextEncoder> ContinualTrainer<E> {
                     .update(update)
                     .ok_or_else(|| Error::Data(format!("the plan has no update {update}")))?;
                 update += 1;
-                let z_task = self.model.encode_latents(&items, 0, true)?;
-                let z_skill = match space.skills() {
-                    Some(_) => Some(self.model.encode_latents(&items, 1, true)?),
-                    None => None,
-                };
+                let (z_task, z_skill) =
+                    self.model.round_latents(&items, space.skills().is_some())?;
                 space.update(
                     task.index,
                     task_seed(self.cfg.seed, task.index).rotate_left(32),
