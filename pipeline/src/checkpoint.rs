@@ -1,4 +1,4 @@
-//! Checkpoints at task boundaries and `stellar run --resume`.
+//! Checkpoints at task boundaries and inside tasks, and `stellar run --resume`.
 //!
 //! After each task (learning and its evaluation row) a run writes
 //!
@@ -7,16 +7,24 @@
 //!   task_<m>/manifest.json       this format: identity of the run, rows of R so far, file sizes
 //!   task_<m>/policy.safetensors  the policy's parameters (stellar-policy's checkpoint format)
 //!   task_<m>/knowledge.json      memoVB's complete state (variants with a knowledge space)
-//!   task_<m>/skills.json         TS-Stellar: every task's skill latents (the HDP is refitted)
+//!   task_<m>/skills.json         TS-Stellar: the skill space's state
 //!   task_<m>/replay.safetensors  the replay buffer, images included (stellar-replay's format)
-//!   latest                       one line: the name of the last complete `task_<m>` folder
+//!   in_task_<m>_step_<n>/        inside task m, before its step n (`train.checkpoint_every`):
+//!                                the same files plus optimizer.safetensors (AdamW's moments
+//!                                and step count); the manifest's `in_task` says how far the
+//!                                task was, and its replay buffer is the one before the task
+//!   latest                       one line: the name of the last complete checkpoint folder
 //! ```
 //!
 //! Writing is atomic: a folder is filled under a temporary name and renamed into place, then
 //! `latest` is replaced by a rename, so a kill at any moment leaves `latest` pointing at a
-//! complete checkpoint. A resume checks the manifest against the run being resumed (format
-//! version, configuration hash, variant, seed, dataset, task order) and every file's size and
-//! hash before anything is loaded; a mismatch is an error naming the file and the field.
+//! complete checkpoint; checkpoints inside a task are removed once a later one of the task, or
+//! the task's own, is written. A resume checks the manifest against the run being resumed
+//! (format version, configuration hash, variant, seed, dataset, task order) and every file's
+//! size and hash before anything is loaded; a mismatch is an error naming the file and the
+//! field. Resumed inside a task, the run goes on from step n with the optimiser's state, and
+//! since every step's random stream comes from (seed, task, step) it ends where the
+//! uninterrupted run ends, bit for bit.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -28,6 +36,7 @@ use stellar_data::Task;
 use stellar_knowledge::{MemoVb, MemoVbState, SkillKnowledge, SkillState};
 use stellar_policy::StellarPolicy;
 use stellar_replay::ReplayBuffer;
+use stellar_trainer::TaskProgress;
 
 use crate::config::StellarConfig;
 use crate::dataflow::StageResult;
@@ -70,6 +79,8 @@ pub const KNOWLEDGE: &str = "knowledge.json";
 pub const SKILLS: &str = "skills.json";
 /// The replay buffer's file name.
 pub const REPLAY: &str = "replay.safetensors";
+/// AdamW's moments and step count, in a checkpoint inside a task.
+pub const OPTIMIZER: &str = "optimizer.safetensors";
 /// The pointer to the last complete checkpoint.
 pub const LATEST: &str = "latest";
 
@@ -113,6 +124,32 @@ pub struct Manifest {
     pub rows: Vec<Vec<f64>>,
     /// Every other file of the checkpoint folder.
     pub files: BTreeMap<String, FileEntry>,
+    /// Set in a checkpoint taken inside a task: which task and how far it was.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub in_task: Option<InTask>,
+}
+
+/// Where a checkpoint inside a task stands. Its folder is `in_task_<stage>_step_<n>`; the
+/// policy and the optimiser are as they were before step `n`, the knowledge space after the
+/// task's last update, and the replay buffer is the one before the task (a resume draws the
+/// task's plan from it again, as the uninterrupted run did).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InTask {
+    /// Position of the task in the stream (= `tasks_done`).
+    pub stage: usize,
+    /// Dataset index of the task.
+    pub task_index: usize,
+    /// How far its optimisation was.
+    pub progress: TaskProgress,
+    /// The memoVB batches that hold the task's latents (None before its first update).
+    pub knowledge_batches: Option<[usize; 2]>,
+}
+
+impl InTask {
+    /// The folder name of this checkpoint.
+    pub fn folder(&self) -> String {
+        format!("in_task_{}_step_{}", self.stage, self.progress.next_step)
+    }
 }
 
 /// A checkpoint found by [`Checkpointer::latest`], checked and ready to restore.
@@ -249,7 +286,8 @@ impl Checkpointer {
     }
 
     /// Writes the checkpoint after `stages` (every stage so far, in order) atomically and
-    /// points `latest` at it; returns its folder.
+    /// points `latest` at it; returns its folder. Checkpoints taken inside the task are then
+    /// superseded and removed.
     pub fn write(
         &self,
         parts: &CheckpointParts,
@@ -259,8 +297,63 @@ impl Checkpointer {
             .len()
             .checked_sub(1)
             .ok_or_else(|| anyhow::anyhow!("a checkpoint needs at least one finished task"))?;
+        let done = self.write_folder(&format!("task_{m}"), parts, None, stages)?;
+        self.remove_in_task(|stage, _| stage <= m);
+        Ok(done)
+    }
+
+    /// Writes a checkpoint inside task `in_task.stage` (after `stages`, the tasks before it):
+    /// `parts.replay` is the buffer before the task, `optimizer` AdamW's state.
+    pub fn write_in_task(
+        &self,
+        parts: &CheckpointParts,
+        optimizer: &[u8],
+        in_task: InTask,
+        stages: &[StageResult],
+    ) -> anyhow::Result<PathBuf> {
+        if in_task.stage != stages.len() {
+            anyhow::bail!(
+                "a checkpoint inside task {} needs the {} tasks before it, {} given",
+                in_task.stage,
+                in_task.stage,
+                stages.len()
+            );
+        }
+        let (stage, step) = (in_task.stage, in_task.progress.next_step);
+        let done = self.write_folder(
+            &in_task.folder(),
+            parts,
+            Some((optimizer, in_task)),
+            stages,
+        )?;
+        self.remove_in_task(|s, n| s < stage || (s == stage && n < step));
+        Ok(done)
+    }
+
+    /// Removes the `in_task_<stage>_step_<n>` folders for which `superseded(stage, n)` holds
+    /// (best effort: `latest` no longer points at them).
+    fn remove_in_task(&self, superseded: impl Fn(usize, usize) -> bool) {
+        let Ok(entries) = std::fs::read_dir(&self.dir) else {
+            return;
+        };
+        for entry in entries.flatten() {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if let Some((stage, step)) = parse_in_task(&name)
+                && superseded(stage, step)
+            {
+                let _ = std::fs::remove_dir_all(entry.path());
+            }
+        }
+    }
+
+    fn write_folder(
+        &self,
+        name: &str,
+        parts: &CheckpointParts,
+        in_task: Option<(&[u8], InTask)>,
+        stages: &[StageResult],
+    ) -> anyhow::Result<PathBuf> {
         std::fs::create_dir_all(&self.dir).map_err(io_err(&self.dir, "creating"))?;
-        let name = format!("task_{m}");
         let tmp = self.dir.join(format!(".{name}.partial"));
         if tmp.exists() {
             std::fs::remove_dir_all(&tmp).map_err(io_err(&tmp, "removing"))?;
@@ -286,6 +379,13 @@ impl Checkpointer {
                 put(SKILLS, &serde_json::to_vec(skills)?)?;
             }
         }
+        let in_task = match in_task {
+            Some((optimizer, record)) => {
+                put(OPTIMIZER, optimizer)?;
+                Some(record)
+            }
+            None => None,
+        };
         let replay = tmp.join(REPLAY);
         stellar_replay::save_replay(&parts.replay, &replay)?;
         files.insert(REPLAY.to_string(), entry_of(&replay)?);
@@ -300,6 +400,7 @@ impl Checkpointer {
             tasks_done: stages.len(),
             rows: stages.iter().map(|s| s.row.clone()).collect(),
             files,
+            in_task,
         };
         let manifest_path = tmp.join(MANIFEST);
         let json = serde_json::to_vec_pretty(&manifest)?;
@@ -309,7 +410,7 @@ impl Checkpointer {
         }
         // Every file is written and synced; the rename into place is the commit point.
         stellar_data::crash_point("checkpoint-before-rename");
-        let done = self.dir.join(&name);
+        let done = self.dir.join(name);
         if done.exists() {
             // A resumed run redoes the task after `latest`; an older copy may be there.
             std::fs::remove_dir_all(&done).map_err(io_err(&done, "removing"))?;
@@ -335,17 +436,25 @@ impl Checkpointer {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
             Err(e) => return Err(io_err(&pointer, "reading")(e)),
         };
-        let m: usize = name
-            .strip_prefix("task_")
-            .and_then(|n| n.parse().ok())
-            .ok_or_else(|| {
-                anyhow::anyhow!(
-                    "{}: `{name}` is not a checkpoint folder name (task_<m>)",
-                    pointer.display()
-                )
-            })?;
+        let (tasks_done, in_task) = folder_position(&name).ok_or_else(|| {
+            anyhow::anyhow!(
+                "{}: `{name}` is not a checkpoint folder name (task_<m> or \
+                 in_task_<m>_step_<n>)",
+                pointer.display()
+            )
+        })?;
         let dir = self.dir.join(&name);
-        let manifest = self.read_manifest(&dir, m)?;
+        let manifest = self.read_manifest(&dir, tasks_done)?;
+        let at = manifest
+            .in_task
+            .as_ref()
+            .map(|t| (t.stage, t.progress.next_step));
+        if at != in_task {
+            anyhow::bail!(
+                "{}: field `in_task` says {at:?} (task, step), the folder name {in_task:?}",
+                dir.join(MANIFEST).display()
+            );
+        }
         Ok(Some(self.resume_at(dir, manifest)))
     }
 
@@ -380,6 +489,13 @@ impl Checkpointer {
             "reading (is it a finished run's checkpoint folder?)",
         ))?;
         let name = name.trim();
+        if parse_in_task(name).is_some() {
+            anyhow::bail!(
+                "{}: the run stopped inside a task (`{name}`): finish it with `stellar run \
+                 --resume` first, then continue",
+                pointer.display()
+            );
+        }
         let dir = from.join(name);
         let path = dir.join(MANIFEST);
         let text = std::fs::read_to_string(&path).map_err(io_err(&path, "reading"))?;
@@ -420,14 +536,14 @@ impl Checkpointer {
             );
         }
         let other = Checkpointer::new(from.to_path_buf(), stored.clone(), self.tasks.clone());
-        let m = done
-            .checked_sub(1)
-            .ok_or_else(|| anyhow::anyhow!("{}: field `tasks_done` is 0", path.display()))?;
-        let manifest = other.read_manifest(&dir, m)?;
+        if done == 0 {
+            anyhow::bail!("{}: field `tasks_done` is 0", path.display());
+        }
+        let manifest = other.read_manifest(&dir, done)?;
         Ok(self.resume_at(dir, manifest))
     }
 
-    fn read_manifest(&self, dir: &Path, m: usize) -> anyhow::Result<Manifest> {
+    fn read_manifest(&self, dir: &Path, tasks_done: usize) -> anyhow::Result<Manifest> {
         let path = dir.join(MANIFEST);
         let text = std::fs::read_to_string(&path).map_err(io_err(&path, "reading"))?;
         let manifest: Manifest = serde_json::from_str(&text)
@@ -440,9 +556,9 @@ impl Checkpointer {
             );
         }
         self.run.check(&manifest.run, &path)?;
-        if manifest.tasks_done != m + 1 || manifest.tasks_done > self.tasks.len() {
+        if manifest.tasks_done != tasks_done || manifest.tasks_done > self.tasks.len() {
             anyhow::bail!(
-                "{}: field `tasks_done` is {} but the folder is task_{m} of a {}-task run",
+                "{}: field `tasks_done` is {} but the folder holds {tasks_done} of a {}-task run",
                 path.display(),
                 manifest.tasks_done,
                 self.tasks.len()
@@ -461,8 +577,13 @@ impl Checkpointer {
                 manifest.tasks_done
             );
         }
-        for required in [POLICY, REPLAY] {
-            if !manifest.files.contains_key(required) {
+        let in_task_files: &[&str] = if manifest.in_task.is_some() {
+            &[OPTIMIZER]
+        } else {
+            &[]
+        };
+        for required in [POLICY, REPLAY].iter().chain(in_task_files) {
+            if !manifest.files.contains_key(*required) {
                 anyhow::bail!("{}: field `files` has no `{required}`", path.display());
             }
         }
@@ -490,6 +611,21 @@ impl Checkpointer {
         }
         Ok(manifest)
     }
+}
+
+/// The stage and step of an `in_task_<stage>_step_<n>` folder name.
+fn parse_in_task(name: &str) -> Option<(usize, usize)> {
+    let (stage, step) = name.strip_prefix("in_task_")?.split_once("_step_")?;
+    Some((stage.parse().ok()?, step.parse().ok()?))
+}
+
+/// Tasks done by a checkpoint folder's name, and (task, step) for one inside a task.
+fn folder_position(name: &str) -> Option<(usize, Option<(usize, usize)>)> {
+    if let Some((stage, step)) = parse_in_task(name) {
+        return Some((stage, Some((stage, step))));
+    }
+    let m: usize = name.strip_prefix("task_")?.parse().ok()?;
+    Some((m + 1, None))
 }
 
 /// Loads the learner state of the checkpoint in `dir` (policy, knowledge space, skills,

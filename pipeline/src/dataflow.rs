@@ -34,10 +34,11 @@ use timely::dataflow::operators::{Concat, ConnectLoop, Feedback, Input, Inspect,
 use timely::dataflow::{InputHandle, ProbeHandle};
 use timely::progress::Stamp;
 
+use crate::checkpoint::Resume;
 use crate::error::StageError;
 use crate::feed::TaskFeed;
 use crate::feeder::{Decided, feed_tasks};
-use crate::learner::{empty_space, learner_state};
+use crate::learner::{empty_space, knowledge_state, learner_state};
 use crate::sinks::{Sinks, checkpoint_sink, rerun_sink};
 
 /// One learning stage's outcome: the row of R after learning `task`.
@@ -85,8 +86,9 @@ pub struct RunSpec<E, Env> {
     pub eval_episodes: usize,
     /// Step limit of one rollout.
     pub eval_max_steps: usize,
-    /// A checkpoint folder to start from, with the stages it holds.
-    pub restore: Option<(std::path::PathBuf, Vec<StageResult>)>,
+    /// A checkpoint to start from (at a task boundary or inside a task), with the stages it
+    /// holds.
+    pub restore: Option<Resume>,
     /// Samples inspected at each task's end (0: none).
     pub inspect: usize,
     /// The frozen text encoder (built on the worker that trains).
@@ -166,10 +168,12 @@ where
         let probe = ProbeHandle::new();
         let halt_w = Arc::clone(&halt);
         worker.dataflow::<TaskRound, _, _>(|scope| {
-            let (model, space, buffer, components) = match state {
-                Some(s) => (Some(s.model), s.space, s.replay, s.components),
-                None => (None, None, ReplayBuffer::default(), None),
+            let (model, space, buffer, components, resume) = match state {
+                Some(s) => (Some(s.model), s.space, s.replay, s.components, s.resume),
+                None => (None, None, ReplayBuffer::default(), None, None),
             };
+            // What the checkpoint sink holds of the knowledge space before the first update.
+            let initial_knowledge = space.as_ref().map(knowledge_state);
             let knowledge = spec.space.is_some();
             let (samples, rejected) = scope.input_from(&mut episodes_in).encode(spec.chunk);
             let replay = samples.replay(
@@ -195,6 +199,7 @@ where
                     components,
                     inspect: spec.inspect,
                     stop: Arc::clone(&halt),
+                    resume,
                 },
             );
             let (latents, latent_failures) = train
@@ -221,8 +226,14 @@ where
             rows.clone().connect_loop(rows_handle);
             rerun_sink(&sinks, &train.steps, &updates, &train.done, &rows);
             sinks.progress.steps_sink(&train.steps);
-            let checkpointed =
-                checkpoint_sink(&sinks, &done_before_w, &train.done, &replay.saved, &updates);
+            let checkpointed = checkpoint_sink(
+                &sinks,
+                &done_before_w,
+                initial_knowledge,
+                (&train.done, &train.checkpoints),
+                &replay.saved,
+                &updates,
+            );
             let failures = replay
                 .failures
                 .map(StageError::from)
@@ -291,6 +302,6 @@ fn messages<D>(rx: &mpsc::Receiver<Event<TaskRound, Vec<D>>>) -> Vec<(TaskRound,
 fn done_before_of<E, Env>(spec: &RunSpec<E, Env>) -> Vec<StageResult> {
     spec.restore
         .as_ref()
-        .map(|r| r.1.clone())
+        .map(|r| r.stages.clone())
         .unwrap_or_default()
 }

@@ -3,13 +3,15 @@
 
 use std::cell::RefCell;
 use std::rc::Rc;
+use std::sync::Arc;
 
-use stellar_knowledge::{KnowledgeConfig, KnowledgeSpace, SpaceKind};
+use stellar_knowledge::{KnowledgeConfig, KnowledgeSpace, SkillKnowledge, SpaceKind};
 use stellar_policy::TextEncoder;
 use stellar_replay::ReplayBuffer;
-use stellar_trainer::{PolicyModel, install_restored};
+use stellar_trainer::{PolicyModel, TaskResume, install_restored};
 
-use crate::checkpoint::load_parts;
+use crate::checkpoint::{OPTIMIZER, load_parts};
+use crate::sinks::KnowledgeState;
 use crate::dataflow::RunSpec;
 
 /// The learner's state on worker 0: the model (restored when a checkpoint is given), the
@@ -19,6 +21,8 @@ pub(crate) struct LearnerState<E: TextEncoder> {
     pub(crate) space: Option<KnowledgeSpace>,
     pub(crate) replay: ReplayBuffer,
     pub(crate) components: Option<usize>,
+    /// The task to pick up inside, when the checkpoint was taken inside one.
+    pub(crate) resume: Option<TaskResume>,
 }
 
 pub(crate) fn learner_state<E: TextEncoder, Env>(
@@ -34,14 +38,24 @@ pub(crate) fn learner_state<E: TextEncoder, Env>(
         .map(|k| KnowledgeSpace::new(spec.knowledge.clone(), latent_dim, k))
         .transpose()?;
     let mut replay = ReplayBuffer::new(spec.trainer.replay_fraction)?;
-    if let Some((dir, _)) = &spec.restore {
+    let mut resume = None;
+    if let Some(restore) = &spec.restore {
+        let dir = &restore.dir;
         let parts = load_parts(dir, spec.policy.device)?;
         model.replace_policy(parts.policy)?;
+        let in_task = restore.manifest.in_task.as_ref();
         match (space.as_mut(), parts.knowledge) {
             (Some(space), Some(memo)) => {
-                space.restore(memo, parts.skills)?;
+                match in_task.and_then(|t| t.knowledge_batches.map(|b| (t.task_index, b))) {
+                    Some((task, [from, to])) => {
+                        space.restore_in_task(memo, parts.skills, task, from..to)?
+                    }
+                    None => space.restore(memo, parts.skills)?,
+                }
                 install_restored(&mut model, space)?;
             }
+            // Inside the first task, before its first update: the space is still empty.
+            (Some(_), None) if in_task.is_some_and(|t| t.knowledge_batches.is_none()) => {}
             (None, None) => {}
             (Some(_), None) => anyhow::bail!(
                 "{}: the checkpoint has no knowledge space; this variant needs one",
@@ -61,6 +75,17 @@ pub(crate) fn learner_state<E: TextEncoder, Env>(
             );
         }
         replay = parts.replay;
+        if let Some(t) = in_task {
+            let path = dir.join(OPTIMIZER);
+            let optimizer = std::fs::read(&path)
+                .map_err(|e| anyhow::anyhow!("reading {}: {e}", path.display()))?;
+            resume = Some(TaskResume {
+                stage: t.stage,
+                progress: t.progress.clone(),
+                optimizer,
+                optimizer_path: path,
+            });
+        }
     }
     let components = space.as_ref().map(|s| s.memo().k());
     Ok(LearnerState {
@@ -68,7 +93,16 @@ pub(crate) fn learner_state<E: TextEncoder, Env>(
         space,
         replay,
         components,
+        resume,
     })
+}
+
+/// The knowledge space's state as a checkpoint holds it.
+pub(crate) fn knowledge_state(space: &KnowledgeSpace) -> KnowledgeState {
+    Arc::new((
+        space.memo().to_state(),
+        space.skills().map(SkillKnowledge::state),
+    ))
 }
 
 /// The knowledge stage of a worker that does not train: an empty space that never gets data

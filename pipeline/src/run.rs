@@ -219,10 +219,15 @@ pub fn run_one(
         (Start::Resume, Some(r)) => say(
             bars,
             format!(
-                "{label}: resuming from {} ({} of {} tasks done)",
+                "{label}: resuming from {} ({} of {} tasks done{})",
                 r.dir.display(),
                 r.stages.len(),
-                tasks.len()
+                tasks.len(),
+                r.manifest.in_task.as_ref().map_or(String::new(), |t| format!(
+                    ", inside task {} at step {}",
+                    t.stage + 1,
+                    t.progress.next_step
+                ))
             ),
         ),
         (Start::Continue(_), Some(r)) => say(
@@ -264,7 +269,7 @@ pub fn run_one(
         evaluate_on: multitask.then(|| tasks.to_vec()),
         eval_episodes: cfg.eval.episodes_per_task,
         eval_max_steps: cfg.eval.max_steps,
-        restore: resume_from.map(|r| (r.dir, r.stages)),
+        restore: resume_from,
         inspect: if run_log.is_some() {
             INSPECTED_SAMPLES
         } else {

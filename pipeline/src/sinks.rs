@@ -2,6 +2,7 @@
 //! display. Each consumes streams of the graph; none feeds anything back.
 
 use std::collections::BTreeMap;
+use std::ops::Range;
 use std::sync::Arc;
 
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
@@ -10,7 +11,7 @@ use stellar_eval::EvalRow;
 use stellar_knowledge::{MemoVbState, SkillState};
 use stellar_memovb::KnowledgeUpdate;
 use stellar_replay::ReplaySaved;
-use stellar_trainer::{StepLog, TaskDone};
+use stellar_trainer::{StepLog, TaskCheckpoint, TaskDone};
 use timely::container::CapacityContainerBuilder;
 use timely::dataflow::Stream;
 use timely::dataflow::channels::pact::Pipeline;
@@ -19,7 +20,7 @@ use timely::dataflow::operators::Inspect;
 use timely::dataflow::operators::generic::OutputBuilder;
 use timely::dataflow::operators::generic::builder_rc::OperatorBuilder;
 
-use crate::checkpoint::{CheckpointParts, Checkpointer};
+use crate::checkpoint::{CheckpointParts, Checkpointer, InTask};
 use crate::dataflow::StageResult;
 use crate::error::StageError;
 use crate::rerun_log::{SharedRunLog, with_log};
@@ -196,21 +197,34 @@ pub struct Checkpointed<'s> {
     pub failures: Stream<'s, TaskRound, Vec<StageError>>,
 }
 
-type KnowledgeState = Arc<(MemoVbState, Option<SkillState>)>;
+/// The knowledge space's state as checkpoints hold it: memoVB's and TS-Stellar's skills.
+pub type KnowledgeState = Arc<(MemoVbState, Option<SkillState>)>;
 
 /// The checkpoint sink: once the frontier of all three inputs has passed a task, everything
 /// about it is known (the trainer's policy and row, the replay buffer after it, the knowledge
 /// space's last state at or before it): it writes the checkpoint after that task, a
 /// consistent cut at the task boundary.
+///
+/// Inside a task, `train` emits a [`TaskCheckpoint`] at the round it is in, between two steps
+/// and never while a round is out: at round r, the knowledge state that goes with it is round
+/// r - 1's update (at time (task, r - 1) on the knowledge stream; `train` got it at (task, r)
+/// through the feedback edge), or, before the task's first update, the last state before the
+/// task (`initial` at the run's start). The sink writes it once the replay buffer before the
+/// task is in and the tasks before it are written.
 pub fn checkpoint_sink<'s>(
     sinks: &Arc<Sinks>,
     done_before: &[StageResult],
-    done: &Stream<'s, TaskRound, Vec<TaskDone>>,
+    initial: Option<KnowledgeState>,
+    (done, in_task): (
+        &Stream<'s, TaskRound, Vec<TaskDone>>,
+        &Stream<'s, TaskRound, Vec<TaskCheckpoint>>,
+    ),
     saved: &Stream<'s, TaskRound, Vec<ReplaySaved>>,
     updates: &Stream<'s, TaskRound, Vec<KnowledgeUpdate>>,
 ) -> Checkpointed<'s> {
     let mut builder = OperatorBuilder::new("Checkpoint".to_owned(), done.scope());
     let mut done_in = builder.new_input(done.clone(), Pipeline);
+    let mut in_task_in = builder.new_input(in_task.clone(), Pipeline);
     let mut saved_in = builder.new_input(saved.clone(), Pipeline);
     let mut updates_in = builder.new_input(updates.clone(), Pipeline);
     let (written_out, written) = builder.new_output::<Vec<usize>>();
@@ -224,7 +238,12 @@ pub fn checkpoint_sink<'s>(
     builder.build(move |_| {
         let mut pending: BTreeMap<usize, ([Capability<TaskRound>; 2], TaskDone)> = BTreeMap::new();
         let mut replay: BTreeMap<usize, ReplaySaved> = BTreeMap::new();
-        let mut knowledge: BTreeMap<TaskRound, KnowledgeState> = BTreeMap::new();
+        let mut knowledge: BTreeMap<TaskRound, (KnowledgeState, Range<usize>)> = BTreeMap::new();
+        if let Some(state) = initial {
+            // Before everything: the restored (or empty) space.
+            knowledge.insert(0, (state, 0..0));
+        }
+        let mut inside: Vec<(Capability<TaskRound>, TaskCheckpoint)> = Vec::new();
         let mut stopped = false;
         move |frontiers| {
             let (mut written_s, mut fail_s) = (written_out.activate(), fail_out.activate());
@@ -255,7 +274,17 @@ pub fn checkpoint_sink<'s>(
                 };
                 for batch in data {
                     for u in batch.drain(..) {
-                        knowledge.insert(time, u.state);
+                        knowledge.insert(time, (u.state, u.batches));
+                    }
+                }
+            });
+            in_task_in.for_each_stamp(|cap, data| {
+                let Some(time) = cap.least().copied() else {
+                    return;
+                };
+                for batch in data {
+                    for c in batch.drain(..) {
+                        inside.push((cap.delayed(&time, ports[1]), c));
                     }
                 }
             });
@@ -276,7 +305,7 @@ pub fn checkpoint_sink<'s>(
                 let state = knowledge
                     .range(..boundary)
                     .next_back()
-                    .map(|(_, s)| Arc::clone(s));
+                    .map(|(_, (s, _))| Arc::clone(s));
                 // Older states are no longer needed: keep the last one at or before the cut.
                 if let Some((&latest, _)) = knowledge.range(..boundary).next_back() {
                     knowledge = knowledge.split_off(&latest);
@@ -308,6 +337,60 @@ pub fn checkpoint_sink<'s>(
                             .give(StageError::checkpoint(stage, e));
                         stopped = true;
                     }
+                }
+            }
+            if stopped || sinks.checkpoints.is_none() {
+                inside.clear();
+            }
+            // Checkpoints inside a task, in order, once what goes with them is in.
+            while let Some((_, c)) = inside.first() {
+                let stage = c.stage;
+                if stage < stages.len() {
+                    // The task is done and its own checkpoint written: this one is superseded.
+                    inside.remove(0);
+                    continue;
+                }
+                let state = if c.progress.next_update > 0 {
+                    knowledge
+                        .get(&task_round(stage, c.progress.next_update - 1))
+                        .cloned()
+                } else {
+                    knowledge
+                        .range(..task_round(stage, 0))
+                        .next_back()
+                        .map(|(_, s)| s.clone())
+                };
+                let has_knowledge = !knowledge.is_empty();
+                let ready = stage == stages.len()
+                    && replay.contains_key(&stage)
+                    && (state.is_some() || !has_knowledge || c.progress.next_update == 0);
+                if !ready {
+                    break;
+                }
+                let (fail_cap, c) = inside.remove(0);
+                let Some(ck) = &sinks.checkpoints else { break };
+                let Some(saved) = replay.get(&stage) else { break };
+                let knowledge_batches = state
+                    .as_ref()
+                    .filter(|_| c.progress.next_update > 0)
+                    .map(|(_, b)| [b.start, b.end]);
+                let parts = CheckpointParts {
+                    policy: Arc::clone(&c.policy),
+                    knowledge: state.map(|(s, _)| s),
+                    replay: Arc::clone(&saved.before),
+                };
+                let record = InTask {
+                    stage,
+                    task_index: c.task.index,
+                    progress: c.progress.clone(),
+                    knowledge_batches,
+                };
+                if let Err(e) = ck.write_in_task(&parts, &c.optimizer, record, &stages) {
+                    fail_s
+                        .session(&fail_cap)
+                        .give(StageError::checkpoint(stage, e));
+                    stopped = true;
+                    inside.clear();
                 }
             }
         }

@@ -104,6 +104,7 @@ fn a_run_log_records_steps_knowledge_inspections_and_evaluations() {
             latents: std::sync::Arc::new(latents),
             took: Duration::ZERO,
             state: std::sync::Arc::new((memo.to_state(), None)),
+            batches: 0..1,
         })
         .unwrap();
         log.inspection(

@@ -8,7 +8,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use stellar::checkpoint::{KNOWLEDGE, LATEST, MANIFEST, Manifest, POLICY, REPLAY, SKILLS};
+use stellar::checkpoint::{
+    KNOWLEDGE, LATEST, MANIFEST, Manifest, OPTIMIZER, POLICY, REPLAY, SKILLS,
+};
 use stellar_report::read_csv;
 use stellar_sim::{CW10, ExportConfig, export_demos};
 
@@ -317,79 +319,140 @@ fn ts_stellar_resumes_with_its_skill_space() {
     assert!(!broken.join("R_ts_stellar_seed0.csv").exists());
 }
 
-/// A run aborted at a named crash point (`STELLAR_CRASH_AT`) during its second task, mid-training,
-/// mid-evaluation and mid-checkpoint-write, resumes from its first task's checkpoint (the
-/// only complete one: asserted) to the R and weights of an uninterrupted run.
+/// A run aborted at a named crash point (`STELLAR_CRASH_AT`) during its second task
+/// (mid-training, mid-evaluation, mid-checkpoint-write) resumes from the last complete
+/// checkpoint, which is one taken inside the task (`train.checkpoint_every`: asserted), to
+/// the R and weights of an uninterrupted run. Each variant's state is covered: T-Stellar's
+/// knowledge space, TS-Stellar's skills, ER's none.
 #[test]
-fn runs_aborted_at_named_crash_points_resume_to_the_same_results() {
+fn runs_aborted_at_named_crash_points_resume_inside_the_task_to_the_same_results() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("cw2");
     export_two_tasks(&data);
     let config = dir.path().join("tiny.toml");
     let steps = 12;
-    std::fs::write(&config, tiny_config(steps)).unwrap();
-    let ckpt = |out: &Path| out.join("checkpoints").join("t_stellar_seed0");
-    let full = dir.path().join("full");
-    let out = run(&run_args(&data, &config, &full), &[]);
-    assert!(out.status.success(), "{}", text(&out));
-    let r_full = read_csv(&full.join("R_t_stellar_seed0.csv")).unwrap();
-
-    for point in [
-        // Step 4 of the second task; its second evaluation's first task; its checkpoint.
-        format!("train-step@{}", steps + 4),
-        "evaluate-task@2".to_string(),
-        "checkpoint-before-rename@2".to_string(),
-    ] {
-        let part = dir.path().join(format!("part-{}", point.replace('@', "-")));
+    // Checkpoints before steps 4 and 8 of each task; knowledge updates after steps 0, 5, 10.
+    let toml = tiny_config(steps).replace("[eval]", "checkpoint_every = 4\n        [eval]");
+    std::fs::write(&config, toml).unwrap();
+    // Checkpoints written, in order: in_task_0_step_4, in_task_0_step_8, task_0,
+    // in_task_1_step_4 (the 4th), in_task_1_step_8 (5th), task_1 (6th). The sink writes them
+    // while training goes on, so a crash a step or two after one may come before it is on
+    // disk: where that can happen the case names only the task, else the exact folder.
+    let cases = [
+        ("t_stellar", format!("train-step@{}", steps + 12), "in_task_1_step_"),
+        ("t_stellar", "evaluate-task@2".to_string(), "in_task_1_step_"),
+        ("t_stellar", "checkpoint-before-rename@5".to_string(), "in_task_1_step_4"),
+        ("ts_stellar", format!("train-step@{}", steps + 7), "in_task_1_step_"),
+        ("er", "evaluate-task@2".to_string(), "in_task_1_step_"),
+    ];
+    let mut full_runs = std::collections::BTreeMap::new();
+    for (variant, point, expected) in cases {
+        let ckpt = |out: &Path| out.join("checkpoints").join(format!("{variant}_seed0"));
+        let r_file = format!("R_{variant}_seed0.csv");
+        let full = full_runs
+            .entry(variant)
+            .or_insert_with(|| {
+                let full = dir.path().join(format!("full-{variant}"));
+                let out = run(&variant_args(&data, &config, &full, variant), &[]);
+                assert!(out.status.success(), "{}", text(&out));
+                // Superseded checkpoints inside a task are removed once the task's is written.
+                let left: Vec<String> = std::fs::read_dir(ckpt(&full))
+                    .unwrap()
+                    .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+                    .filter(|n| !n.starts_with('.'))
+                    .collect();
+                let mut left = left;
+                left.sort();
+                assert_eq!(left, ["latest", "task_0", "task_1"], "{variant}");
+                full
+            })
+            .clone();
+        let r_full = read_csv(&full.join(&r_file)).unwrap();
+        let part = dir.path().join(format!("part-{variant}-{}", point.replace('@', "-")));
         let crashed = stellar()
-            .args(run_args(&data, &config, &part))
+            .args(variant_args(&data, &config, &part, variant))
             .env("STELLAR_CRASH_AT", &point)
             .output()
             .unwrap();
         assert!(
             !crashed.status.success(),
-            "{point}: the run was not aborted"
+            "{variant} {point}: the run was not aborted"
         );
         assert!(
             text(&crashed).contains(&format!(
                 "crash point `{}`",
                 point.split('@').next().unwrap()
             )),
-            "{point}: {}",
+            "{variant} {point}: {}",
             text(&crashed)
         );
+        let latest = std::fs::read_to_string(ckpt(&part).join(LATEST)).unwrap();
+        let latest = latest.trim();
+        assert!(
+            latest == expected || (expected.ends_with('_') && latest.starts_with(expected)),
+            "{variant} {point}: the last complete checkpoint is {latest}, not {expected}"
+        );
+        eprintln!("{variant} {point}: resumes from {latest}");
+        let inside = ckpt(&part).join(latest);
+        let m = manifest(&inside.join(MANIFEST));
+        let in_task = m.in_task.as_ref().unwrap();
+        assert_eq!((m.tasks_done, in_task.stage), (1, 1), "{variant} {point}");
+        assert!(m.files.contains_key(OPTIMIZER), "{variant} {point}");
         assert_eq!(
-            std::fs::read_to_string(ckpt(&part).join(LATEST))
-                .unwrap()
-                .trim(),
-            "task_0",
-            "{point}: the last complete checkpoint is the first task's"
+            m.files.contains_key(KNOWLEDGE),
+            variant != "er",
+            "{variant} {point}"
         );
         assert!(
             !ckpt(&part).join("task_1").exists(),
-            "{point}: no second checkpoint"
+            "{variant} {point}: no second task checkpoint"
         );
-        assert!(!part.join("R_t_stellar_seed0.csv").exists());
-        let resumed = run(&run_args(&data, &config, &part), &["--resume"]);
+        assert!(!part.join(&r_file).exists());
+        let resumed = run(
+            &variant_args(&data, &config, &part, variant),
+            &["--resume"],
+        );
         let log = text(&resumed);
-        assert!(resumed.status.success(), "{point}: {log}");
-        assert!(log.contains("1 of 2 tasks done"), "{point}: {log}");
-        assert_eq!(
-            read_csv(&part.join("R_t_stellar_seed0.csv")).unwrap(),
-            r_full,
-            "{point}"
-        );
+        assert!(resumed.status.success(), "{variant} {point}: {log}");
+        let step = in_task.progress.next_step;
         assert!(
-            same_parameters(
-                &ckpt(&full).join("task_1").join(POLICY),
-                &ckpt(&part).join("task_1").join(POLICY)
-            ),
-            "{point}: the policy differs from the uninterrupted run's"
+            log.contains(&format!("1 of 2 tasks done, inside task 2 at step {step}")),
+            "{variant} {point}: {log}"
         );
         assert_eq!(
-            std::fs::read(ckpt(&full).join("task_1").join(KNOWLEDGE)).unwrap(),
-            std::fs::read(ckpt(&part).join("task_1").join(KNOWLEDGE)).unwrap(),
-            "{point}: the knowledge space differs"
+            read_csv(&part.join(&r_file)).unwrap(),
+            r_full,
+            "{variant} {point}"
         );
+        let (a, b) = (ckpt(&full).join("task_1"), ckpt(&part).join("task_1"));
+        assert!(
+            same_parameters(&a.join(POLICY), &b.join(POLICY)),
+            "{variant} {point}: the policy differs from the uninterrupted run's"
+        );
+        let files: &[&str] = match variant {
+            "er" => &[REPLAY],
+            "ts_stellar" => &[KNOWLEDGE, SKILLS, REPLAY],
+            _ => &[KNOWLEDGE, REPLAY],
+        };
+        for file in files {
+            assert!(
+                std::fs::read(a.join(file)).unwrap() == std::fs::read(b.join(file)).unwrap(),
+                "{variant} {point}: task_1/{file} differs from the uninterrupted run's"
+            );
+        }
+        // A checkpoint of the killed run taken inside the task with a damaged optimiser state
+        // is refused, naming the file.
+        let broken = dir.path().join(format!("broken-{variant}-{}", point.replace('@', "-")));
+        std::fs::create_dir_all(ckpt(&broken)).unwrap();
+        copy_dir(&ckpt(&full).join("task_0"), &ckpt(&broken).join("task_0"));
+        copy_dir(&inside, &ckpt(&broken).join(latest));
+        std::fs::write(ckpt(&broken).join(LATEST), format!("{latest}\n")).unwrap();
+        let opt = ckpt(&broken).join(latest).join(OPTIMIZER);
+        let bytes = std::fs::read(&opt).unwrap();
+        std::fs::write(&opt, &bytes[..bytes.len() - 7]).unwrap();
+        let out = run(&variant_args(&data, &config, &broken, variant), &["--resume"]);
+        let log = text(&out);
+        assert!(!out.status.success(), "{log}");
+        assert!(log.contains(OPTIMIZER) && log.contains("truncated"), "{log}");
     }
 }

@@ -25,5 +25,5 @@ pub use episode::{Episode, Frame, Task};
 pub use error::{Error, Result};
 pub use feature::{DType, DatasetSpec, FeatureSpec};
 pub use image::Image;
-pub use seed::{TaskRound, position_of, round_of, task_round, task_seed};
+pub use seed::{TaskRound, position_of, round_of, round_seed, step_seed, task_round, task_seed};
 pub use source::{EpisodeSource, VecSource};

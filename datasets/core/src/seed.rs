@@ -14,6 +14,20 @@ pub fn task_seed(seed: u64, task: usize) -> u64 {
     z ^ (z >> 31)
 }
 
+/// The seed of torch's generator before optimisation step `step` of task `task`: the
+/// trainer re-seeds before every step, so the random stream of a step (diffusion noise, the
+/// VAE's samples) depends only on (seed, task, step), and a run resumed mid-task from a
+/// checkpoint draws exactly what an uninterrupted one does.
+pub fn step_seed(seed: u64, task: usize, step: usize) -> u64 {
+    task_seed(task_seed(seed, task) ^ 0x5354_4550_5345_4544, step)
+}
+
+/// The seed of memoVB's moves in knowledge round `round` of task `task` (re-seeded every
+/// round, for the same reason as [`step_seed`]).
+pub fn round_seed(seed: u64, task: usize, round: usize) -> u64 {
+    task_seed(task_seed(seed, task).rotate_left(32), round)
+}
+
 /// The timestamp of the continual dataflow: (position of the task in the stream, round of
 /// knowledge updates within the task), packed as `position << 32 | round` so that timely's
 /// order on `u64` is the lexicographic order of the pair (timely's root scope needs a

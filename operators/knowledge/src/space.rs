@@ -5,8 +5,10 @@
 //! A task's first update adds its latents as new memoVB batches (old tasks' batches and
 //! components persist, births add components); its later updates replace those batches'
 //! points with fresh latents from the VAE that has moved on (`SS - SS_old[b] + SS_new[b]`).
-//! When a new task starts, the move RNG is re-seeded with the seed the caller derives from (run
-//! seed, task), so a task's moves depend only on the state a checkpoint holds.
+//! Every update re-seeds the move RNG with the seed the caller derives from (run seed, task,
+//! round), so a round's moves depend only on the state a checkpoint holds.
+
+use std::ops::Range;
 
 use ndarray::{Array2, ArrayView2};
 
@@ -30,7 +32,7 @@ pub struct KnowledgeRound {
     /// The task whose latents were fitted.
     pub task: usize,
     /// The memoVB batches that hold this task's latents.
-    pub batches: std::ops::Range<usize>,
+    pub batches: Range<usize>,
     /// Components after the update.
     pub k: usize,
 }
@@ -41,7 +43,7 @@ pub struct KnowledgeSpace {
     memo: MemoVb,
     skills: Option<SkillKnowledge>,
     /// The task being fitted and the memoVB batches its latents occupy.
-    current: Option<(usize, std::ops::Range<usize>)>,
+    current: Option<(usize, Range<usize>)>,
 }
 
 impl KnowledgeSpace {
@@ -92,8 +94,10 @@ impl KnowledgeSpace {
     }
 
     /// Fits task `task`'s fresh latents: the task-level latents `z_task` (`n x D`) through
-    /// memoVB and, for TS-Stellar, the skill latents `z_skill` as the task's HDP group. The
-    /// first update of a task re-seeds memoVB's move RNG with `moves_seed`.
+    /// memoVB and, for TS-Stellar, the skill latents `z_skill` as the task's HDP group. Every
+    /// update re-seeds memoVB's move RNG with `moves_seed` (the caller derives it from the run's
+    /// seed, the task and the round), so a round's moves depend only on the state a checkpoint
+    /// holds, at a task boundary or inside a task.
     pub fn update(
         &mut self,
         task: usize,
@@ -101,6 +105,7 @@ impl KnowledgeSpace {
         z_task: ArrayView2<f64>,
         z_skill: Option<Array2<f64>>,
     ) -> Result<KnowledgeRound> {
+        self.memo.reseed(moves_seed);
         let batches = match self.current.clone() {
             Some((t, batches)) if t == task => {
                 let ids: Vec<usize> = batches.clone().collect();
@@ -108,7 +113,6 @@ impl KnowledgeSpace {
                 batches
             }
             _ => {
-                self.memo.reseed(moves_seed);
                 let before = self.memo.batches().len();
                 self.memo.warm_start(z_task)?;
                 before..self.memo.batches().len()
@@ -136,6 +140,33 @@ impl KnowledgeSpace {
             batches,
             k: self.memo.k(),
         })
+    }
+
+    /// A space restored from a checkpoint taken inside task `task`, whose latents are memoVB's
+    /// batches `batches` (the next update replaces them, as an uninterrupted run's would).
+    pub fn restore_in_task(
+        &mut self,
+        memo: MemoVb,
+        skills: Option<SkillState>,
+        task: usize,
+        batches: Range<usize>,
+    ) -> Result<()> {
+        if batches.end > memo.batches().len() || batches.is_empty() {
+            return Err(Error::input(format!(
+                "task {task}'s latents are memoVB batches {batches:?}, but the saved space \
+                 has {} batches",
+                memo.batches().len()
+            )));
+        }
+        self.restore(memo, skills)?;
+        self.current = Some((task, batches));
+        Ok(())
+    }
+
+    /// The task being fitted and its memoVB batches (None before the first update and after
+    /// a restore at a task boundary).
+    pub fn current(&self) -> Option<(usize, Range<usize>)> {
+        self.current.clone()
     }
 
     /// The task-level memoVB engine.

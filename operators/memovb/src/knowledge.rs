@@ -80,6 +80,9 @@ pub struct KnowledgeUpdate {
     pub took: Duration,
     /// The whole state, for checkpoints: memoVB's and (TS-Stellar) the skill space's.
     pub state: Arc<(MemoVbState, Option<SkillState>)>,
+    /// The memoVB batches holding the task's latents (what a checkpoint inside the task needs
+    /// to go on replacing them).
+    pub batches: std::ops::Range<usize>,
 }
 
 /// A knowledge update that failed.
@@ -103,6 +106,7 @@ struct RoundMeta {
     latents: Arc<Array2<f64>>,
     took: Duration,
     state: Arc<(MemoVbState, Option<SkillState>)>,
+    batches: std::ops::Range<usize>,
 }
 
 type StatUpdate = ((BatchId, StatKey), TaskRound, i128);
@@ -236,6 +240,7 @@ impl<'scope> FitKnowledge<'scope> for Stream<'scope, TaskRound, Vec<RoundLatents
                                 latents: m.latents,
                                 took: m.took,
                                 state: m.state,
+                                batches: m.batches,
                             })
                             .map_err(|error| KnowledgeFailure {
                                 task: m.task,
@@ -339,6 +344,7 @@ fn fit<'scope>(
                                     latents: l.z_task,
                                     took: l.encode_time + started.elapsed(),
                                     state,
+                                    batches: round.batches,
                                 });
                             }
                             Err(error) => {

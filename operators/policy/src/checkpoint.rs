@@ -38,14 +38,31 @@ pub fn save(policy: &StellarPolicy, path: &Path) -> Result<()> {
 
 /// The bytes [`save`] writes (errors name `path`, where they are meant to go).
 pub fn to_bytes(policy: &StellarPolicy, path: &Path) -> Result<Vec<u8>> {
-    let mut names: Vec<(String, Tensor)> = policy.var_store().variables().into_iter().collect();
+    let meta = HashMap::from([
+        (
+            CONFIG_KEY.to_owned(),
+            serde_json::to_string(policy.config())?,
+        ),
+        (FORMAT_KEY.to_owned(), FORMAT.to_owned()),
+    ]);
+    tensors_to_bytes(policy.var_store().variables(), meta, path)
+}
+
+/// Float32 tensors (on any device) and string metadata as safetensors bytes, sorted by name;
+/// `path` names the file in errors. The optimiser's state is written the same way.
+pub fn tensors_to_bytes(
+    tensors: impl IntoIterator<Item = (String, Tensor)>,
+    meta: HashMap<String, String>,
+    path: &Path,
+) -> Result<Vec<u8>> {
+    let mut names: Vec<(String, Tensor)> = tensors.into_iter().collect();
     names.sort_by(|a, b| a.0.cmp(&b.0));
     let mut host: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::with_capacity(names.len());
     for (name, t) in names {
         if t.kind() != Kind::Float {
             return Err(file_err(
                 path,
-                format!("parameter {name} is {:?}, only float32 is saved", t.kind()),
+                format!("tensor {name} is {:?}, only float32 is saved", t.kind()),
             ));
         }
         let t = t.detach().to_device(Device::Cpu).contiguous();
@@ -60,14 +77,36 @@ pub fn to_bytes(policy: &StellarPolicy, path: &Path) -> Result<Vec<u8>> {
             .map_err(|e| file_err(path, format!("{name}: {e}")))?;
         views.push((name.clone(), view));
     }
-    let meta = HashMap::from([
-        (
-            CONFIG_KEY.to_owned(),
-            serde_json::to_string(policy.config())?,
-        ),
-        (FORMAT_KEY.to_owned(), FORMAT.to_owned()),
-    ]);
     safetensors::serialize(views, Some(meta)).map_err(|e| file_err(path, e))
+}
+
+/// Copies the float32 tensor `name` of the safetensors file `st` (read from `path`) into
+/// `dst`, in place and without recording gradients; the shape must match exactly.
+pub fn copy_tensor_into(st: &SafeTensors, name: &str, dst: &mut Tensor, path: &Path) -> Result<()> {
+    let view = st
+        .tensor(name)
+        .map_err(|_| file_err(path, format!("missing tensor {name}")))?;
+    let shape: Vec<i64> = view.shape().iter().map(|&d| d as i64).collect();
+    if view.dtype() != Dtype::F32 || shape != dst.size() {
+        return Err(file_err(
+            path,
+            format!(
+                "{name}: {:?} {shape:?}, expected F32 {:?}",
+                view.dtype(),
+                dst.size()
+            ),
+        ));
+    }
+    let values: Vec<f32> = view
+        .data()
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
+    let src = Tensor::from_slice(&values)
+        .reshape(&shape)
+        .to_device(dst.device());
+    tch::no_grad(|| dst.f_copy_(&src))?;
+    Ok(())
 }
 
 /// Reads the configuration embedded in a checkpoint.
@@ -133,29 +172,7 @@ pub fn load(path: &Path, device: Option<DeviceSpec>) -> Result<StellarPolicy> {
         ));
     }
     for (name, mut var) in vars {
-        let view = st
-            .tensor(&name)
-            .map_err(|_| file_err(path, format!("missing tensor {name}")))?;
-        let shape: Vec<i64> = view.shape().iter().map(|&d| d as i64).collect();
-        if view.dtype() != Dtype::F32 || shape != var.size() {
-            return Err(file_err(
-                path,
-                format!(
-                    "{name}: {:?} {shape:?}, expected F32 {:?}",
-                    view.dtype(),
-                    var.size()
-                ),
-            ));
-        }
-        let values: Vec<f32> = view
-            .data()
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
-        let src = Tensor::from_slice(&values)
-            .reshape(&shape)
-            .to_device(var.device());
-        tch::no_grad(|| var.f_copy_(&src))?;
+        copy_tensor_into(&st, &name, &mut var, path)?;
     }
     Ok(policy)
 }

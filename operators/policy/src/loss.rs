@@ -5,7 +5,7 @@ use tch::Tensor;
 use crate::config::LossWeights;
 
 /// The value of every term of one loss evaluation (host floats, for logging).
-#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct LossDict {
     /// L_total.
     pub total: f64,

@@ -41,8 +41,11 @@ pub struct ReplayStage {
 pub struct ReplaySaved {
     /// Dataset index of the task just stored.
     pub task: usize,
-    /// The buffer.
+    /// The buffer after the task.
     pub buffer: Arc<ReplayBuffer>,
+    /// The buffer before the task (what a checkpoint inside the task holds: a resume draws
+    /// the task's plan from it again).
+    pub before: Arc<ReplayBuffer>,
 }
 
 /// A task the replay stage could not plan.
@@ -155,6 +158,7 @@ impl<'scope> Replay<'scope> for Stream<'scope, TaskRound, Vec<ChunkSample>> {
             // Per open task (by time): one capability per output, the task, its samples.
             type Open = ([Capability<TaskRound>; 3], Option<Task>, Vec<ChunkSample>);
             let mut open: BTreeMap<TaskRound, Open> = BTreeMap::new();
+            let mut last_saved = Arc::new(buffer.clone());
             move |frontiers| {
                 let (mut plans_s, mut saved_s, mut fail_s) = (
                     plans_out.activate(),
@@ -219,9 +223,12 @@ impl<'scope> Replay<'scope> for Stream<'scope, TaskRound, Vec<ChunkSample>> {
                     ) {
                         Ok(plan) => {
                             plans_s.session(&plan_cap).give(plan);
+                            let after = Arc::new(buffer.clone());
+                            let before = std::mem::replace(&mut last_saved, Arc::clone(&after));
                             saved_s.session(&saved_cap).give(ReplaySaved {
                                 task: index,
-                                buffer: Arc::new(buffer.clone()),
+                                buffer: after,
+                                before,
                             });
                         }
                         Err(error) => fail_s.session(&fail_cap).give(ReplayFailure {

@@ -4,6 +4,7 @@
 //! VAE); plus [`ContinualTrainer`], the same algorithm run sequentially from the same pieces.
 #![forbid(missing_docs)]
 
+mod adamw;
 mod batch;
 mod error;
 mod latent;
@@ -11,13 +12,14 @@ mod model;
 mod train;
 mod trainer;
 
+pub use crate::adamw::{AdamW, AdamWConfig};
 pub use crate::batch::{image_tensor, observation, training_batch};
 pub use crate::error::{Error, Result};
 pub use crate::latent::EncodeLatents;
 pub use crate::model::{Inspection, PolicyModel, prior_tensors};
 pub use crate::train::{
-    LatentRequest, StepLog, TaskDone, TaskLog, TaskTraining, Train, TrainFailure, TrainStage,
-    TrainStreams, TrainerConfig,
+    LatentRequest, StepLog, TaskCheckpoint, TaskDone, TaskLog, TaskProgress, TaskResume,
+    TaskTraining, Train, TrainFailure, TrainStage, TrainStreams, TrainerConfig,
 };
 pub use crate::trainer::{ContinualTrainer, install_restored, space_kind};
 pub use stellar_knowledge::{SkillKnowledge, SkillState};

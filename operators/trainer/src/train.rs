@@ -20,13 +20,12 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use stellar_data::{Task, TaskRound, position_of, task_round, task_seed};
+use stellar_data::{Task, TaskRound, position_of, round_seed, step_seed, task_round};
 use stellar_eval::{EvalRequest, EvalRow};
 use stellar_knowledge::KnowledgeSnapshot;
 use stellar_memovb::KnowledgeUpdate;
 use stellar_policy::{LossDict, Policy, TextEncoder};
 use stellar_replay::{BatchSchedule, ChunkSample, TaskPlan};
-use tch::nn::{self, OptimizerConfig};
 use timely::container::CapacityContainerBuilder;
 use timely::dataflow::Stream;
 use timely::dataflow::channels::pact::Pipeline;
@@ -34,6 +33,7 @@ use timely::dataflow::operators::Capability;
 use timely::dataflow::operators::generic::OutputBuilder;
 use timely::dataflow::operators::generic::builder_rc::OperatorBuilder;
 
+use crate::adamw::{AdamW, AdamWConfig};
 use crate::batch::training_batch;
 use crate::error::{Error, Result};
 use crate::model::{Inspection, PolicyModel};
@@ -65,6 +65,11 @@ pub struct TrainerConfig {
     /// The run's seed (each task's streams are seeded from it and the task).
     #[serde(default)]
     pub seed: u64,
+    /// Inside a task, a checkpoint every this many optimisation steps as well (0: at task
+    /// boundaries only). Results do not depend on it: the random streams are re-seeded at
+    /// every step whether or not a checkpoint is taken.
+    #[serde(default)]
+    pub checkpoint_every: usize,
 }
 
 fn default_grad_clip() -> f64 {
@@ -139,37 +144,123 @@ pub struct TaskLog {
     pub replay_len: usize,
 }
 
+/// Where a task's optimisation stands inside the task: what a checkpoint taken between two
+/// of its steps holds besides the policy and the optimiser's moments.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TaskProgress {
+    /// The next step to take (steps `0..next_step` are done).
+    pub next_step: usize,
+    /// Knowledge updates done in the task (= the next round).
+    pub next_update: usize,
+    /// Loss terms of the done steps of the task's last tenth (for the task's mean loss).
+    pub tail: Vec<LossDict>,
+    /// Training wall time so far, seconds.
+    pub train_secs: f64,
+    /// Knowledge-update wall time so far, seconds.
+    pub knowledge_secs: f64,
+}
+
+/// A checkpoint inside a task, from `train`: the policy, the optimiser and the progress.
+#[derive(Debug, Clone)]
+pub struct TaskCheckpoint {
+    /// Position in the stream.
+    pub stage: usize,
+    /// The task.
+    pub task: Task,
+    /// How far the task is.
+    pub progress: TaskProgress,
+    /// The policy's parameters (safetensors bytes).
+    pub policy: Arc<Vec<u8>>,
+    /// AdamW's moments and step count (safetensors bytes).
+    pub optimizer: Arc<Vec<u8>>,
+}
+
+/// A task to pick up where a checkpoint inside it left off.
+#[derive(Debug, Clone)]
+pub struct TaskResume {
+    /// Position in the stream of the task.
+    pub stage: usize,
+    /// How far it was.
+    pub progress: TaskProgress,
+    /// AdamW's state ([`TaskCheckpoint::optimizer`]).
+    pub optimizer: Vec<u8>,
+    /// The file it came from (for errors).
+    pub optimizer_path: std::path::PathBuf,
+}
+
 /// One task's optimisation: AdamW (fresh at the task's start) and the record of its steps.
 pub struct TaskTraining {
-    opt: nn::Optimizer,
+    opt: AdamW,
+    seed: u64,
     grad_clip: f64,
     tail_from: usize,
     tail: Vec<LossDict>,
     log: TaskLog,
     started: Instant,
+    /// Time spent before a resume (in the interrupted run).
+    before: Duration,
 }
 
 impl TaskTraining {
-    /// Starts task `task`: torch's generator re-seeded from (seed, task), AdamW built afresh
-    /// (every task starts from state a checkpoint holds).
+    /// Starts task `task` with AdamW built afresh (every task starts from state a checkpoint
+    /// holds).
     pub fn start<E: TextEncoder>(
         model: &mut PolicyModel<E>,
         cfg: &TrainerConfig,
         task: &Task,
     ) -> Result<Self> {
-        tch::manual_seed(task_seed(cfg.seed, task.index) as i64);
-        let mut opt = nn::AdamW::default().build(model.policy().var_store(), cfg.lr)?;
-        opt.set_weight_decay(cfg.weight_decay);
+        let _ = task;
+        let opt = AdamW::new(
+            model.policy().var_store(),
+            AdamWConfig::new(cfg.lr, cfg.weight_decay),
+        );
         model.policy_mut().set_training(true);
         let steps = cfg.schedule.steps_per_task;
         Ok(Self {
             opt,
+            seed: cfg.seed,
             grad_clip: cfg.grad_clip,
             tail_from: steps.saturating_sub(steps / 10 + 1),
             tail: Vec::new(),
             log: TaskLog::default(),
             started: Instant::now(),
+            before: Duration::ZERO,
         })
+    }
+
+    /// Picks task `task` up from a checkpoint inside it: the optimiser's moments and step
+    /// count, the loss tail and the times so far (the policy and the knowledge space are
+    /// restored by their owners).
+    pub fn resume<E: TextEncoder>(
+        model: &mut PolicyModel<E>,
+        cfg: &TrainerConfig,
+        task: &Task,
+        resume: &TaskResume,
+    ) -> Result<Self> {
+        let mut t = Self::start(model, cfg, task)?;
+        t.opt.load_state(&resume.optimizer, &resume.optimizer_path)?;
+        let p = &resume.progress;
+        t.tail = p.tail.clone();
+        t.log.steps = p.next_step;
+        t.log.knowledge_time = Duration::from_secs_f64(p.knowledge_secs);
+        t.before = Duration::from_secs_f64(p.train_secs);
+        Ok(t)
+    }
+
+    /// The progress record of a checkpoint taken before step `next_step`.
+    pub fn progress(&self, next_step: usize, next_update: usize) -> TaskProgress {
+        TaskProgress {
+            next_step,
+            next_update,
+            tail: self.tail.clone(),
+            train_secs: (self.before + self.started.elapsed()).as_secs_f64(),
+            knowledge_secs: self.log.knowledge_time.as_secs_f64(),
+        }
+    }
+
+    /// The optimiser's state as safetensors bytes.
+    pub fn optimizer_bytes(&self) -> Result<Vec<u8>> {
+        self.opt.state_bytes(Path::new("optimizer.safetensors"))
     }
 
     /// One optimisation step on `batch`.
@@ -180,6 +271,9 @@ impl TaskTraining {
         step: usize,
         batch: &[&ChunkSample],
     ) -> Result<LossDict> {
+        // Every step's random stream from (seed, task, step) alone: a resume inside the task
+        // draws what the uninterrupted run drew.
+        tch::manual_seed(step_seed(self.seed, task, step) as i64);
         let cameras = model.cameras().to_vec();
         let device = model.device();
         let batch = training_batch(batch, &cameras, model.text_mut(), device)?;
@@ -191,12 +285,7 @@ impl TaskTraining {
                 loss: terms.total,
             });
         }
-        self.opt.zero_grad();
-        loss.backward();
-        if self.grad_clip > 0.0 {
-            self.opt.clip_grad_norm(self.grad_clip);
-        }
-        self.opt.step();
+        self.opt.backward_step(&loss, self.grad_clip)?;
         stellar_data::crash_point("train-step");
         if step >= self.tail_from {
             self.tail.push(terms);
@@ -215,7 +304,7 @@ impl TaskTraining {
     /// The task's log.
     pub fn finish(mut self, replay_len: usize) -> TaskLog {
         self.log.final_loss = mean_loss(&self.tail);
-        self.log.train_time = self.started.elapsed();
+        self.log.train_time = self.before + self.started.elapsed();
         self.log.replay_len = replay_len;
         self.log
     }
@@ -302,6 +391,8 @@ pub struct TrainStage<E: TextEncoder> {
     /// abandoned at the next slice of steps, or while it waits for a reply (checked every
     /// 100 ms then).
     pub stop: Arc<AtomicBool>,
+    /// The first task picks up from a checkpoint inside it.
+    pub resume: Option<TaskResume>,
 }
 
 /// The train stage's output streams.
@@ -316,6 +407,8 @@ pub struct TrainStreams<'scope, E: TextEncoder> {
     pub done: Stream<'scope, TaskRound, Vec<TaskDone>>,
     /// Tasks that failed (the trainer stops at the first).
     pub failures: Stream<'scope, TaskRound, Vec<TrainFailure>>,
+    /// Checkpoints inside tasks (every `checkpoint_every` steps), at the round they are in.
+    pub checkpoints: Stream<'scope, TaskRound, Vec<TaskCheckpoint>>,
 }
 
 /// The train stage on a stream of task plans.
@@ -336,7 +429,7 @@ enum Waiting {
     Evaluation,
 }
 
-const OUTPUTS: usize = 5;
+const OUTPUTS: usize = 6;
 
 struct Active {
     plan: Arc<TaskPlan>,
@@ -350,6 +443,8 @@ struct Active {
     inspection: Option<Inspection>,
     /// The log of an update step, sent once its update is back (it reports the new K).
     held: Option<StepLog>,
+    /// The step before which the last checkpoint inside the task was taken (or resumed from).
+    checkpointed: Option<usize>,
 }
 
 impl<'scope> Train<'scope> for Stream<'scope, TaskRound, Vec<TaskPlan>> {
@@ -372,6 +467,7 @@ impl<'scope> Train<'scope> for Stream<'scope, TaskRound, Vec<TaskPlan>> {
         let (steps_out, steps) = builder.new_output::<Vec<StepLog>>();
         let (done_out, done) = builder.new_output::<Vec<TaskDone>>();
         let (fail_out, failures) = builder.new_output::<Vec<TrainFailure>>();
+        let (ckpt_out, checkpoints) = builder.new_output::<Vec<TaskCheckpoint>>();
         let mut latents_out =
             OutputBuilder::<_, CapacityContainerBuilder<Vec<LatentRequest<E>>>>::from(latents_out);
         let mut evals_out = OutputBuilder::<
@@ -384,6 +480,8 @@ impl<'scope> Train<'scope> for Stream<'scope, TaskRound, Vec<TaskPlan>> {
             OutputBuilder::<_, CapacityContainerBuilder<Vec<TaskDone>>>::from(done_out);
         let mut fail_out =
             OutputBuilder::<_, CapacityContainerBuilder<Vec<TrainFailure>>>::from(fail_out);
+        let mut ckpt_out =
+            OutputBuilder::<_, CapacityContainerBuilder<Vec<TaskCheckpoint>>>::from(ckpt_out);
         let TrainStage {
             model,
             cfg,
@@ -393,6 +491,7 @@ impl<'scope> Train<'scope> for Stream<'scope, TaskRound, Vec<TaskPlan>> {
             mut components,
             inspect,
             stop,
+            mut resume,
         } = stage;
         builder.build(move |_| {
             let mut queue: BTreeMap<TaskRound, (Arc<TaskPlan>, [Capability<TaskRound>; OUTPUTS])> =
@@ -405,12 +504,14 @@ impl<'scope> Train<'scope> for Stream<'scope, TaskRound, Vec<TaskPlan>> {
                 let mut step_s = steps_out.activate();
                 let mut done_s = done_out.activate();
                 let mut fail_s = fail_out.activate();
+                let mut ckpt_s = ckpt_out.activate();
                 let ports = [
                     lat_s.output_index(),
                     eval_s.output_index(),
                     step_s.output_index(),
                     done_s.output_index(),
                     fail_s.output_index(),
+                    ckpt_s.output_index(),
                 ];
                 plans_in.for_each_stamp(|cap, data| {
                     let Some(time) = cap.least().copied() else {
@@ -525,27 +626,41 @@ impl<'scope> Train<'scope> for Stream<'scope, TaskRound, Vec<TaskPlan>> {
                         let Some((&time, _)) = queue.iter().next() else {
                             break;
                         };
-                        let Some((plan, caps)) = queue.remove(&time) else {
+                        let Some((plan, mut caps)) = queue.remove(&time) else {
                             break;
                         };
+                        let stage = position_of(time);
+                        let picked_up = resume.take_if(|r| r.stage == stage);
                         let started = model
                             .try_borrow_mut()
                             .map_err(|_| Error::Data("the model is still lent out".into()))
-                            .and_then(|mut m| TaskTraining::start(&mut m, &cfg, &plan.task));
+                            .and_then(|mut m| match &picked_up {
+                                Some(r) => TaskTraining::resume(&mut m, &cfg, &plan.task, r),
+                                None => TaskTraining::start(&mut m, &cfg, &plan.task),
+                            });
                         match started {
                             Ok(training) => {
                                 seen.push((*plan.task).clone());
+                                let (next_step, next_update) = picked_up
+                                    .as_ref()
+                                    .map_or((0, 0), |r| {
+                                        (r.progress.next_step, r.progress.next_update)
+                                    });
+                                // A resumed task is in the round it was checkpointed in.
+                                let now = task_round(stage, next_update);
+                                caps.iter_mut().for_each(|c| c.downgrade(&now));
                                 active = Some(Active {
                                     plan,
-                                    stage: position_of(time),
-                                    round: 0,
-                                    next_step: 0,
-                                    next_update: 0,
+                                    stage,
+                                    round: next_update,
+                                    next_step,
+                                    next_update,
                                     caps,
                                     training,
                                     waiting: Waiting::Nothing,
                                     inspection: None,
                                     held: None,
+                                    checkpointed: picked_up.map(|r| r.progress.next_step),
                                 });
                             }
                             Err(e) => {
@@ -574,6 +689,28 @@ impl<'scope> Train<'scope> for Stream<'scope, TaskRound, Vec<TaskPlan>> {
                             activator.activate();
                             break;
                         }
+                        Ok(Next::Checkpoint(logs)) => {
+                            step_s.session(&a.caps[2]).give_iterator(logs.into_iter());
+                            a.checkpointed = Some(a.next_step);
+                            match task_checkpoint(a, model) {
+                                Ok(c) => ckpt_s.session(&a.caps[5]).give(c),
+                                Err(e) => {
+                                    emit_failure(
+                                        &mut fail_s,
+                                        &a.caps[4],
+                                        a.stage,
+                                        &a.plan.task,
+                                        e,
+                                    );
+                                    active = None;
+                                    failed = true;
+                                    queue.clear();
+                                    return;
+                                }
+                            }
+                            activator.activate();
+                            break;
+                        }
                         Ok(Next::Round(mut logs, update_step)) => {
                             a.held = logs.pop();
                             step_s.session(&a.caps[2]).give_iterator(logs.into_iter());
@@ -582,7 +719,7 @@ impl<'scope> Train<'scope> for Stream<'scope, TaskRound, Vec<TaskPlan>> {
                                 task,
                                 round: a.round,
                                 step: update_step,
-                                moves_seed: task_seed(cfg.seed, task).rotate_left(32),
+                                moves_seed: round_seed(cfg.seed, task, a.next_update),
                                 plan: Arc::clone(&a.plan),
                                 update: a.next_update,
                                 model: Rc::clone(model),
@@ -624,6 +761,7 @@ impl<'scope> Train<'scope> for Stream<'scope, TaskRound, Vec<TaskPlan>> {
             steps,
             done,
             failures,
+            checkpoints,
         }
     }
 }
@@ -635,6 +773,26 @@ enum Next {
     Round(Vec<StepLog>, usize),
     /// Every step taken (and the inspection made): the evaluation is due.
     Evaluate(Vec<StepLog>),
+    /// Steps taken up to a checkpoint inside the task (before step `next_step`).
+    Checkpoint(Vec<StepLog>),
+}
+
+/// The checkpoint of the active task before its next step.
+fn task_checkpoint<E: TextEncoder>(
+    a: &Active,
+    model: &Rc<RefCell<PolicyModel<E>>>,
+) -> Result<TaskCheckpoint> {
+    let m = model
+        .try_borrow()
+        .map_err(|_| Error::Data("the model is still lent out".into()))?;
+    let policy = stellar_policy::checkpoint::to_bytes(m.policy(), Path::new("policy.safetensors"))?;
+    Ok(TaskCheckpoint {
+        stage: a.stage,
+        task: (*a.plan.task).clone(),
+        progress: a.training.progress(a.next_step, a.next_update),
+        policy: Arc::new(policy),
+        optimizer: Arc::new(a.training.optimizer_bytes()?),
+    })
 }
 
 /// Runs the active task's steps up to its next update step, its end, or the end of a slice.
@@ -655,6 +813,10 @@ fn run_steps<E: TextEncoder>(
     let mut logs = Vec::new();
     while a.next_step < steps {
         let step = a.next_step;
+        let every = cfg.checkpoint_every;
+        if every > 0 && step > 0 && step % every == 0 && a.checkpointed != Some(step) {
+            return Ok(Next::Checkpoint(logs));
+        }
         let batch = a.plan.batch(step);
         let loss = a.training.step(&mut m, task, step, &batch)?;
         a.next_step += 1;

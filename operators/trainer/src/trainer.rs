@@ -9,7 +9,7 @@ use std::sync::Arc;
 use ndarray::Array2;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
-use stellar_data::{Environment, Task, task_seed};
+use stellar_data::{Environment, Task, round_seed, task_seed};
 use stellar_eval::{ChunkPolicy, success_rate};
 use stellar_knowledge::{KnowledgeSpace, MemoVb, SkillKnowledge, SkillState, SpaceKind};
 use stellar_memovb::{KnowledgeUpdate, exact_snapshot};
@@ -133,9 +133,9 @@ impl<E: TextEncoder> ContinualTrainer<E> {
                 update += 1;
                 let (z_task, z_skill) =
                     self.model.round_latents(&items, space.skills().is_some())?;
-                space.update(
+                let round = space.update(
                     task.index,
-                    task_seed(self.cfg.seed, task.index).rotate_left(32),
+                    round_seed(self.cfg.seed, task.index, update - 1),
                     z_task.view(),
                     z_skill,
                 )?;
@@ -160,6 +160,7 @@ impl<E: TextEncoder> ContinualTrainer<E> {
                         latents: Arc::new(z_task),
                         took: started.elapsed(),
                         state,
+                        batches: round.batches,
                     },
                     skill_prior,
                 );
