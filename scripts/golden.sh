@@ -2,8 +2,9 @@
 # Golden values of the continual pipeline: R, and every checkpoint's manifest (the rows of R and
 # each file's size and FNV-1a hash: policy weights, knowledge.json, skills.json, replay), plus the
 # final knowledge.json of every run, for the dataflow tests to compare against
-# (tests/golden/README.md). Made once by main at 5325f31 (the graph of two operators) before the
-# dataflow was rewritten stage by stage.
+# (tests/golden/README.md: made first by main at 5325f31, the graph of two operators, before the
+# dataflow was rewritten stage by stage; made again when training became resumable inside a
+# task).
 #
 #   scripts/golden.sh [STELLAR_BINARY] [OUT_DIR]     (default: the debug build, tests/golden)
 #   GOLDEN_SETTINGS=e2e scripts/golden.sh ...        (only some settings; default "e2e demo")

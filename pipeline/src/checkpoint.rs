@@ -320,12 +320,8 @@ impl Checkpointer {
             );
         }
         let (stage, step) = (in_task.stage, in_task.progress.next_step);
-        let done = self.write_folder(
-            &in_task.folder(),
-            parts,
-            Some((optimizer, in_task)),
-            stages,
-        )?;
+        let done =
+            self.write_folder(&in_task.folder(), parts, Some((optimizer, in_task)), stages)?;
         self.remove_in_task(|s, n| s < stage || (s == stage && n < step));
         Ok(done)
     }

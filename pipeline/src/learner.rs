@@ -11,8 +11,8 @@ use stellar_replay::ReplayBuffer;
 use stellar_trainer::{PolicyModel, TaskResume, install_restored};
 
 use crate::checkpoint::{OPTIMIZER, load_parts};
-use crate::sinks::KnowledgeState;
 use crate::dataflow::RunSpec;
+use crate::sinks::KnowledgeState;
 
 /// The learner's state on worker 0: the model (restored when a checkpoint is given), the
 /// knowledge space and the replay buffer.

@@ -223,11 +223,14 @@ pub fn run_one(
                 r.dir.display(),
                 r.stages.len(),
                 tasks.len(),
-                r.manifest.in_task.as_ref().map_or(String::new(), |t| format!(
-                    ", inside task {} at step {}",
-                    t.stage + 1,
-                    t.progress.next_step
-                ))
+                r.manifest
+                    .in_task
+                    .as_ref()
+                    .map_or(String::new(), |t| format!(
+                        ", inside task {} at step {}",
+                        t.stage + 1,
+                        t.progress.next_step
+                    ))
             ),
         ),
         (Start::Continue(_), Some(r)) => say(

@@ -369,7 +369,9 @@ pub fn checkpoint_sink<'s>(
                 }
                 let (fail_cap, c) = inside.remove(0);
                 let Some(ck) = &sinks.checkpoints else { break };
-                let Some(saved) = replay.get(&stage) else { break };
+                let Some(saved) = replay.get(&stage) else {
+                    break;
+                };
                 let knowledge_batches = state
                     .as_ref()
                     .filter(|_| c.progress.next_update > 0)

@@ -1,7 +1,7 @@
-//! The dataflow reproduces main at 5325f31 (the graph of two operators, before every stage
-//! became its own operator) on the e2e setting: the same R, bit-identical policy weights and
-//! replay buffers at every checkpoint of T-Stellar, TS-Stellar and ER, and the same memoVB
-//! state to 1e-12 relative (tests/golden/README.md; `scripts/golden.sh` made the values).
+//! The dataflow reproduces the golden values of the e2e setting (tests/golden/README.md says
+//! which commit made them and why they were made again): the same R, bit-identical policy
+//! weights and replay buffers at every checkpoint of T-Stellar, TS-Stellar and ER, and the same
+//! memoVB state to 1e-12 relative (`scripts/golden.sh` made the values).
 #![allow(clippy::unwrap_used)]
 
 use std::path::Path;

@@ -339,10 +339,26 @@ fn runs_aborted_at_named_crash_points_resume_inside_the_task_to_the_same_results
     // while training goes on, so a crash a step or two after one may come before it is on
     // disk: where that can happen the case names only the task, else the exact folder.
     let cases = [
-        ("t_stellar", format!("train-step@{}", steps + 12), "in_task_1_step_"),
-        ("t_stellar", "evaluate-task@2".to_string(), "in_task_1_step_"),
-        ("t_stellar", "checkpoint-before-rename@5".to_string(), "in_task_1_step_4"),
-        ("ts_stellar", format!("train-step@{}", steps + 7), "in_task_1_step_"),
+        (
+            "t_stellar",
+            format!("train-step@{}", steps + 12),
+            "in_task_1_step_",
+        ),
+        (
+            "t_stellar",
+            "evaluate-task@2".to_string(),
+            "in_task_1_step_",
+        ),
+        (
+            "t_stellar",
+            "checkpoint-before-rename@5".to_string(),
+            "in_task_1_step_4",
+        ),
+        (
+            "ts_stellar",
+            format!("train-step@{}", steps + 7),
+            "in_task_1_step_",
+        ),
         ("er", "evaluate-task@2".to_string(), "in_task_1_step_"),
     ];
     let mut full_runs = std::collections::BTreeMap::new();
@@ -368,7 +384,9 @@ fn runs_aborted_at_named_crash_points_resume_inside_the_task_to_the_same_results
             })
             .clone();
         let r_full = read_csv(&full.join(&r_file)).unwrap();
-        let part = dir.path().join(format!("part-{variant}-{}", point.replace('@', "-")));
+        let part = dir
+            .path()
+            .join(format!("part-{variant}-{}", point.replace('@', "-")));
         let crashed = stellar()
             .args(variant_args(&data, &config, &part, variant))
             .env("STELLAR_CRASH_AT", &point)
@@ -408,10 +426,15 @@ fn runs_aborted_at_named_crash_points_resume_inside_the_task_to_the_same_results
             "{variant} {point}: no second task checkpoint"
         );
         assert!(!part.join(&r_file).exists());
-        let resumed = run(
-            &variant_args(&data, &config, &part, variant),
-            &["--resume"],
-        );
+        // A copy to damage below (the resume removes the checkpoint once it is superseded).
+        let broken = dir
+            .path()
+            .join(format!("broken-{variant}-{}", point.replace('@', "-")));
+        std::fs::create_dir_all(ckpt(&broken)).unwrap();
+        copy_dir(&ckpt(&full).join("task_0"), &ckpt(&broken).join("task_0"));
+        copy_dir(&inside, &ckpt(&broken).join(latest));
+        std::fs::write(ckpt(&broken).join(LATEST), format!("{latest}\n")).unwrap();
+        let resumed = run(&variant_args(&data, &config, &part, variant), &["--resume"]);
         let log = text(&resumed);
         assert!(resumed.status.success(), "{variant} {point}: {log}");
         let step = in_task.progress.next_step;
@@ -440,19 +463,19 @@ fn runs_aborted_at_named_crash_points_resume_inside_the_task_to_the_same_results
                 "{variant} {point}: task_1/{file} differs from the uninterrupted run's"
             );
         }
-        // A checkpoint of the killed run taken inside the task with a damaged optimiser state
-        // is refused, naming the file.
-        let broken = dir.path().join(format!("broken-{variant}-{}", point.replace('@', "-")));
-        std::fs::create_dir_all(ckpt(&broken)).unwrap();
-        copy_dir(&ckpt(&full).join("task_0"), &ckpt(&broken).join("task_0"));
-        copy_dir(&inside, &ckpt(&broken).join(latest));
-        std::fs::write(ckpt(&broken).join(LATEST), format!("{latest}\n")).unwrap();
+        // The copy with a damaged optimiser state is refused, naming the file.
         let opt = ckpt(&broken).join(latest).join(OPTIMIZER);
         let bytes = std::fs::read(&opt).unwrap();
         std::fs::write(&opt, &bytes[..bytes.len() - 7]).unwrap();
-        let out = run(&variant_args(&data, &config, &broken, variant), &["--resume"]);
+        let out = run(
+            &variant_args(&data, &config, &broken, variant),
+            &["--resume"],
+        );
         let log = text(&out);
         assert!(!out.status.success(), "{log}");
-        assert!(log.contains(OPTIMIZER) && log.contains("truncated"), "{log}");
+        assert!(
+            log.contains(OPTIMIZER) && log.contains("truncated"),
+            "{log}"
+        );
     }
 }

@@ -150,7 +150,10 @@ impl AdamW {
         let tensors = self.slots.iter().flat_map(|s| {
             [
                 (format!("exp_avg/{}", s.name), s.exp_avg.shallow_clone()),
-                (format!("exp_avg_sq/{}", s.name), s.exp_avg_sq.shallow_clone()),
+                (
+                    format!("exp_avg_sq/{}", s.name),
+                    s.exp_avg_sq.shallow_clone(),
+                ),
             ]
         });
         let meta = HashMap::from([
@@ -190,8 +193,10 @@ impl AdamW {
             )));
         }
         for s in &mut self.slots {
-            for (prefix, dst) in [("exp_avg", &mut s.exp_avg), ("exp_avg_sq", &mut s.exp_avg_sq)]
-            {
+            for (prefix, dst) in [
+                ("exp_avg", &mut s.exp_avg),
+                ("exp_avg_sq", &mut s.exp_avg_sq),
+            ] {
                 let name = format!("{prefix}/{}", s.name);
                 stellar_policy::checkpoint::copy_tensor_into(&st, &name, dst, path)?;
             }

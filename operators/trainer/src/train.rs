@@ -238,7 +238,8 @@ impl TaskTraining {
         resume: &TaskResume,
     ) -> Result<Self> {
         let mut t = Self::start(model, cfg, task)?;
-        t.opt.load_state(&resume.optimizer, &resume.optimizer_path)?;
+        t.opt
+            .load_state(&resume.optimizer, &resume.optimizer_path)?;
         let p = &resume.progress;
         t.tail = p.tail.clone();
         t.log.steps = p.next_step;
@@ -641,9 +642,8 @@ impl<'scope> Train<'scope> for Stream<'scope, TaskRound, Vec<TaskPlan>> {
                         match started {
                             Ok(training) => {
                                 seen.push((*plan.task).clone());
-                                let (next_step, next_update) = picked_up
-                                    .as_ref()
-                                    .map_or((0, 0), |r| {
+                                let (next_step, next_update) =
+                                    picked_up.as_ref().map_or((0, 0), |r| {
                                         (r.progress.next_step, r.progress.next_update)
                                     });
                                 // A resumed task is in the round it was checkpointed in.
@@ -695,13 +695,7 @@ impl<'scope> Train<'scope> for Stream<'scope, TaskRound, Vec<TaskPlan>> {
                             match task_checkpoint(a, model) {
                                 Ok(c) => ckpt_s.session(&a.caps[5]).give(c),
                                 Err(e) => {
-                                    emit_failure(
-                                        &mut fail_s,
-                                        &a.caps[4],
-                                        a.stage,
-                                        &a.plan.task,
-                                        e,
-                                    );
+                                    emit_failure(&mut fail_s, &a.caps[4], a.stage, &a.plan.task, e);
                                     active = None;
                                     failed = true;
                                     queue.clear();

@@ -74,7 +74,10 @@ fn matches_libtorch_adamw_to_rounding() {
         let scale = f64::try_from(x.abs().max()).unwrap().max(1e-3);
         let diff = f64::try_from((x - y).abs().max()).unwrap();
         worst = worst.max(diff / scale);
-        assert!(diff / scale < 2e-5, "{name}: max |diff| {diff:e} (scale {scale})");
+        assert!(
+            diff / scale < 2e-5,
+            "{name}: max |diff| {diff:e} (scale {scale})"
+        );
     }
     // The parameters moved: the comparison is not between two untouched copies.
     let start = {
@@ -88,7 +91,10 @@ fn matches_libtorch_adamw_to_rounding() {
         .zip(&start)
         .map(|((_, x), (_, y))| f64::try_from((x - y).abs().max()).unwrap())
         .fold(0.0, f64::max);
-    assert!(moved > 1e-2, "training moved the parameters by only {moved}");
+    assert!(
+        moved > 1e-2,
+        "training moved the parameters by only {moved}"
+    );
     eprintln!("worst relative difference to libtorch's AdamW after 200 steps: {worst:e}");
 }
 
