@@ -137,6 +137,7 @@ fn trainer_cfg() -> TrainerConfig {
         replay_fraction: 0.25,
         torch_threads: 0,
         seed: 11,
+        checkpoint_every: 0,
     }
 }
 

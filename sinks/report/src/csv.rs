@@ -11,6 +11,9 @@
 //! does not parse as numbers is taken as labels). Empty cells, `nan` or `-` mark tasks not yet
 //! evaluated, which is allowed only above the diagonal.
 //!
+//! A matrix of offline action errors (lower is better) starts with the comment line
+//! `# measure: action_error`; without it the cells are success rates.
+//!
 //! A joint (multitask) matrix is one row labelled `all`, every cell present:
 //!
 //! ```text
@@ -22,12 +25,22 @@ use std::path::Path;
 
 use crate::error::{Error, Result};
 use crate::matrix::SuccessMatrix;
+use crate::measure::Measure;
 
 /// Parses a success matrix from CSV text. `origin` names the source in errors.
 pub fn parse_csv(text: &str, origin: &str) -> Result<SuccessMatrix> {
     let fail = |message: String| Error::Matrix {
         origin: origin.to_string(),
         message,
+    };
+    let measure = match text
+        .lines()
+        .filter_map(|l| l.trim().strip_prefix('#'))
+        .find_map(|c| c.trim().strip_prefix("measure:"))
+    {
+        None => Measure::SuccessRate,
+        Some(slug) => Measure::from_slug(slug.trim())
+            .ok_or_else(|| fail(format!("unknown measure `{}`", slug.trim())))?,
     };
     let mut lines: Vec<(usize, Vec<String>)> = text
         .lines()
@@ -106,9 +119,9 @@ pub fn parse_csv(text: &str, origin: &str) -> Result<SuccessMatrix> {
         let row = row.ok_or_else(|| {
             fail("the joint (`all`) row must evaluate every task: a cell is empty".into())
         })?;
-        return SuccessMatrix::joint(tasks, row, origin);
+        return SuccessMatrix::joint_with_measure(tasks, row, measure, origin);
     }
-    SuccessMatrix::new(tasks, rows, origin)
+    SuccessMatrix::with_measure(tasks, rows, measure, origin)
 }
 
 /// Stage label of a joint (multitask) matrix's one row.
@@ -135,7 +148,11 @@ pub fn read_csv(path: &Path) -> Result<SuccessMatrix> {
 /// Renders a success matrix as CSV with a header and a stage column; unevaluated cells are empty;
 /// a joint matrix's row is labelled `all`.
 pub fn to_csv(r: &SuccessMatrix) -> String {
-    let mut out = String::from("stage");
+    let mut out = String::new();
+    if r.measure() != Measure::SuccessRate {
+        out.push_str(&format!("# measure: {}\n", r.measure().slug()));
+    }
+    out.push_str("stage");
     for t in r.tasks() {
         out.push(',');
         out.push_str(t);

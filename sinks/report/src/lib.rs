@@ -15,6 +15,7 @@
 mod csv;
 mod error;
 mod matrix;
+mod measure;
 mod metrics;
 mod plot;
 mod render;
@@ -22,6 +23,7 @@ mod render;
 pub use crate::csv::{parse_csv, read_csv, to_csv, write_csv};
 pub use crate::error::{Error, Result};
 pub use crate::matrix::SuccessMatrix;
+pub use crate::measure::Measure;
 pub use crate::metrics::{ClMetrics, MetricSummary};
 pub use crate::plot::{plot_metric_bars, plot_run, plot_success_curves, plot_success_heatmap};
 pub use crate::render::{matrix_markdown, metrics_csv, metrics_markdown};

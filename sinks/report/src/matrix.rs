@@ -1,6 +1,7 @@
 //! The continual-learning success matrix R.
 
 use crate::error::{Error, Result};
+use crate::measure::Measure;
 
 /// Success rates of a continual run: `R[i][j]` is the success on task `j` after learning `i + 1`
 /// tasks (the paper's `R_{i,j}` "after learning i tasks", 1-based).
@@ -17,11 +18,25 @@ pub struct SuccessMatrix {
     rows: Vec<Vec<Option<f64>>>,
     #[serde(default)]
     joint: bool,
+    /// What the cells measure (success rate unless said otherwise).
+    #[serde(default)]
+    measure: Measure,
 }
 
 impl SuccessMatrix {
-    /// Builds a matrix, checking its shape and values. `origin` names the source in errors.
+    /// Builds a matrix of success rates, checking its shape and values. `origin` names the
+    /// source in errors.
     pub fn new(tasks: Vec<String>, rows: Vec<Vec<Option<f64>>>, origin: &str) -> Result<Self> {
+        Self::with_measure(tasks, rows, Measure::SuccessRate, origin)
+    }
+
+    /// Builds a matrix whose cells measure `measure`, checking its shape and values.
+    pub fn with_measure(
+        tasks: Vec<String>,
+        rows: Vec<Vec<Option<f64>>>,
+        measure: Measure,
+        origin: &str,
+    ) -> Result<Self> {
         let fail = |message: String| Error::Matrix {
             origin: origin.to_string(),
             message,
@@ -51,12 +66,18 @@ impl SuccessMatrix {
             }
             for (j, cell) in row.iter().enumerate() {
                 match cell {
-                    Some(v) if !v.is_finite() || !(0.0..=1.0).contains(v) => {
+                    Some(v) if !measure.admits(*v) => {
                         return Err(fail(format!(
-                            "row {}, column {} ({}): success {v} is not a rate in [0, 1]",
+                            "row {}, column {} ({}): {v} is not a {} ({})",
                             i + 1,
                             j + 1,
-                            tasks[j]
+                            tasks[j],
+                            measure.slug(),
+                            if measure.higher_is_better() {
+                                "a rate in [0, 1]"
+                            } else {
+                                "a finite number >= 0"
+                            }
                         )));
                     }
                     None if j <= i => {
@@ -75,15 +96,36 @@ impl SuccessMatrix {
             tasks,
             rows,
             joint: false,
+            measure,
         })
     }
 
     /// The matrix of a joint (multitask) run: the success on every task of one model trained
     /// on all of them at once; `row` has one rate per task. `origin` names the source in errors.
     pub fn joint(tasks: Vec<String>, row: Vec<f64>, origin: &str) -> Result<Self> {
-        let mut r = Self::new(tasks, vec![row.into_iter().map(Some).collect()], origin)?;
+        Self::joint_with_measure(tasks, row, Measure::SuccessRate, origin)
+    }
+
+    /// [`SuccessMatrix::joint`] with cells measuring `measure`.
+    pub fn joint_with_measure(
+        tasks: Vec<String>,
+        row: Vec<f64>,
+        measure: Measure,
+        origin: &str,
+    ) -> Result<Self> {
+        let mut r = Self::with_measure(
+            tasks,
+            vec![row.into_iter().map(Some).collect()],
+            measure,
+            origin,
+        )?;
         r.joint = true;
         Ok(r)
+    }
+
+    /// What the cells measure.
+    pub fn measure(&self) -> Measure {
+        self.measure
     }
 
     /// Whether this is a joint (multitask) evaluation rather than a continual run.

@@ -12,6 +12,10 @@
 //! We count that term as 0 and keep the paper's `1/M` in front (we do not renormalise by
 //! `1/(M-1)`), so a run with one task has NBT 0 and NBT is comparable across runs of equal `M`.
 //!
+//! When R holds offline action errors ([`crate::Measure::ActionError`], lower is better) the
+//! same formulas give FWT, AUC and "Final SR" as mean errors, and NBT keeps its meaning,
+//! positive when a task got worse: `1/M sum_m 1/(M-m) sum_{q>m} (R[q,m] - R[m,m])`.
+//!
 //! A joint matrix (the multitask upper bound: one model trained on all tasks at once, one row)
 //! has no moment at which each task was just learned and no later stages, so FWT and NBT are
 //! undefined there: they are NaN, which the renderings show as `n/a`. Every task's curve is its
@@ -51,6 +55,11 @@ impl ClMetrics {
         }
         let m = r.stages();
         let mf = m as f64;
+        let sign = if r.measure().higher_is_better() {
+            1.0
+        } else {
+            -1.0
+        };
         let mut fwt = 0.0;
         let mut nbt = 0.0;
         let mut auc = 0.0;
@@ -59,7 +68,9 @@ impl ClMetrics {
             fwt += diag;
             let later: Vec<f64> = (t + 1..m).map(|q| r.learned(q, t)).collect();
             if !later.is_empty() {
-                nbt += later.iter().map(|v| diag - v).sum::<f64>() / later.len() as f64;
+                // Forgetting is a drop of success, or a rise of error: NBT > 0 means worse.
+                let worse = |v: &f64| sign * (diag - v);
+                nbt += later.iter().map(worse).sum::<f64>() / later.len() as f64;
             }
             auc += (diag + later.iter().sum::<f64>()) / (later.len() + 1) as f64;
         }

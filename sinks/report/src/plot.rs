@@ -39,6 +39,34 @@ fn short(text: &str, max: usize) -> String {
     }
 }
 
+/// How good a cell is in `[0, 1]` (1 best): a success rate itself; an action error relative
+/// to the largest of the matrix (0 error best).
+fn goodness(r: &SuccessMatrix, v: f64) -> f64 {
+    if r.measure().higher_is_better() {
+        v
+    } else {
+        1.0 - v / largest(r)
+    }
+}
+
+/// The largest value of the matrix (at least a tiny positive number).
+fn largest(r: &SuccessMatrix) -> f64 {
+    r.rows()
+        .iter()
+        .flatten()
+        .flatten()
+        .fold(1e-12f64, |a, &b| a.max(b))
+}
+
+/// A cell as text: success in percent, an error with three significant digits.
+fn cell_text(r: &SuccessMatrix, v: f64) -> String {
+    if r.measure().higher_is_better() {
+        format!("{:.0}", 100.0 * v)
+    } else {
+        format!("{v:.3}")
+    }
+}
+
 /// White (0) to dark blue (1).
 fn shade(v: f64) -> RGBColor {
     let t = v.clamp(0.0, 1.0);
@@ -95,7 +123,7 @@ pub fn plot_success_heatmap(r: &SuccessMatrix, title: &str, path: &Path) -> Resu
         let y = stages - 1 - i;
         for j in 0..m {
             let value = r.get(i, j);
-            let colour = value.map_or(RGBColor(230, 230, 230), shade);
+            let colour = value.map_or(RGBColor(230, 230, 230), |v| shade(goodness(r, v)));
             chart
                 .draw_series(std::iter::once(Rectangle::new(
                     [
@@ -106,10 +134,10 @@ pub fn plot_success_heatmap(r: &SuccessMatrix, title: &str, path: &Path) -> Resu
                 )))
                 .map_err(|e| plot_error(path, e))?;
             if let Some(v) = value {
-                let text_colour = if v > 0.5 { WHITE } else { BLACK };
+                let text_colour = if goodness(r, v) > 0.5 { WHITE } else { BLACK };
                 chart
                     .draw_series(std::iter::once(Text::new(
-                        format!("{:.0}", 100.0 * v),
+                        cell_text(r, v),
                         (SegmentValue::CenterOf(j), SegmentValue::CenterOf(y)),
                         ("sans-serif", 16).into_font().color(&text_colour),
                     )))
@@ -121,10 +149,17 @@ pub fn plot_success_heatmap(r: &SuccessMatrix, title: &str, path: &Path) -> Resu
     Ok(())
 }
 
-/// Draws one line per task: its success at every stage from the one it was learned in.
+/// Draws one line per task: its success (or action error) at every stage from the one it was
+/// learned in.
 pub fn plot_success_curves(r: &SuccessMatrix, title: &str, path: &Path) -> Result<()> {
     register_font();
     let stages = r.stages();
+    // Success in percent; an error as it is, up to the matrix's largest.
+    let (scale, top, y_desc) = if r.measure().higher_is_better() {
+        (100.0, 100.0, "success (%)".to_string())
+    } else {
+        (1.0, largest(r) * 1.1, r.measure().label().to_string())
+    };
     let root = BitMapBackend::new(path, (720, 420)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
     let mut chart = ChartBuilder::on(&root)
@@ -132,20 +167,20 @@ pub fn plot_success_curves(r: &SuccessMatrix, title: &str, path: &Path) -> Resul
         .margin(15)
         .x_label_area_size(40)
         .y_label_area_size(50)
-        .build_cartesian_2d(0.8f64..(stages as f64 + 0.2), 0.0f64..100.0)
+        .build_cartesian_2d(0.8f64..(stages as f64 + 0.2), 0.0f64..top)
         .map_err(|e| plot_error(path, e))?;
     chart
         .configure_mesh()
         .x_labels(stages.min(20))
         .x_label_formatter(&|x| format!("{x:.0}"))
         .x_desc("tasks learned")
-        .y_desc("success (%)")
+        .y_desc(y_desc)
         .draw()
         .map_err(|e| plot_error(path, e))?;
     for (j, name) in r.tasks().iter().enumerate().take(stages) {
         let colour = Palette99::pick(j).to_rgba();
         let points: Vec<(f64, f64)> = (j..stages)
-            .filter_map(|i| r.get(i, j).map(|v| ((i + 1) as f64, 100.0 * v)))
+            .filter_map(|i| r.get(i, j).map(|v| ((i + 1) as f64, scale * v)))
             .collect();
         chart
             .draw_series(LineSeries::new(points.clone(), colour.stroke_width(2)))
@@ -184,11 +219,16 @@ pub fn plot_run(
     stem: &str,
 ) -> Result<Vec<std::path::PathBuf>> {
     let heatmap = dir.join(format!("{stem}_heatmap.png"));
-    plot_success_heatmap(r, &format!("{method}: success matrix ({which})"), &heatmap)?;
+    let (matrix, per_task) = if r.measure().higher_is_better() {
+        ("success matrix", "success per task")
+    } else {
+        ("action-error matrix", "action error per task (lower is better)")
+    };
+    plot_success_heatmap(r, &format!("{method}: {matrix} ({which})"), &heatmap)?;
     let mut written = vec![heatmap];
     if !r.is_joint() {
         let curves = dir.join(format!("{stem}_curves.png"));
-        plot_success_curves(r, &format!("{method}: success per task ({which})"), &curves)?;
+        plot_success_curves(r, &format!("{method}: {per_task} ({which})"), &curves)?;
         written.push(curves);
     }
     Ok(written)

@@ -70,10 +70,15 @@ pub fn metrics_csv(rows: &[(String, MetricSummary)]) -> String {
     out
 }
 
-/// The success matrix as a markdown table in percent; unevaluated cells show `·`; the one row
-/// of a joint (multitask) matrix is labelled `all (joint)`.
+/// The success matrix as a markdown table in percent (an action-error matrix: errors, said so
+/// above the table); unevaluated cells show `·`; the one row of a joint (multitask) matrix is
+/// labelled `all (joint)`.
 pub fn matrix_markdown(r: &SuccessMatrix) -> String {
-    let mut out = String::from("| after task |");
+    let mut out = String::new();
+    if !r.measure().higher_is_better() {
+        out.push_str(&format!("Cells: {}.\n\n", r.measure().label()));
+    }
+    out.push_str("| after task |");
     for t in r.tasks() {
         out.push_str(&format!(" {t} |"));
     }
@@ -88,7 +93,10 @@ pub fn matrix_markdown(r: &SuccessMatrix) -> String {
         }
         for cell in row {
             match cell {
-                Some(v) => out.push_str(&format!(" {:.0} |", 100.0 * v)),
+                Some(v) if r.measure().higher_is_better() => {
+                    out.push_str(&format!(" {:.0} |", 100.0 * v));
+                }
+                Some(v) => out.push_str(&format!(" {v:.3} |")),
                 None => out.push_str(" · |"),
             }
         }
