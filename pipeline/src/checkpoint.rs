@@ -36,6 +36,7 @@ use stellar_data::Task;
 use stellar_knowledge::{MemoVb, MemoVbState, SkillKnowledge, SkillState};
 use stellar_policy::StellarPolicy;
 use stellar_replay::ReplayBuffer;
+use stellar_report::Measure;
 use stellar_trainer::TaskProgress;
 
 use crate::config::StellarConfig;
@@ -245,6 +246,7 @@ pub struct Checkpointer {
     dir: PathBuf,
     run: RunIdentity,
     tasks: Vec<Task>,
+    measure: Measure,
 }
 
 fn io_err(path: &Path, what: &str) -> impl FnOnce(std::io::Error) -> anyhow::Error + use<> {
@@ -277,7 +279,18 @@ fn entry_of(path: &Path) -> anyhow::Result<FileEntry> {
 impl Checkpointer {
     /// Checkpoints of `run` (learning `tasks` in order) in `dir`.
     pub fn new(dir: PathBuf, run: RunIdentity, tasks: Vec<Task>) -> Self {
-        Self { dir, run, tasks }
+        Self {
+            dir,
+            run,
+            tasks,
+            measure: Measure::SuccessRate,
+        }
+    }
+
+    /// Says what the rows of R in this run's manifests measure (success rates unless set).
+    pub fn with_measure(mut self, measure: Measure) -> Self {
+        self.measure = measure;
+        self
     }
 
     /// The folder holding this run's checkpoints.
@@ -531,7 +544,8 @@ impl Checkpointer {
                 &ours.tasks[..done.min(ours.tasks.len())],
             );
         }
-        let other = Checkpointer::new(from.to_path_buf(), stored.clone(), self.tasks.clone());
+        let other = Checkpointer::new(from.to_path_buf(), stored.clone(), self.tasks.clone())
+            .with_measure(self.measure);
         if done == 0 {
             anyhow::bail!("{}: field `tasks_done` is 0", path.display());
         }
@@ -560,17 +574,20 @@ impl Checkpointer {
                 self.tasks.len()
             );
         }
+        let measure = self.measure;
+        let row_ok = |i: usize, r: &Vec<f64>| match measure {
+            Measure::NotEvaluated => r.is_empty(),
+            _ => r.len() == i + 1 && r.iter().all(|&v| measure.admits(v)),
+        };
         let rows_ok = manifest.rows.len() == manifest.tasks_done
-            && manifest
-                .rows
-                .iter()
-                .enumerate()
-                .all(|(i, r)| r.len() == i + 1 && r.iter().all(|v| (0.0..=1.0).contains(v)));
+            && manifest.rows.iter().enumerate().all(|(i, r)| row_ok(i, r));
         if !rows_ok {
             anyhow::bail!(
-                "{}: field `rows` must hold {} rows, row i with i + 1 rates in [0, 1]",
+                "{}: field `rows` must hold {} rows, row i with i + 1 values of {} (or none, \
+                 for a run that is not evaluated)",
                 path.display(),
-                manifest.tasks_done
+                manifest.tasks_done,
+                measure.slug()
             );
         }
         let in_task_files: &[&str] = if manifest.in_task.is_some() {

@@ -29,6 +29,7 @@ use std::str::FromStr;
 use serde::{Deserialize, Serialize};
 use stellar_knowledge::{KnowledgeConfig, ModelKind};
 use stellar_policy::{DeviceSpec, NetworkConfig, RoutingAblation};
+use stellar_eval::EvalConfig;
 use stellar_trainer::TrainerConfig;
 
 /// The policy's variants (what [`Variant::Continual`] learns), re-exported for callers.
@@ -184,16 +185,6 @@ impl<'de> Deserialize<'de> for Variant {
         let s = String::deserialize(d)?;
         s.parse().map_err(serde::de::Error::custom)
     }
-}
-
-/// Closed-loop evaluation after each task.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct EvalConfig {
-    /// Rollouts per task and stage.
-    pub episodes_per_task: usize,
-    /// Step limit of one rollout.
-    pub max_steps: usize,
 }
 
 /// A whole, validated Stellar configuration.
@@ -518,14 +509,13 @@ impl StellarConfig {
                     message: format!("{} ({})", other, self.variant.label()),
                 },
             })?;
-        for (key, v) in [
-            ("eval.episodes_per_task", self.eval.episodes_per_task),
-            ("eval.max_steps", self.eval.max_steps),
-        ] {
-            if v == 0 {
-                return Err(bad(key, v.to_string(), "must be at least 1"));
-            }
-        }
+        self.eval.validate().map_err(|e| match e {
+            stellar_eval::Error::Config { key, value, reason } => bad(key, value, &reason),
+            other => ConfigError::Parse {
+                origin: origin.to_string(),
+                message: other.to_string(),
+            },
+        })?;
         if self.knowledge.model == ModelKind::Hdp
             && self.variant == Variant::Continual(stellar_policy::Variant::TStellar)
         {

@@ -19,9 +19,9 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
 
-use stellar_data::{Environment, Episode, Task, TaskRound, task_round};
+use stellar_data::{Episode, Task, TaskRound, task_round};
 use stellar_encode::{Encode, Rejected};
-use stellar_eval::{EvalRow, EvalStage, Evaluate};
+use stellar_eval::{EvalRow, EvalStage, Evaluate, Scorer};
 use stellar_knowledge::{KnowledgeConfig, SpaceKind};
 use stellar_memovb::{FitKnowledge, KnowledgeUpdate};
 use stellar_policy::{PolicyConfig, TextEncoder};
@@ -68,8 +68,11 @@ pub struct RunOutcome {
 /// The episodes of one task, in order, as a worker reads them.
 pub type TaskEpisodes = Box<dyn Iterator<Item = Result<Episode, String>>>;
 
+/// Builds the scorer of the evaluate stage.
+pub type ScorerFactory = Arc<dyn Fn() -> Option<Box<dyn Scorer>> + Send + Sync>;
+
 /// Everything the graph of one run is built from (the same on every worker).
-pub struct RunSpec<E, Env> {
+pub struct RunSpec<E> {
     /// Actions per chunk.
     pub chunk: usize,
     /// The policy networks.
@@ -82,10 +85,6 @@ pub struct RunSpec<E, Env> {
     pub trainer: TrainerConfig,
     /// Evaluate on these tasks after the (single) stage instead of the tasks seen so far.
     pub evaluate_on: Option<Vec<Task>>,
-    /// Rollouts per task and their step limit.
-    pub eval_episodes: usize,
-    /// Step limit of one rollout.
-    pub eval_max_steps: usize,
     /// A checkpoint to start from (at a task boundary or inside a task), with the stages it
     /// holds.
     pub restore: Option<Resume>,
@@ -93,23 +92,23 @@ pub struct RunSpec<E, Env> {
     pub inspect: usize,
     /// The frozen text encoder (built on the worker that trains).
     pub text: Box<dyn Fn() -> anyhow::Result<E> + Send + Sync>,
-    /// The evaluation environment (started on first use).
-    pub environment: Arc<dyn Fn() -> anyhow::Result<Env> + Send + Sync>,
+    /// Builds the evaluation's scorer on the worker that evaluates (closed loop, offline, or
+    /// None: no evaluation).
+    pub scorer: ScorerFactory,
     /// Set to stop: no further task is read, the task in training is abandoned (the last
     /// checkpoint stays the last complete one).
     pub stop: Arc<AtomicBool>,
 }
 
 /// Runs the continual dataflow on `workers` threads over the tasks `feed` delivers.
-pub fn run_continual<E, Env, F>(
-    spec: Arc<RunSpec<E, Env>>,
+pub fn run_continual<E, F>(
+    spec: Arc<RunSpec<E>>,
     feed: Arc<F>,
     sinks: Arc<Sinks>,
     workers: usize,
 ) -> anyhow::Result<RunOutcome>
 where
     E: TextEncoder + 'static,
-    Env: Environment + 'static,
     F: TaskFeed + 'static,
 {
     let done_before = done_before_of(&spec);
@@ -211,16 +210,8 @@ where
             };
             let (updates, knowledge_failures) = latents.fit_knowledge(space);
             updates.clone().connect_loop(updates_handle);
-            let environment = Arc::clone(&spec.environment);
             let (rows, eval_failures) = train.evaluations.evaluate(EvalStage {
-                episodes: spec.eval_episodes,
-                max_steps: spec.eval_max_steps,
-                environment: move || {
-                    environment().map_err(|e| stellar_eval::Error::Policy {
-                        task: "(starting the environment)".into(),
-                        message: format!("{e:#}"),
-                    })
-                },
+                scorer: if index == 0 { (spec.scorer)() } else { None },
                 on_task: sinks.progress.eval_callback(),
             });
             rows.clone().connect_loop(rows_handle);
@@ -299,7 +290,7 @@ fn messages<D>(rx: &mpsc::Receiver<Event<TaskRound, Vec<D>>>) -> Vec<(TaskRound,
     out
 }
 
-fn done_before_of<E, Env>(spec: &RunSpec<E, Env>) -> Vec<StageResult> {
+fn done_before_of<E>(spec: &RunSpec<E>) -> Vec<StageResult> {
     spec.restore
         .as_ref()
         .map(|r| r.stages.clone())

@@ -15,7 +15,7 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
-use stellar_data::Task;
+use stellar_data::{Episode, Task};
 use stellar_lerobot::LeRobotDataset;
 
 use crate::dataflow::TaskEpisodes;
@@ -39,33 +39,71 @@ pub trait TaskFeed: Send + Sync {
     fn episodes(&self, task: &Task, worker: usize, workers: usize) -> TaskEpisodes;
 }
 
-/// The episodes of `task` in `dataset` (at most the first `limit`), worker `worker`'s shard
-/// (positions `p % workers == worker`).
-fn shard(
-    dataset: &Path,
+/// The positions in `ds` of `task`'s episodes (at most the first `limit`), split into those
+/// to learn from and those held out for offline evaluation (the last `eval.holdout`
+/// fraction, when `holdout` is given).
+pub fn task_split(
+    ds: &LeRobotDataset,
     task: &Task,
     limit: Option<usize>,
-    worker: usize,
-    workers: usize,
-) -> TaskEpisodes {
-    let ds = match LeRobotDataset::open(dataset) {
-        Ok(ds) => ds,
-        Err(e) => return Box::new(std::iter::once(Err(e.to_string()))),
-    };
-    let positions: Vec<usize> = ds
+    holdout: Option<f64>,
+) -> anyhow::Result<(Vec<usize>, Vec<usize>)> {
+    let mut learn: Vec<usize> = ds
         .episodes()
         .iter()
         .enumerate()
         .filter(|(_, m)| m.tasks.contains(&task.instruction))
         .map(|(p, _)| p)
         .take(limit.unwrap_or(usize::MAX))
+        .collect();
+    let Some(fraction) = holdout else {
+        return Ok((learn, Vec::new()));
+    };
+    let name = task.name.as_deref().unwrap_or(&task.instruction);
+    let k = stellar_eval::held_out_count(fraction, learn.len(), name)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", ds.root().display()))?;
+    let held = learn.split_off(learn.len() - k);
+    Ok((learn, held))
+}
+
+/// The episodes of `task` in `dataset` to learn from (at most the first `limit`, without the
+/// held-out ones), worker `worker`'s shard (positions `p % workers == worker`).
+fn shard(
+    dataset: &Path,
+    task: &Task,
+    (limit, holdout): (Option<usize>, Option<f64>),
+    worker: usize,
+    workers: usize,
+) -> TaskEpisodes {
+    let split = LeRobotDataset::open(dataset)
+        .map_err(anyhow::Error::from)
+        .and_then(|ds| Ok((task_split(&ds, task, limit, holdout)?, ds)));
+    let ((learn, _), ds) = match split {
+        Ok(s) => s,
+        Err(e) => return Box::new(std::iter::once(Err(format!("{e:#}")))),
+    };
+    let mine: Vec<usize> = learn
+        .into_iter()
         .filter(|p| p % workers.max(1) == worker)
         .collect();
     Box::new(
-        positions
-            .into_iter()
+        mine.into_iter()
             .map(move |p| ds.read_episode(p).map_err(|e| e.to_string())),
     )
+}
+
+/// `task`'s held-out episodes (offline evaluation), read from `dataset`.
+pub fn held_out_episodes(
+    dataset: &Path,
+    task: &Task,
+    limit: Option<usize>,
+    holdout: f64,
+) -> anyhow::Result<Vec<Episode>> {
+    let ds = LeRobotDataset::open(dataset)?;
+    let (_, held) = task_split(&ds, task, limit, Some(holdout))?;
+    held.into_iter()
+        .map(|p| Ok(ds.read_episode(p)?))
+        .collect()
 }
 
 /// A fixed list of a dataset's tasks, in learning order, from position `first` on.
@@ -75,6 +113,8 @@ pub struct DatasetTasks {
     pub dataset: PathBuf,
     /// Every task of the stream, in order (positions before `first` are done already).
     pub tasks: Vec<Task>,
+    /// Offline evaluation: the fraction of each task's episodes held out of training.
+    pub holdout: Option<f64>,
 }
 
 impl TaskFeed for DatasetTasks {
@@ -86,7 +126,7 @@ impl TaskFeed for DatasetTasks {
     }
 
     fn episodes(&self, task: &Task, worker: usize, workers: usize) -> TaskEpisodes {
-        shard(&self.dataset, task, None, worker, workers)
+        shard(&self.dataset, task, (None, self.holdout), worker, workers)
     }
 }
 
@@ -99,6 +139,8 @@ pub struct PooledTasks {
     pub tasks: Vec<Task>,
     /// The pooled stage's task.
     pub pooled: Task,
+    /// Offline evaluation: the fraction of each task's episodes held out of training.
+    pub holdout: Option<f64>,
 }
 
 impl TaskFeed for PooledTasks {
@@ -111,11 +153,11 @@ impl TaskFeed for PooledTasks {
     }
 
     fn episodes(&self, _: &Task, worker: usize, workers: usize) -> TaskEpisodes {
-        let (dataset, tasks) = (self.dataset.clone(), self.tasks.clone());
+        let (dataset, tasks, holdout) = (self.dataset.clone(), self.tasks.clone(), self.holdout);
         Box::new(
             tasks
                 .into_iter()
-                .flat_map(move |t| shard(&dataset, &t, None, worker, workers)),
+                .flat_map(move |t| shard(&dataset, &t, (None, holdout), worker, workers)),
         )
     }
 }
@@ -165,6 +207,7 @@ impl StreamRecord {
 pub struct FollowDataset {
     dataset: PathBuf,
     episodes_per_task: Option<usize>,
+    holdout: Option<f64>,
     poll_every: Duration,
     last_poll: Mutex<Option<Instant>>,
 }
@@ -176,12 +219,20 @@ impl FollowDataset {
         Self {
             dataset,
             episodes_per_task,
+            holdout: None,
             poll_every: Duration::from_secs(1),
             last_poll: Mutex::new(None),
         }
     }
 
-    /// Looks at the dataset once: the task at `position` if complete.
+    /// Holds out the last `fraction` of each task's episodes for offline evaluation.
+    pub fn with_holdout(mut self, fraction: Option<f64>) -> Self {
+        self.holdout = fraction;
+        self
+    }
+
+    /// Looks at the dataset once: the task at `position` if complete (an error when offline
+    /// evaluation would leave it nothing to learn from).
     pub fn look(&self, position: usize) -> anyhow::Result<FeedPoll> {
         let record = StreamRecord::load(&self.dataset)?;
         // A dataset not yet created (or between its first writes) has no tasks yet.
@@ -208,6 +259,7 @@ impl FollowDataset {
         let by_count = self.episodes_per_task.is_some_and(|n| arrived >= n);
         let closed = record.closed.contains(&task.instruction);
         Ok(if (by_count || closed) && arrived > 0 {
+            task_split(&ds, task, self.episodes_per_task, self.holdout)?;
             FeedPoll::Ready(task.clone())
         } else if closed {
             anyhow::bail!(
@@ -234,6 +286,12 @@ impl TaskFeed for FollowDataset {
     }
 
     fn episodes(&self, task: &Task, worker: usize, workers: usize) -> TaskEpisodes {
-        shard(&self.dataset, task, self.episodes_per_task, worker, workers)
+        shard(
+            &self.dataset,
+            task,
+            (self.episodes_per_task, self.holdout),
+            worker,
+            workers,
+        )
     }
 }

@@ -25,8 +25,8 @@ pub(crate) struct LearnerState<E: TextEncoder> {
     pub(crate) resume: Option<TaskResume>,
 }
 
-pub(crate) fn learner_state<E: TextEncoder, Env>(
-    spec: &RunSpec<E, Env>,
+pub(crate) fn learner_state<E: TextEncoder>(
+    spec: &RunSpec<E>,
 ) -> anyhow::Result<LearnerState<E>> {
     let text = (spec.text)()?;
     // Initialisation draws from torch's generator: seeded by the run's seed.
@@ -107,7 +107,7 @@ pub(crate) fn knowledge_state(space: &KnowledgeSpace) -> KnowledgeState {
 
 /// The knowledge stage of a worker that does not train: an empty space that never gets data
 /// (its `memo_stats` shard still sums statistics).
-pub(crate) fn empty_space<E, Env>(spec: &RunSpec<E, Env>) -> KnowledgeSpace {
+pub(crate) fn empty_space<E>(spec: &RunSpec<E>) -> KnowledgeSpace {
     let d = spec.policy.vae.latent_dim.max(1) as usize;
     KnowledgeSpace::new(spec.knowledge.clone(), d, SpaceKind::Tasks)
         .or_else(|_| KnowledgeSpace::new(KnowledgeConfig::default(), d, SpaceKind::Tasks))

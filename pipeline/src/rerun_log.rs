@@ -9,7 +9,7 @@ use std::sync::{Arc, Mutex};
 use indicatif::MultiProgress;
 use ndarray::Array2;
 use stellar_data::Task;
-use stellar_report::SuccessMatrix;
+use stellar_report::{Measure, SuccessMatrix};
 use stellar_rerun::{At, RerunSink, SinkTarget};
 use stellar_trainer::{Inspection, KnowledgeUpdate, StepLog};
 
@@ -31,6 +31,8 @@ pub struct RunLog {
     names: Vec<String>,
     steps_per_task: u64,
     rows: Vec<Vec<Option<f64>>>,
+    /// What the rows measure.
+    measure: Measure,
     /// The last latents each finished stage gave the knowledge space (n x D), drawn with
     /// later stages' so the view shows everything memoVB holds.
     kept: BTreeMap<usize, Array2<f64>>,
@@ -88,6 +90,7 @@ impl RunLog {
             names,
             steps_per_task: steps_per_task as u64,
             rows: Vec::new(),
+            measure: Measure::SuccessRate,
             kept: BTreeMap::new(),
         })
     }
@@ -195,8 +198,17 @@ impl RunLog {
         sink.log_action_chunks(at, &name, &ins.predicted, &ins.demonstrated)
     }
 
-    /// One evaluation row (success on each task seen so far, in learning order).
+    /// Says what the evaluation rows measure (success rates unless set).
+    pub fn set_measure(&mut self, measure: Measure) {
+        self.measure = measure;
+    }
+
+    /// One evaluation row (success, or action error, on each task seen so far, in learning
+    /// order; nothing is logged for a run that is not evaluated).
     pub fn evaluation(&mut self, row: &[f64]) -> Result<(), stellar_rerun::Error> {
+        if self.measure == Measure::NotEvaluated {
+            return Ok(());
+        }
         let stage = self.rows.len();
         if row.len() > self.names.len() {
             return Err(stellar_rerun::Error::input(
@@ -208,7 +220,8 @@ impl RunLog {
         cells.resize(self.names.len(), None);
         let mut rows = self.rows.clone();
         rows.push(cells);
-        let matrix = SuccessMatrix::new(self.names.clone(), rows.clone(), "rerun log")
+        let matrix =
+            SuccessMatrix::with_measure(self.names.clone(), rows.clone(), self.measure, "rerun log")
             .map_err(|e| stellar_rerun::Error::input("evaluation row", e.to_string()))?;
         self.rows = rows;
         self.sink()?.log_success(self.stage_end(stage), &matrix)

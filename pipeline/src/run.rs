@@ -8,17 +8,18 @@ use indicatif::MultiProgress;
 use stellar_data::Task;
 use stellar_lerobot::LeRobotDataset;
 use stellar_report::{
-    ClMetrics, MetricSummary, SuccessMatrix, matrix_markdown, metrics_csv, metrics_markdown,
+    ClMetrics, Measure, MetricSummary, SuccessMatrix, matrix_markdown, metrics_csv, metrics_markdown,
     plot_metric_bars, plot_run, write_csv,
 };
 use stellar_rerun::SinkTarget;
-use stellar_sim::{SimClient, SimConfig};
+use stellar_eval::{EvalMode, OfflineScorer, Scorer, SimScorer};
+use stellar_sim::{METAWORLD_V3_TASKS, SimClient, SimConfig};
 use stellar_trainer::{TaskLog, space_kind};
 
 use crate::checkpoint::{Checkpointer, RunIdentity, run_dir};
 use crate::config::{StellarConfig, Variant};
-use crate::dataflow::{RunOutcome, RunSpec, run_continual};
-use crate::feed::{DatasetTasks, FollowDataset, PooledTasks};
+use crate::dataflow::{RunOutcome, RunSpec, ScorerFactory, run_continual};
+use crate::feed::{DatasetTasks, FollowDataset, PooledTasks, held_out_episodes, task_split};
 use crate::rerun_log::{INSPECTED_SAMPLES, RunLog, SharedRunLog, run_target, with_log};
 use crate::setup::{
     data_spec, knowledge_config, multitask_schedule, policy_config, trainer_config,
@@ -204,11 +205,13 @@ pub fn run_one(
         .map_err(|e| anyhow::anyhow!("{}: {e}", exp.config_origin))?;
     let label = format!("{} s{}", cfg.variant.label(), cfg.seed);
     let identity = RunIdentity::new(cfg, &exp.dataset, tasks)?;
+    let (mode, measure) = evaluation(cfg, tasks);
     let checkpoints = Checkpointer::new(
         run_dir(&exp.out, cfg.variant.slug(), cfg.seed),
         identity,
         tasks.to_vec(),
-    );
+    )
+    .with_measure(measure);
     let resume_from = match start {
         Start::Fresh => None,
         Start::Resume => checkpoints.latest()?,
@@ -252,6 +255,11 @@ pub fn run_one(
     }
     let steps_per_task = trainer_cfg.schedule.steps_per_task;
     let run_log = open_run_log(rerun, &label, tasks, steps_per_task, bars);
+    if let Some(log) = &run_log {
+        log.lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .set_measure(measure);
+    }
     // A resumed run's recording starts with the rows of R its checkpoint holds.
     for stage in resume_from.iter().flat_map(|r| &r.stages) {
         with_log(run_log.as_ref(), bars, |log| log.evaluation(&stage.row));
@@ -263,6 +271,48 @@ pub fn run_one(
     let mut sim = SimConfig::metaworld();
     sim.cameras = cameras;
     sim.image_size = image_size;
+    let holdout = (mode == EvalMode::Offline).then_some(cfg.eval.holdout);
+    if let Some(fraction) = holdout
+        && exp.follow.is_none()
+    {
+        // Every task must keep episodes to learn from: refused now, naming the task.
+        let ds = LeRobotDataset::open(&exp.dataset)?;
+        for task in tasks {
+            task_split(&ds, task, None, Some(fraction))?;
+        }
+    }
+    let scorer: ScorerFactory = match mode {
+        EvalMode::Sim | EvalMode::Auto => {
+            let (episodes, max_steps) = (cfg.eval.episodes_per_task, cfg.eval.max_steps);
+            Arc::new(move || {
+                let sim = sim.clone();
+                let start = move || {
+                    SimClient::spawn(&sim).map_err(|e| stellar_eval::Error::Policy {
+                        task: "(starting the simulator)".into(),
+                        message: format!("{e:#}"),
+                    })
+                };
+                Some(Box::new(SimScorer::new(start, episodes, max_steps)) as Box<dyn Scorer>)
+            })
+        }
+        EvalMode::Offline => {
+            let dataset = exp.dataset.clone();
+            let limit = exp.follow.flatten();
+            let fraction = cfg.eval.holdout;
+            Arc::new(move || {
+                let dataset = dataset.clone();
+                let held_out = move |task: &Task| {
+                    held_out_episodes(&dataset, task, limit, fraction).map_err(|e| format!("{e:#}"))
+                };
+                Some(Box::new(OfflineScorer::new(Box::new(held_out))) as Box<dyn Scorer>)
+            })
+        }
+        EvalMode::None => Arc::new(|| None),
+    };
+    say(
+        bars,
+        format!("{label}: evaluation: {} ({})", mode.slug(), measure.label()),
+    );
     let spec = Arc::new(RunSpec {
         chunk: cfg.model.chunk as usize,
         policy: policy_cfg,
@@ -270,8 +320,6 @@ pub fn run_one(
         space,
         trainer: trainer_cfg,
         evaluate_on: multitask.then(|| tasks.to_vec()),
-        eval_episodes: cfg.eval.episodes_per_task,
-        eval_max_steps: cfg.eval.max_steps,
         restore: resume_from,
         inspect: if run_log.is_some() {
             INSPECTED_SAMPLES
@@ -284,7 +332,7 @@ pub fn run_one(
                 tch::Device::Cpu,
             )?)
         }),
-        environment: Arc::new(move || Ok(SimClient::spawn(&sim)?)),
+        scorer,
         stop: Arc::clone(&exp.stop),
     });
     let sinks = Arc::new(Sinks {
@@ -295,6 +343,7 @@ pub fn run_one(
             bars: bars.clone(),
             label: label.clone(),
             steps_per_task,
+            measure,
         },
     });
     let outcome = if multitask {
@@ -310,10 +359,11 @@ pub fn run_one(
             dataset: exp.dataset.clone(),
             tasks: tasks.to_vec(),
             pooled,
+            holdout,
         };
         run_continual(spec, Arc::new(feed), sinks, exp.workers)?
     } else if let Some(n) = exp.follow {
-        let feed = FollowDataset::new(exp.dataset.clone(), n);
+        let feed = FollowDataset::new(exp.dataset.clone(), n).with_holdout(holdout);
         run_continual(spec, Arc::new(feed), sinks, exp.workers)?
     } else if done.len() == tasks.len() {
         // Every task is in the checkpoint: nothing to learn, R comes from it.
@@ -325,6 +375,7 @@ pub fn run_one(
         let feed = DatasetTasks {
             dataset: exp.dataset.clone(),
             tasks: tasks.to_vec(),
+            holdout,
         };
         run_continual(spec, Arc::new(feed), sinks, exp.workers)?
     };
@@ -378,9 +429,9 @@ pub fn run_one(
                 other.len()
             ),
         };
-        SuccessMatrix::joint(names, row, &label)?
+        SuccessMatrix::joint_with_measure(names, row, measure, &label)?
     } else {
-        SuccessMatrix::new(names, rows, &label)?
+        SuccessMatrix::with_measure(names, rows, measure, &label)?
     };
     let metrics = ClMetrics::from_matrix(&matrix);
     let records = outcome
@@ -400,6 +451,33 @@ pub fn run_one(
         records,
         seconds: started.elapsed().as_secs_f64(),
     }))
+}
+
+/// How a run of `cfg` on `tasks` is evaluated, `auto` resolved: closed loop in Meta-World when
+/// every task is one of its tasks by name (the LeRobot export names tasks by their Meta-World
+/// environment), else offline on held-out episodes; and what R then measures.
+pub fn evaluation(cfg: &StellarConfig, tasks: &[Task]) -> (EvalMode, Measure) {
+    let mode = match cfg.eval.mode {
+        EvalMode::Auto => {
+            let simulated = |t: &Task| {
+                t.name
+                    .as_deref()
+                    .is_some_and(|n| METAWORLD_V3_TASKS.contains(&n))
+            };
+            if !tasks.is_empty() && tasks.iter().all(simulated) {
+                EvalMode::Sim
+            } else {
+                EvalMode::Offline
+            }
+        }
+        m => m,
+    };
+    let measure = match mode {
+        EvalMode::Sim | EvalMode::Auto => Measure::SuccessRate,
+        EvalMode::Offline => Measure::ActionError,
+        EvalMode::None => Measure::NotEvaluated,
+    };
+    (mode, measure)
 }
 
 /// Opens the run's recording; a target that cannot be opened is reported and the run goes on

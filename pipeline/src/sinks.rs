@@ -11,6 +11,7 @@ use stellar_eval::EvalRow;
 use stellar_knowledge::{MemoVbState, SkillState};
 use stellar_memovb::KnowledgeUpdate;
 use stellar_replay::ReplaySaved;
+use stellar_report::Measure;
 use stellar_trainer::{StepLog, TaskCheckpoint, TaskDone};
 use timely::container::CapacityContainerBuilder;
 use timely::dataflow::Stream;
@@ -44,6 +45,8 @@ pub struct Progress {
     pub label: String,
     /// Steps per task (the bar's length).
     pub steps_per_task: usize,
+    /// What the evaluation measures.
+    pub measure: Measure,
 }
 
 /// Prints a line above the bars, or to stderr when the bars are hidden (not a terminal), so
@@ -114,11 +117,16 @@ impl Progress {
                 .name
                 .clone()
                 .unwrap_or_else(|| task.instruction.clone());
-            say(
-                &me.bars,
-                format!("{}: {name}: {:.0}% success", me.label, rate * 100.0),
-            );
+            say(&me.bars, format!("{}: {name}: {}", me.label, me.score(rate)));
         })
+    }
+
+    /// One score as people read it: a success rate in percent, an action error as it is.
+    fn score(&self, v: f64) -> String {
+        match self.measure {
+            Measure::SuccessRate => format!("{:.0}% success", v * 100.0),
+            _ => format!("action error {v:.4}"),
+        }
     }
 
     /// A line per finished task.
@@ -132,16 +140,24 @@ impl Progress {
             .row
             .row
             .iter()
-            .map(|v| format!("{:.0}%", v * 100.0))
+            .map(|&v| match self.measure {
+                Measure::SuccessRate => format!("{:.0}%", v * 100.0),
+                _ => format!("{v:.4}"),
+            })
             .collect();
+        let seen = match self.measure {
+            Measure::SuccessRate => "success on the seen tasks",
+            Measure::ActionError => "action error on the seen tasks (lower is better)",
+            Measure::NotEvaluated => "not evaluated",
+        };
         let k = d.log.knowledge.last().map_or(String::new(), |u| {
             format!(", {} knowledge components", u.snapshot.k)
         });
         say(
             &self.bars,
             format!(
-                "{}: learned {name} in {:.0} s (loss {:.3}{k}, replay {} samples); success on \
-                 the seen tasks: {} ({:.0} s)",
+                "{}: learned {name} in {:.0} s (loss {:.3}{k}, replay {} samples); {seen}: {} \
+                 ({:.0} s)",
                 self.label,
                 d.log.train_time.as_secs_f64(),
                 d.log.final_loss.total,

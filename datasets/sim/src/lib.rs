@@ -13,6 +13,7 @@ pub use client::{
 };
 pub use error::{Error, Result};
 pub use export::{
-    CW10, EXPORT_REPORT_PATH, ExportConfig, ExportEvent, ExportReport, TaskExport, export_demos,
+    CW10, EXPORT_REPORT_PATH, ExportConfig, ExportEvent, ExportReport, METAWORLD_V3_TASKS, TaskExport,
+    export_demos,
     metaworld_action_names, metaworld_state_names,
 };

@@ -6,8 +6,12 @@
 //! the demonstrations' (see [`EVAL_SEED_OFFSET`]), so no policy is scored on a training scene.
 #![forbid(missing_docs)]
 
+mod config;
+mod offline;
 mod operator;
 
+pub use config::{EvalConfig, EvalMode, held_out_count};
+pub use offline::{OfflineScorer, chunk_error};
 pub use operator::{EvalFailure, EvalRequest, EvalRow, EvalStage, Evaluate, OnTask};
 
 use stellar_data::{Environment, Observation, ResetRequest, Task};
@@ -36,6 +40,62 @@ pub enum Error {
         /// What went wrong.
         message: String,
     },
+    /// A configuration value cannot run.
+    #[error("`{key}` = {value}: {reason}")]
+    Config {
+        /// The key, e.g. `eval.holdout`.
+        key: &'static str,
+        /// The offending value.
+        value: String,
+        /// The rule it breaks.
+        reason: String,
+    },
+}
+
+/// Scores a lent policy on one task: one cell of R.
+pub trait Scorer {
+    /// The score of `policy` on `task` (its `prepare` / `finish` are called around it).
+    fn score(&mut self, policy: &mut dyn ChunkPolicy, task: &Task) -> Result<f64>;
+}
+
+/// Closed-loop scoring: the success rate of `episodes` rollouts of at most `max_steps` steps
+/// in an environment started on first use.
+pub struct SimScorer<F, E> {
+    /// Starts the environment.
+    pub environment: F,
+    /// Rollouts per task.
+    pub episodes: usize,
+    /// Step limit of a rollout.
+    pub max_steps: usize,
+    env: Option<E>,
+}
+
+impl<F, E> SimScorer<F, E> {
+    /// A scorer that starts its environment with `environment` when first used.
+    pub fn new(environment: F, episodes: usize, max_steps: usize) -> Self {
+        Self {
+            environment,
+            episodes,
+            max_steps,
+            env: None,
+        }
+    }
+}
+
+impl<F, E> Scorer for SimScorer<F, E>
+where
+    F: FnMut() -> Result<E>,
+    E: Environment,
+{
+    fn score(&mut self, policy: &mut dyn ChunkPolicy, task: &Task) -> Result<f64> {
+        if self.env.is_none() {
+            self.env = Some((self.environment)()?);
+        }
+        let Some(env) = self.env.as_mut() else {
+            return Ok(0.0);
+        };
+        Ok(success_rate(env, policy, task, self.episodes, self.max_steps)?.0)
+    }
 }
 
 /// Result alias of this crate.

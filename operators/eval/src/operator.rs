@@ -10,14 +10,14 @@ use std::rc::Rc;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use stellar_data::{Environment, Task, TaskRound};
+use stellar_data::{Task, TaskRound};
 use timely::container::CapacityContainerBuilder;
 use timely::dataflow::Stream;
 use timely::dataflow::channels::pact::Pipeline;
 use timely::dataflow::operators::generic::OutputBuilder;
 use timely::dataflow::operators::generic::builder_rc::OperatorBuilder;
 
-use crate::{ChunkPolicy, Error, success_rate};
+use crate::{ChunkPolicy, Error, Scorer};
 
 /// A request to evaluate a lent policy on `tasks`.
 pub struct EvalRequest<P> {
@@ -67,51 +67,38 @@ pub struct EvalFailure {
 /// Called after each task's rollouts with the task and its success rate.
 pub type OnTask = Box<dyn FnMut(&Task, f64)>;
 
-/// How the evaluate stage rolls out.
-pub struct EvalStage<F> {
-    /// Rollouts per task.
-    pub episodes: usize,
-    /// Step limit of one rollout.
-    pub max_steps: usize,
-    /// Starts the environment on first use (on the worker that evaluates).
-    pub environment: F,
-    /// Called after each task's rollouts with (task, its success rate) (progress display).
+/// How the evaluate stage scores.
+pub struct EvalStage {
+    /// Scores one task (closed loop or offline); None: no evaluation, every row is empty.
+    pub scorer: Option<Box<dyn Scorer>>,
+    /// Called after each task's score with (task, its score) (progress display).
     pub on_task: OnTask,
 }
 
 /// The evaluate stage on a stream of requests.
 pub trait Evaluate<'scope, P: ChunkPolicy + 'static> {
     /// A row of R per request; the second stream has evaluations that failed.
-    fn evaluate<F, E>(
+    fn evaluate(
         self,
-        stage: EvalStage<F>,
+        stage: EvalStage,
     ) -> (
         Stream<'scope, TaskRound, Vec<EvalRow>>,
         Stream<'scope, TaskRound, Vec<EvalFailure>>,
-    )
-    where
-        F: FnMut() -> Result<E, Error> + 'static,
-        E: Environment + 'static;
+    );
 }
 
 impl<'scope, P: ChunkPolicy + 'static> Evaluate<'scope, P>
     for Stream<'scope, TaskRound, Vec<EvalRequest<P>>>
 {
-    fn evaluate<F, E>(
+    fn evaluate(
         self,
-        stage: EvalStage<F>,
+        stage: EvalStage,
     ) -> (
         Stream<'scope, TaskRound, Vec<EvalRow>>,
         Stream<'scope, TaskRound, Vec<EvalFailure>>,
-    )
-    where
-        F: FnMut() -> Result<E, Error> + 'static,
-        E: Environment + 'static,
-    {
+    ) {
         let EvalStage {
-            episodes,
-            max_steps,
-            mut environment,
+            mut scorer,
             mut on_task,
         } = stage;
         let mut builder = OperatorBuilder::new("Evaluate".to_owned(), self.scope());
@@ -122,7 +109,6 @@ impl<'scope, P: ChunkPolicy + 'static> Evaluate<'scope, P>
             OutputBuilder::<_, CapacityContainerBuilder<Vec<EvalRow>>>::from(rows_out);
         let mut fail_out =
             OutputBuilder::<_, CapacityContainerBuilder<Vec<EvalFailure>>>::from(fail_out);
-        let mut env: Option<E> = None;
         builder.build(move |_| {
             move |_| {
                 let (mut rows_s, mut fail_s) = (rows_out.activate(), fail_out.activate());
@@ -134,10 +120,7 @@ impl<'scope, P: ChunkPolicy + 'static> Evaluate<'scope, P>
                         for request in batch.drain(..) {
                             let started = Instant::now();
                             let result = (|| -> Result<Vec<f64>, Error> {
-                                if env.is_none() {
-                                    env = Some(environment()?);
-                                }
-                                let Some(env) = env.as_mut() else {
+                                let Some(scorer) = scorer.as_mut() else {
                                     return Ok(Vec::new());
                                 };
                                 let mut policy =
@@ -152,10 +135,9 @@ impl<'scope, P: ChunkPolicy + 'static> Evaluate<'scope, P>
                                         task: task.instruction.clone(),
                                         message,
                                     })?;
-                                    let rate =
-                                        success_rate(env, &mut *policy, task, episodes, max_steps);
+                                    let rate = scorer.score(&mut *policy, task);
                                     let finished = policy.finish();
-                                    let (rate, _) = rate?;
+                                    let rate = rate?;
                                     finished.map_err(|message| Error::Policy {
                                         task: task.instruction.clone(),
                                         message,

@@ -80,7 +80,7 @@ impl SuccessMatrix {
                             }
                         )));
                     }
-                    None if j <= i => {
+                    None if j <= i && measure != Measure::NotEvaluated => {
                         return Err(fail(format!(
                             "row {}, column {} ({}): missing, but tasks already learned must be evaluated",
                             i + 1,

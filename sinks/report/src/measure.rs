@@ -10,6 +10,8 @@ pub enum Measure {
     /// Offline action error on held-out demonstrations, `>= 0` (lower is better): the mean
     /// squared difference between the policy's chunk and the demonstrated actions.
     ActionError,
+    /// Nothing was evaluated (`--eval none`): every cell is missing and the metrics are NaN.
+    NotEvaluated,
 }
 
 impl Measure {
@@ -23,6 +25,7 @@ impl Measure {
         match self {
             Measure::SuccessRate => "success_rate",
             Measure::ActionError => "action_error",
+            Measure::NotEvaluated => "none",
         }
     }
 
@@ -31,13 +34,18 @@ impl Measure {
         match self {
             Measure::SuccessRate => "success rate",
             Measure::ActionError => "action error (MSE, lower is better)",
+            Measure::NotEvaluated => "not evaluated",
         }
     }
 
     /// The measure named `slug` ([`Measure::slug`]).
     pub fn from_slug(slug: &str) -> Option<Self> {
-        [Measure::SuccessRate, Measure::ActionError]
-            .into_iter()
+        [
+            Measure::SuccessRate,
+            Measure::ActionError,
+            Measure::NotEvaluated,
+        ]
+        .into_iter()
             .find(|m| m.slug() == slug)
     }
 
@@ -46,6 +54,7 @@ impl Measure {
         match self {
             Measure::SuccessRate => v.is_finite() && (0.0..=1.0).contains(&v),
             Measure::ActionError => v.is_finite() && v >= 0.0,
+            Measure::NotEvaluated => false,
         }
     }
 }

@@ -218,6 +218,10 @@ pub fn plot_run(
     dir: &Path,
     stem: &str,
 ) -> Result<Vec<std::path::PathBuf>> {
+    if r.measure() == crate::Measure::NotEvaluated {
+        // Nothing to draw.
+        return Ok(Vec::new());
+    }
     let heatmap = dir.join(format!("{stem}_heatmap.png"));
     let (matrix, per_task) = if r.measure().higher_is_better() {
         ("success matrix", "success per task")
