@@ -27,9 +27,9 @@ use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
+use stellar_eval::EvalConfig;
 use stellar_knowledge::{KnowledgeConfig, ModelKind};
 use stellar_policy::{DeviceSpec, NetworkConfig, RoutingAblation};
-use stellar_eval::EvalConfig;
 use stellar_trainer::TrainerConfig;
 
 /// The policy's variants (what [`Variant::Continual`] learns), re-exported for callers.

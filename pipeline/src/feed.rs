@@ -101,9 +101,7 @@ pub fn held_out_episodes(
 ) -> anyhow::Result<Vec<Episode>> {
     let ds = LeRobotDataset::open(dataset)?;
     let (_, held) = task_split(&ds, task, limit, Some(holdout))?;
-    held.into_iter()
-        .map(|p| Ok(ds.read_episode(p)?))
-        .collect()
+    held.into_iter().map(|p| Ok(ds.read_episode(p)?)).collect()
 }
 
 /// A fixed list of a dataset's tasks, in learning order, from position `first` on.

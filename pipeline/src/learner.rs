@@ -25,9 +25,7 @@ pub(crate) struct LearnerState<E: TextEncoder> {
     pub(crate) resume: Option<TaskResume>,
 }
 
-pub(crate) fn learner_state<E: TextEncoder>(
-    spec: &RunSpec<E>,
-) -> anyhow::Result<LearnerState<E>> {
+pub(crate) fn learner_state<E: TextEncoder>(spec: &RunSpec<E>) -> anyhow::Result<LearnerState<E>> {
     let text = (spec.text)()?;
     // Initialisation draws from torch's generator: seeded by the run's seed.
     tch::manual_seed(spec.trainer.seed as i64);

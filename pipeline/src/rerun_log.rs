@@ -220,9 +220,13 @@ impl RunLog {
         cells.resize(self.names.len(), None);
         let mut rows = self.rows.clone();
         rows.push(cells);
-        let matrix =
-            SuccessMatrix::with_measure(self.names.clone(), rows.clone(), self.measure, "rerun log")
-            .map_err(|e| stellar_rerun::Error::input("evaluation row", e.to_string()))?;
+        let matrix = SuccessMatrix::with_measure(
+            self.names.clone(),
+            rows.clone(),
+            self.measure,
+            "rerun log",
+        )
+        .map_err(|e| stellar_rerun::Error::input("evaluation row", e.to_string()))?;
         self.rows = rows;
         self.sink()?.log_success(self.stage_end(stage), &matrix)
     }

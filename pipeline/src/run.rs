@@ -6,14 +6,14 @@ use std::time::Instant;
 
 use indicatif::MultiProgress;
 use stellar_data::Task;
+use stellar_eval::{EvalMode, OfflineScorer, Scorer, SimScorer};
 use stellar_lerobot::LeRobotDataset;
 use stellar_report::{
-    ClMetrics, Measure, MetricSummary, SuccessMatrix, matrix_markdown, metrics_csv, metrics_markdown,
-    plot_metric_bars, plot_run, write_csv,
+    ClMetrics, Measure, MetricSummary, SuccessMatrix, matrix_markdown, metrics_csv,
+    metrics_markdown, plot_metric_bars, plot_run, write_csv,
 };
 use stellar_rerun::SinkTarget;
-use stellar_eval::{EvalMode, OfflineScorer, Scorer, SimScorer};
-use stellar_sim::{METAWORLD_V3_TASKS, SimClient, SimConfig};
+use stellar_sim::{SimClient, SimConfig, metaworld_knows};
 use stellar_trainer::{TaskLog, space_kind};
 
 use crate::checkpoint::{Checkpointer, RunIdentity, run_dir};
@@ -184,6 +184,8 @@ pub fn run_one(
         LeRobotDataset::open(&exp.dataset)?
     };
     let data = data_spec(ds.spec())?;
+    // An open stream decides `--eval auto` on the tasks there once the dataset exists.
+    let known_tasks = ds.spec().tasks.clone();
     drop(ds);
     let cameras: Vec<String> = data.cameras.iter().map(|c| c.name.clone()).collect();
     let image_size = data
@@ -205,7 +207,14 @@ pub fn run_one(
         .map_err(|e| anyhow::anyhow!("{}: {e}", exp.config_origin))?;
     let label = format!("{} s{}", cfg.variant.label(), cfg.seed);
     let identity = RunIdentity::new(cfg, &exp.dataset, tasks)?;
-    let (mode, measure) = evaluation(cfg, tasks);
+    let (mode, measure) = evaluation(
+        cfg,
+        if exp.follow.is_some() {
+            &known_tasks
+        } else {
+            tasks
+        },
+    );
     let checkpoints = Checkpointer::new(
         run_dir(&exp.out, cfg.variant.slug(), cfg.seed),
         identity,
@@ -454,17 +463,14 @@ pub fn run_one(
 }
 
 /// How a run of `cfg` on `tasks` is evaluated, `auto` resolved: closed loop in Meta-World when
-/// every task is one of its tasks by name (the LeRobot export names tasks by their Meta-World
-/// environment), else offline on held-out episodes; and what R then measures.
+/// its backend knows every task (by environment name, or by the instruction it gives the task,
+/// which is what a LeRobot dataset carries: `datasets/sim/python/metaworld_tasks.json`), else
+/// offline on held-out episodes; and what R then measures. An open stream (`--follow`)
+/// decides on the tasks there at its start.
 pub fn evaluation(cfg: &StellarConfig, tasks: &[Task]) -> (EvalMode, Measure) {
     let mode = match cfg.eval.mode {
         EvalMode::Auto => {
-            let simulated = |t: &Task| {
-                t.name
-                    .as_deref()
-                    .is_some_and(|n| METAWORLD_V3_TASKS.contains(&n))
-            };
-            if !tasks.is_empty() && tasks.iter().all(simulated) {
+            if !tasks.is_empty() && tasks.iter().all(metaworld_knows) {
                 EvalMode::Sim
             } else {
                 EvalMode::Offline

@@ -117,7 +117,10 @@ impl Progress {
                 .name
                 .clone()
                 .unwrap_or_else(|| task.instruction.clone());
-            say(&me.bars, format!("{}: {name}: {}", me.label, me.score(rate)));
+            say(
+                &me.bars,
+                format!("{}: {name}: {}", me.label, me.score(rate)),
+            );
         })
     }
 

@@ -1,73 +1,18 @@
 """Meta-World task table: language instructions and the CW10 order.
 
-Meta-World ships no language. The instructions are the first sentence of each task's entry in
-Meta-World's documentation, docs/benchmark/task_descriptions.md (Farama-Foundation/Metaworld),
-mapped to the v3 environment names; the documentation's wording is kept as written.
+Meta-World ships no language. The table lives in metaworld_tasks.json (read by stellar-sim in
+Rust too): the instructions are the first sentence of each task's entry in Meta-World's
+documentation, docs/benchmark/task_descriptions.md (Farama-Foundation/Metaworld), mapped to the
+v3 environment names; the documentation's wording is kept as written.
 """
 
-# Continual World's CW10 sequence (awarelab/continual_world, continualworld/tasks.py), v3 names.
-CW10 = [
-    "hammer-v3",
-    "push-wall-v3",
-    "faucet-close-v3",
-    "push-back-v3",
-    "stick-pull-v3",
-    "handle-press-side-v3",
-    "push-v3",
-    "shelf-place-v3",
-    "window-close-v3",
-    "peg-unplug-side-v3",
-]
+import json
+import os
 
-INSTRUCTIONS = {
-    "assembly-v3": "Pick up a nut and place it onto a peg.",
-    "basketball-v3": "Dunk the basketball into the basket.",
-    "bin-picking-v3": "Grasp the puck from one bin and place it into another bin.",
-    "box-close-v3": "Grasp the cover and close the box with it.",
-    "button-press-topdown-v3": "Press a button from the top.",
-    "button-press-topdown-wall-v3": "Bypass a wall and press a button from the top.",
-    "button-press-v3": "Press a button.",
-    "button-press-wall-v3": "Bypass a wall and press a button.",
-    "coffee-button-v3": "Push a button on the coffee machine.",
-    "coffee-pull-v3": "Pull a mug from a coffee machine.",
-    "coffee-push-v3": "Push a mug under a coffee machine.",
-    "dial-turn-v3": "Rotate a dial 180 degrees.",
-    "disassemble-v3": "Pick a nut out of the a peg.",
-    "door-close-v3": "Close a door with a revolving joint.",
-    "door-lock-v3": "Lock the door by rotating the lock clockwise.",
-    "door-open-v3": "Open a door with a revolving joint.",
-    "door-unlock-v3": "Unlock the door by rotating the lock counter-clockwise.",
-    "hand-insert-v3": "Insert the gripper into a hole.",
-    "drawer-close-v3": "Push and close a drawer.",
-    "drawer-open-v3": "Open a drawer.",
-    "faucet-open-v3": "Rotate the faucet counter-clockwise.",
-    "faucet-close-v3": "Rotate the faucet clockwise.",
-    "hammer-v3": "Hammer a screw on the wall.",
-    "handle-press-side-v3": "Press a handle down sideways.",
-    "handle-press-v3": "Press a handle down.",
-    "handle-pull-side-v3": "Pull a handle up sideways.",
-    "handle-pull-v3": "Pull a handle up.",
-    "lever-pull-v3": "Pull a lever down 90 degrees.",
-    "pick-place-wall-v3": "Pick a puck, bypass a wall and place the puck.",
-    "pick-out-of-hole-v3": "Pick up a puck from a hole.",
-    "pick-place-v3": "Pick and place a puck to a goal.",
-    "plate-slide-v3": "Slide a plate into a cabinet.",
-    "plate-slide-side-v3": "Slide a plate into a cabinet sideways.",
-    "plate-slide-back-v3": "Get a plate from the cabinet.",
-    "plate-slide-back-side-v3": "Get a plate from the cabinet sideways.",
-    "peg-insert-side-v3": "Insert a peg sideways.",
-    "peg-unplug-side-v3": "Unplug a peg sideways.",
-    "soccer-v3": "Kick a soccer into the goal.",
-    "stick-push-v3": "Grasp a stick and push a box using the stick.",
-    "stick-pull-v3": "Grasp a stick and pull a box with the stick.",
-    "push-v3": "Push the puck to a goal.",
-    "push-wall-v3": "Bypass a wall and push a puck to a goal.",
-    "push-back-v3": "Pull a puck to a goal.",
-    "reach-v3": "Reach a goal position.",
-    "reach-wall-v3": "Bypass a wall and reach a goal.",
-    "shelf-place-v3": "Pick and place a puck onto a shelf.",
-    "sweep-into-v3": "Sweep a puck into a hole.",
-    "sweep-v3": "Sweep a puck off the table.",
-    "window-open-v3": "Push and open a window.",
-    "window-close-v3": "Push and close a window.",
-}
+with open(os.path.join(os.path.dirname(os.path.abspath(__file__)), "metaworld_tasks.json")) as f:
+    _TABLE = json.load(f)
+
+# Continual World's CW10 sequence (awarelab/continual_world, continualworld/tasks.py), v3 names.
+CW10 = _TABLE["cw10"]
+
+INSTRUCTIONS = _TABLE["instructions"]

@@ -7,13 +7,14 @@ mod client;
 mod error;
 mod export;
 pub mod protocol;
+mod tasks;
 
 pub use client::{
     ExpertRollout, SERVER_ENV, SimClient, SimConfig, VENV_ENV, default_python, default_script,
 };
 pub use error::{Error, Result};
 pub use export::{
-    CW10, EXPORT_REPORT_PATH, ExportConfig, ExportEvent, ExportReport, METAWORLD_V3_TASKS, TaskExport,
-    export_demos,
+    CW10, EXPORT_REPORT_PATH, ExportConfig, ExportEvent, ExportReport, TaskExport, export_demos,
     metaworld_action_names, metaworld_state_names,
 };
+pub use tasks::metaworld_knows;

@@ -33,10 +33,15 @@ impl EvalMode {
 impl std::str::FromStr for EvalMode {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        [EvalMode::Auto, EvalMode::Sim, EvalMode::Offline, EvalMode::None]
-            .into_iter()
-            .find(|m| m.slug() == s)
-            .ok_or_else(|| format!("unknown evaluation `{s}` (known: auto, sim, offline, none)"))
+        [
+            EvalMode::Auto,
+            EvalMode::Sim,
+            EvalMode::Offline,
+            EvalMode::None,
+        ]
+        .into_iter()
+        .find(|m| m.slug() == s)
+        .ok_or_else(|| format!("unknown evaluation `{s}` (known: auto, sim, offline, none)"))
     }
 }
 
@@ -94,7 +99,7 @@ impl EvalConfig {
 pub fn held_out_count(fraction: f64, n: usize, task: &str) -> Result<usize, Error> {
     let k = ((fraction * n as f64).ceil() as usize).max(1);
     if k >= n {
-        return Err(Error::Policy {
+        return Err(Error::Holdout {
             task: task.to_string(),
             message: format!(
                 "{n} episode(s): offline evaluation holds out {k} (eval.holdout = {fraction}) \

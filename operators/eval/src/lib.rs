@@ -40,6 +40,14 @@ pub enum Error {
         /// What went wrong.
         message: String,
     },
+    /// A task has too few episodes for offline evaluation to hold some out.
+    #[error("task {task}: {message}")]
+    Holdout {
+        /// Task name.
+        task: String,
+        /// Why.
+        message: String,
+    },
     /// A configuration value cannot run.
     #[error("`{key}` = {value}: {reason}")]
     Config {

@@ -55,7 +55,10 @@ pub fn chunk_error(chunk: &[Vec<f32>], actions: &[&[f32]], task: &str) -> Result
 
 impl Scorer for OfflineScorer {
     fn score(&mut self, policy: &mut dyn ChunkPolicy, task: &Task) -> Result<f64> {
-        let name = task.name.clone().unwrap_or_else(|| task.instruction.clone());
+        let name = task
+            .name
+            .clone()
+            .unwrap_or_else(|| task.instruction.clone());
         if !self.cache.contains_key(&task.instruction) {
             let episodes = (self.held_out)(task).map_err(|message| Error::Policy {
                 task: name.clone(),
@@ -63,7 +66,10 @@ impl Scorer for OfflineScorer {
             })?;
             self.cache.insert(task.instruction.clone(), episodes);
         }
-        let episodes = self.cache.get(&task.instruction).map_or(&[][..], Vec::as_slice);
+        let episodes = self
+            .cache
+            .get(&task.instruction)
+            .map_or(&[][..], Vec::as_slice);
         if episodes.iter().all(Episode::is_empty) {
             return Err(Error::Policy {
                 task: name,

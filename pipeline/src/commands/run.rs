@@ -72,6 +72,12 @@ pub struct RunArgs {
     /// several run).
     #[arg(long, value_name = "PATH_OR_URL")]
     pub rerun: Option<String>,
+    /// How each row of R is measured: `sim` (closed-loop success in Meta-World), `offline`
+    /// (action error on the last `eval.holdout` fraction of each task's episodes, held out of
+    /// training; lower is better), `none`, or `auto` (sim when Meta-World knows every task of
+    /// the dataset by name, else offline). Overrides `eval.mode` of the configuration.
+    #[arg(long, value_name = "MODE")]
+    pub eval: Option<stellar_eval::EvalMode>,
 }
 
 /// Parses a variant name as the configuration spells it.
@@ -98,10 +104,13 @@ pub fn print_results(results: &[RunResult]) {
 
 /// Runs `stellar run`.
 pub fn run(args: &RunArgs) -> anyhow::Result<()> {
-    let cfg = match &args.config {
+    let mut cfg = match &args.config {
         Some(path) => StellarConfig::from_file(path)?,
         None => StellarConfig::preset(&args.preset)?,
     };
+    if let Some(mode) = args.eval {
+        cfg.eval.mode = mode;
+    }
     let exp = Experiment {
         dataset: args.dataset.clone(),
         tasks: args.tasks.clone(),

@@ -46,7 +46,7 @@ impl Measure {
             Measure::NotEvaluated,
         ]
         .into_iter()
-            .find(|m| m.slug() == slug)
+        .find(|m| m.slug() == slug)
     }
 
     /// Whether `v` is a value this measure can take.

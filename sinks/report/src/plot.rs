@@ -226,7 +226,10 @@ pub fn plot_run(
     let (matrix, per_task) = if r.measure().higher_is_better() {
         ("success matrix", "success per task")
     } else {
-        ("action-error matrix", "action error per task (lower is better)")
+        (
+            "action-error matrix",
+            "action error per task (lower is better)",
+        )
     };
     plot_success_heatmap(r, &format!("{method}: {matrix} ({which})"), &heatmap)?;
     let mut written = vec![heatmap];

@@ -25,7 +25,9 @@ fn forgetting_is_a_rise_of_error_and_nbt_stays_positive_for_it() {
     let better = ClMetrics::from_matrix(&errors(&[&[0.5], &[0.2, 0.1]]));
     assert!((better.nbt + 0.15).abs() < 1e-12, "{better:?}");
     // The same numbers read as success rates have the opposite NBT.
-    let as_success = ClMetrics::from_matrix(&SuccessMatrix::from_rows(&[vec![0.2, 0.0], vec![0.5, 0.1]]).unwrap());
+    let as_success = ClMetrics::from_matrix(
+        &SuccessMatrix::from_rows(&[vec![0.2, 0.0], vec![0.5, 0.1]]).unwrap(),
+    );
     assert!((as_success.nbt + 0.15).abs() < 1e-12, "{as_success:?}");
 }
 
@@ -42,7 +44,10 @@ fn errors_above_one_are_fine_but_negative_or_nan_ones_are_refused() {
         )
         .unwrap_err()
         .to_string();
-        assert!(err.contains("R.csv") && err.contains("action_error"), "{err}");
+        assert!(
+            err.contains("R.csv") && err.contains("action_error"),
+            "{err}"
+        );
     }
     // 3.5 is not a success rate.
     assert!(SuccessMatrix::from_rows(&[vec![3.5]]).is_err());
@@ -59,7 +64,12 @@ fn the_measure_survives_a_csv_round_trip() {
     // A success matrix's CSV has no measure line and reads back as success.
     let s = SuccessMatrix::from_rows(&[vec![0.5]]).unwrap();
     assert!(!to_csv(&s).contains("measure"));
-    assert_eq!(parse_csv(&to_csv(&s), "x").unwrap().measure(), Measure::SuccessRate);
-    let err = parse_csv("# measure: speed\nstage,a\n1,0.5\n", "R.csv").unwrap_err().to_string();
+    assert_eq!(
+        parse_csv(&to_csv(&s), "x").unwrap().measure(),
+        Measure::SuccessRate
+    );
+    let err = parse_csv("# measure: speed\nstage,a\n1,0.5\n", "R.csv")
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("R.csv") && err.contains("speed"), "{err}");
 }
