@@ -13,15 +13,17 @@
 //!
 //! [`Episode`]: stellar_data::Episode
 
-mod cdr;
 mod error;
 mod layout;
 mod reader;
 mod resample;
 mod source;
 
-pub use cdr::{DecodeError, JointStateMsg, decode_joint_state, decode_string};
+// The CDR codec is the workspace's one, in stellar-ros2; these names stay for existing callers.
 pub use error::{Error, Result};
 pub use layout::{InstructionSource, RecordingLayout};
 pub use reader::{JOINT_STATE_SCHEMA, Recording, STRING_SCHEMA, read_recording};
 pub use source::McapSource;
+pub use stellar_ros2::{
+    DecodeError, JointState as JointStateMsg, decode_joint_state, decode_string,
+};

@@ -6,16 +6,13 @@ use std::path::{Path, PathBuf};
 
 use mcap::records::Record;
 use stellar_data::{Episode, Frame, Task};
+use stellar_ros2::{DecodeError, decode_joint_state, decode_string};
 
-use crate::cdr::{DecodeError, decode_joint_state, decode_string};
 use crate::error::{Error, Result};
 use crate::layout::{InstructionSource, RecordingLayout};
 use crate::resample::{Series, grid, hold, linear};
 
-/// ROS 2 schema name of joint states and commands.
-pub const JOINT_STATE_SCHEMA: &str = "sensor_msgs/msg/JointState";
-/// ROS 2 schema name of an instruction topic.
-pub const STRING_SCHEMA: &str = "std_msgs/msg/String";
+pub use stellar_ros2::{JOINT_STATE_SCHEMA, STRING_SCHEMA};
 
 /// One recording read and resampled: frames plus what the episode needs around them.
 #[derive(Clone, Debug, PartialEq)]

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use mcap::records::{MessageHeader, Metadata};
 use stellar_data::EpisodeSource;
 use stellar_mcap::{Error, InstructionSource, McapSource, RecordingLayout, read_recording};
-use stellar_robot::{JOINT_STATE_DEFINITION, encode_joint_state};
+use stellar_ros2::{JOINT_STATE_DEFINITION, encode_joint_state};
 
 const MS: u64 = 1_000_000;
 /// Recordings start at an arbitrary wall-clock time; episodes are timed from their start.

@@ -14,7 +14,6 @@
 //! The deploy log reads back as an episode with `stellar-mcap` (the command topics as
 //! actions), which is how fleet recordings enter continual training.
 
-mod cdr;
 mod embodiment;
 mod error;
 mod mcap_log;
@@ -22,10 +21,11 @@ mod safety;
 mod sink;
 mod transport;
 
-pub use cdr::{JOINT_STATE_DEFINITION, JOINT_STATE_SCHEMA, encode_joint_state};
+// The CDR codec is the workspace's one, in stellar-ros2; these names stay for existing callers.
 pub use embodiment::{Embodiment, Joint, JointGroup};
 pub use error::{Error, Result};
 pub use mcap_log::McapLog;
 pub use safety::{SafeCommand, SafetyLayer};
 pub use sink::{ChunkReport, RobotSink};
+pub use stellar_ros2::{JOINT_STATE_DEFINITION, JOINT_STATE_SCHEMA, encode_joint_state};
 pub use transport::{CommandTransport, JointCommand, MemoryTransport};

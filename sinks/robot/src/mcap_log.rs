@@ -7,8 +7,11 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use mcap::records::{MessageHeader, Metadata};
+use stellar_ros2::{
+    JOINT_STATE_DEFINITION, JOINT_STATE_SCHEMA, MESSAGE_ENCODING, SCHEMA_ENCODING,
+    encode_joint_state,
+};
 
-use crate::cdr::{JOINT_STATE_DEFINITION, JOINT_STATE_SCHEMA, encode_joint_state};
 use crate::error::{Error, Result};
 use crate::transport::{CommandTransport, JointCommand};
 
@@ -54,7 +57,7 @@ impl McapLog {
         let schema_id = writer
             .add_schema(
                 JOINT_STATE_SCHEMA,
-                "ros2msg",
+                SCHEMA_ENCODING,
                 JOINT_STATE_DEFINITION.as_bytes(),
             )
             .map_err(mcap_err)?;
@@ -119,7 +122,12 @@ impl CommandTransport for McapLog {
             Some(id) => id,
             None => {
                 let id = writer
-                    .add_channel(schema_id, &command.topic, "cdr", &BTreeMap::new())
+                    .add_channel(
+                        schema_id,
+                        &command.topic,
+                        MESSAGE_ENCODING,
+                        &BTreeMap::new(),
+                    )
                     .map_err(mcap_err)?;
                 self.channels.insert(command.topic.clone(), id);
                 id
