@@ -13,6 +13,7 @@
 //!
 //! [`Episode`]: stellar_data::Episode
 
+mod camera;
 mod error;
 mod layout;
 mod reader;
@@ -21,7 +22,7 @@ mod source;
 
 // The CDR codec is the workspace's one, in stellar-ros2; these names stay for existing callers.
 pub use error::{Error, Result};
-pub use layout::{InstructionSource, RecordingLayout};
+pub use layout::{CameraTopic, InstructionSource, RecordingLayout};
 pub use reader::{JOINT_STATE_SCHEMA, Recording, STRING_SCHEMA, read_recording};
 pub use source::McapSource;
 pub use stellar_ros2::{

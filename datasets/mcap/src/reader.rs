@@ -5,12 +5,16 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 use mcap::records::Record;
-use stellar_data::{Episode, Frame, Task};
-use stellar_ros2::{DecodeError, decode_joint_state, decode_string};
+use stellar_data::{Episode, Frame, Image, Task};
+use stellar_ros2::{
+    COMPRESSED_IMAGE_SCHEMA, CompressedImage, DecodeError, IMAGE_SCHEMA, Message,
+    decode_joint_state, decode_string,
+};
 
+use crate::camera::{decode_compressed, decode_raw, resize_box};
 use crate::error::{Error, Result};
-use crate::layout::{InstructionSource, RecordingLayout};
-use crate::resample::{Series, grid, hold, linear};
+use crate::layout::{CameraTopic, InstructionSource, RecordingLayout};
+use crate::resample::{Series, grid, hold, hold_index, linear};
 
 pub use stellar_ros2::{JOINT_STATE_SCHEMA, STRING_SCHEMA};
 
@@ -25,7 +29,7 @@ pub struct Recording {
     pub state_names: Vec<String>,
     /// Joint names of the action vector, in order.
     pub action_names: Vec<String>,
-    /// Resampled frames (no images: the recording's joint topics only).
+    /// Resampled frames, with the layout's cameras' images (none when it names no camera).
     pub frames: Vec<Frame>,
     /// Every metadata record of the file, by record name.
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
@@ -70,6 +74,17 @@ struct Stream {
     samples: Vec<(u64, Vec<f64>)>,
 }
 
+/// One camera's frames as read: `(log time, image after any resize)`, and the size of its
+/// first frame as sent (every later frame must match it).
+#[derive(Default)]
+struct CameraStream {
+    sent_shape: Option<[usize; 3]>,
+    frames: Vec<(u64, Image)>,
+}
+
+/// Schema names a camera topic may have, for the error message.
+const CAMERA_SCHEMAS: &str = "sensor_msgs/msg/Image or sensor_msgs/msg/CompressedImage";
+
 /// Reads `path` under `layout`. Errors name the file, and for bad data the topic and field.
 pub fn read_recording(path: &Path, layout: &RecordingLayout) -> Result<Recording> {
     layout.validate()?;
@@ -91,6 +106,12 @@ pub fn read_recording(path: &Path, layout: &RecordingLayout) -> Result<Recording
         InstructionSource::Topic(t) => Some(t.as_str()),
         InstructionSource::Metadata { .. } => None,
     };
+    let cameras: BTreeMap<&str, &CameraTopic> = layout
+        .cameras
+        .iter()
+        .map(|c| (c.topic.as_str(), c))
+        .collect();
+    let mut camera_streams: BTreeMap<&str, CameraStream> = BTreeMap::new();
     let mut streams: BTreeMap<String, Stream> = BTreeMap::new();
     let mut present = BTreeSet::new();
     let mut topic_instruction: Option<(u64, String)> = None;
@@ -107,7 +128,10 @@ pub fn read_recording(path: &Path, layout: &RecordingLayout) -> Result<Recording
                 e.message, message.log_time
             ),
         };
-        if Some(topic) == instruction_topic {
+        if let Some(camera) = cameras.get(topic) {
+            let stream = camera_streams.entry(camera.topic.as_str()).or_default();
+            read_camera_frame(path, &message, camera, stream)?;
+        } else if Some(topic) == instruction_topic {
             check_schema(path, &message.channel, STRING_SCHEMA)?;
             let text = decode_string(&message.data).map_err(field_err)?;
             if topic_instruction
@@ -145,6 +169,18 @@ pub fn read_recording(path: &Path, layout: &RecordingLayout) -> Result<Recording
                 return Err(bad(
                     format!("position[{i}]{joint}"),
                     format!("non-finite value {}", msg.position[i]),
+                ));
+            }
+            if let Some((_, first)) = stream.samples.first()
+                && first.len() != msg.position.len()
+            {
+                return Err(bad(
+                    "position".into(),
+                    format!(
+                        "{} values, the topic's first message had {}",
+                        msg.position.len(),
+                        first.len()
+                    ),
                 ));
             }
             let names = if msg.name.is_empty() {
@@ -218,9 +254,20 @@ pub fn read_recording(path: &Path, layout: &RecordingLayout) -> Result<Recording
             return Err(missing(path, topic, &present));
         }
     }
+    for camera in &layout.cameras {
+        if camera_streams
+            .get(camera.topic.as_str())
+            .is_none_or(|s| s.frames.is_empty())
+        {
+            return Err(missing(path, &camera.topic, &present));
+        }
+    }
+    // Chunks need not be in log-time order across the file.
     for s in streams.values_mut() {
-        // Chunks need not be in log-time order across the file.
         s.samples.sort_by_key(|(t, _)| *t);
+    }
+    for s in camera_streams.values_mut() {
+        s.frames.sort_by_key(|(t, _)| *t);
     }
     let stream = |t: &String| &streams[t.as_str()];
     let t0 = joint_topics
@@ -267,7 +314,15 @@ pub fn read_recording(path: &Path, layout: &RecordingLayout) -> Result<Recording
             timestamp: ((t - t0) as f64 * 1e-9) as f32,
             state: sample(&layout.state_topics, t, linear)?,
             action: sample(&layout.action_topics, t, hold)?,
-            images: BTreeMap::new(),
+            // The image the robot had at t: the camera's latest frame at or before it.
+            images: layout
+                .cameras
+                .iter()
+                .map(|c| {
+                    let frames = &camera_streams[c.topic.as_str()].frames;
+                    (c.name.clone(), frames[hold_index(frames, t)].1.clone())
+                })
+                .collect(),
         });
     }
     let names = |topics: &[String]| -> Vec<String> {
@@ -285,6 +340,69 @@ pub fn read_recording(path: &Path, layout: &RecordingLayout) -> Result<Recording
         metadata,
         success,
     })
+}
+
+/// Decodes one camera message, checks its size against the camera's first frame, resizes it
+/// when the layout says so and appends it to `stream`.
+fn read_camera_frame(
+    path: &Path,
+    message: &mcap::Message<'_>,
+    camera: &CameraTopic,
+    stream: &mut CameraStream,
+) -> Result<()> {
+    let schema = message
+        .channel
+        .schema
+        .as_ref()
+        .map(|s| s.name.as_str())
+        .unwrap_or("");
+    let field_err = |e: DecodeError| Error::Field {
+        path: path.to_path_buf(),
+        topic: camera.topic.clone(),
+        field: e.field,
+        message: format!(
+            "{} (message at log time {} ns)",
+            e.message, message.log_time
+        ),
+    };
+    let image = match schema {
+        IMAGE_SCHEMA if message.channel.message_encoding == "cdr" => {
+            decode_raw(&stellar_ros2::Image::decode(&message.data).map_err(field_err)?)
+        }
+        COMPRESSED_IMAGE_SCHEMA if message.channel.message_encoding == "cdr" => {
+            decode_compressed(&CompressedImage::decode(&message.data).map_err(field_err)?)
+        }
+        _ => {
+            return Err(Error::Schema {
+                path: path.to_path_buf(),
+                topic: camera.topic.clone(),
+                schema: schema.to_string(),
+                encoding: message.channel.message_encoding.clone(),
+                expected: CAMERA_SCHEMAS,
+            });
+        }
+    }
+    .map_err(field_err)?;
+    match stream.sent_shape {
+        None => stream.sent_shape = Some(image.shape()),
+        Some(first) if first != image.shape() => {
+            let [h, w, c] = image.shape();
+            return Err(field_err(DecodeError::new(
+                "data",
+                format!(
+                    "frame is {h}x{w}x{c} (height x width x channels), the topic's first frame was {}x{}x{}",
+                    first[0], first[1], first[2]
+                ),
+            )));
+        }
+        Some(_) => {}
+    }
+    let image = match camera.resize {
+        Some([h, w]) => resize_box(&image, h, w),
+        None => image,
+    };
+    stream.frames.push((message.log_time, image));
+    Ok(())
 }
 
 fn missing(path: &Path, topic: &str, present: &BTreeSet<String>) -> Error {

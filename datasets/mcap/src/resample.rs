@@ -43,6 +43,12 @@ pub fn hold(series: &Series, t: u64) -> Vec<f64> {
     series.get(i).map(|s| s.1.clone()).unwrap_or_default()
 }
 
+/// Index of the sample a zero-order hold takes at `t` in any time-sorted series (camera
+/// frames): the last at or before `t`, before the first sample the first.
+pub fn hold_index<T>(series: &[(u64, T)], t: u64) -> usize {
+    series.partition_point(|(ts, _)| *ts <= t).saturating_sub(1)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -79,5 +85,9 @@ mod tests {
         assert_eq!(hold(&s, 200), vec![1.0, 20.0]);
         assert_eq!(hold(&s, 399), vec![1.0, 20.0]);
         assert_eq!(hold(&s, 0), vec![0.0, 10.0]);
+        assert_eq!(hold_index(&s, 0), 0);
+        assert_eq!(hold_index(&s, 200), 1);
+        assert_eq!(hold_index(&s, 399), 1);
+        assert_eq!(hold_index(&s, 401), 2);
     }
 }

@@ -12,10 +12,13 @@ use crate::reader::{Recording, read_recording};
 /// rest of the pipeline treats a fleet like any recorded dataset.
 const STATE_KEY: &str = "observation.state";
 const ACTION_KEY: &str = "action";
+/// Prefix of camera feature keys (`observation.images.<camera name>`).
+const IMAGES_PREFIX: &str = "observation.images.";
 
 /// Streams the episodes of a list of MCAP recordings, one file per episode, in order.
 /// Tasks are numbered by first appearance of their instruction; the spec's task table grows as
-/// episodes are read. Every recording must have the state / action widths of the first.
+/// episodes are read. Every recording must have the state / action joints and the camera
+/// image sizes of the first.
 #[derive(Debug)]
 pub struct McapSource {
     files: Vec<PathBuf>,
@@ -43,13 +46,24 @@ impl McapSource {
             shape: vec![names.len()],
             names: Some(names.to_vec()),
         };
+        let mut features = vec![
+            feature(STATE_KEY, &first.state_names),
+            feature(ACTION_KEY, &first.action_names),
+        ];
+        features.extend(
+            camera_shapes(&first, &layout)
+                .into_iter()
+                .map(|(name, shape)| FeatureSpec {
+                    key: format!("{IMAGES_PREFIX}{name}"),
+                    dtype: DType::Image,
+                    shape: shape.to_vec(),
+                    names: Some(vec!["height".into(), "width".into(), "channels".into()]),
+                }),
+        );
         let spec = DatasetSpec {
             fps: layout.rate_hz as f32,
             robot_type: None,
-            features: vec![
-                feature(STATE_KEY, &first.state_names),
-                feature(ACTION_KEY, &first.action_names),
-            ],
+            features,
             tasks: Vec::new(),
             num_episodes: files.len(),
             num_frames: first.frames.len(),
@@ -124,6 +138,18 @@ impl McapSource {
                 });
             }
         }
+        for (name, shape) in camera_shapes(&recording, &self.layout) {
+            let key = format!("{IMAGES_PREFIX}{name}");
+            let expected = self.spec.feature(&key).map(|f| f.shape.as_slice());
+            if expected != Some(&shape[..]) {
+                return Err(Error::Recording {
+                    path: path.clone(),
+                    message: format!(
+                        "{key} images are {shape:?}, the first recording's are {expected:?}"
+                    ),
+                });
+            }
+        }
         if index > 0 {
             self.spec.num_frames += recording.frames.len();
         }
@@ -135,6 +161,25 @@ impl McapSource {
         })?;
         Ok(episode)
     }
+}
+
+/// Every camera of a recording, in the layout's order, with its image shape (`[height, width,
+/// channels]`) from the first frame (the reader gives every frame the layout's cameras, each
+/// at one size).
+fn camera_shapes(recording: &Recording, layout: &RecordingLayout) -> Vec<(String, [usize; 3])> {
+    let Some(frame) = recording.frames.first() else {
+        return Vec::new();
+    };
+    layout
+        .cameras
+        .iter()
+        .filter_map(|c| {
+            frame
+                .images
+                .get(&c.name)
+                .map(|im| (c.name.clone(), im.shape()))
+        })
+        .collect()
 }
 
 impl Iterator for McapSource {

@@ -102,6 +102,7 @@ fn layout(instruction: InstructionSource) -> RecordingLayout {
         action_topics: vec!["/a".into()],
         instruction,
         rate_hz: 20.0,
+        cameras: Vec::new(),
     }
 }
 

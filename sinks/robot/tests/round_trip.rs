@@ -74,6 +74,7 @@ fn layout(g1: &Embodiment) -> RecordingLayout {
             key: "instruction".into(),
         },
         rate_hz: g1.control_rate_hz,
+        cameras: Vec::new(),
     }
 }
 
