@@ -3,13 +3,21 @@
 //! A robot of the fleet records each episode as one MCAP file: ROS 2
 //! `sensor_msgs/msg/JointState` topics (CDR-encoded) for the measured state, JointState
 //! command topics for the actions, and the task's instruction in an MCAP metadata record or on
-//! a `std_msgs/msg/String` topic. A [`RecordingLayout`] says which topic is which;
+//! a `std_msgs/msg/String` topic, and camera topics (`sensor_msgs/msg/Image`, or
+//! `sensor_msgs/msg/CompressedImage` in JPEG or PNG). A [`RecordingLayout`] says which topic is
+//! which (its [`CameraTopic`]s name the cameras, optionally with a size to resize to);
 //! [`read_recording`] reads one file and resamples it to the control rate (state interpolated
-//! linearly, commands held), and [`McapSource`] streams a list or directory of recordings as an
-//! [`EpisodeSource`](stellar_data::EpisodeSource) with tasks numbered by instruction.
+//! linearly, commands and camera frames held), and [`McapSource`] streams a list or directory
+//! of recordings as an [`EpisodeSource`](stellar_data::EpisodeSource) with tasks numbered by
+//! instruction and one `observation.images.<camera>` feature per camera.
 //!
-//! Malformed input (truncated file, unknown schema, NaN values, a missing topic) is an
-//! [`Error`] naming the file, and where it applies the topic and field.
+//! Chunks may be uncompressed, zstd or lz4; messages are CDR of either byte order, decoded by
+//! the workspace's one codec, `stellar-ros2`. The reader is tested on files written by rosbags
+//! and mcap-ros2-support (`tests/external.rs`).
+//!
+//! Malformed input (truncated file, unknown schema, NaN values, a wrong dimension, a missing
+//! topic, an undecodable image) is an [`Error`] naming the file, and where it applies the topic
+//! and field.
 //!
 //! [`Episode`]: stellar_data::Episode
 
