@@ -31,7 +31,9 @@ mod source;
 // The CDR codec is the workspace's one, in stellar-ros2; these names stay for existing callers.
 pub use error::{Error, Result};
 pub use layout::{CameraTopic, InstructionSource, RecordingLayout};
-pub use reader::{JOINT_STATE_SCHEMA, Recording, STRING_SCHEMA, read_recording};
+pub use reader::{
+    JOINT_STATE_SCHEMA, Recording, STRING_SCHEMA, read_recording, read_recording_bytes,
+};
 pub use source::McapSource;
 pub use stellar_ros2::{
     DecodeError, JointState as JointStateMsg, decode_joint_state, decode_string,

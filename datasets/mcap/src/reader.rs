@@ -87,11 +87,21 @@ const CAMERA_SCHEMAS: &str = "sensor_msgs/msg/Image or sensor_msgs/msg/Compresse
 
 /// Reads `path` under `layout`. Errors name the file, and for bad data the topic and field.
 pub fn read_recording(path: &Path, layout: &RecordingLayout) -> Result<Recording> {
-    layout.validate()?;
     let bytes = std::fs::read(path).map_err(|source| Error::Io {
         path: path.to_path_buf(),
         source,
     })?;
+    read_recording_bytes(path, &bytes, layout)
+}
+
+/// Reads a recording already in memory (an upload before it is stored, say); `path` is the
+/// name errors and the episode's `source` give it.
+pub fn read_recording_bytes(
+    path: &Path,
+    bytes: &[u8],
+    layout: &RecordingLayout,
+) -> Result<Recording> {
+    layout.validate()?;
     let mcap_err = |source| Error::Mcap {
         path: path.to_path_buf(),
         source,
@@ -115,7 +125,7 @@ pub fn read_recording(path: &Path, layout: &RecordingLayout) -> Result<Recording
     let mut streams: BTreeMap<String, Stream> = BTreeMap::new();
     let mut present = BTreeSet::new();
     let mut topic_instruction: Option<(u64, String)> = None;
-    for message in mcap::MessageStream::new(&bytes).map_err(mcap_err)? {
+    for message in mcap::MessageStream::new(bytes).map_err(mcap_err)? {
         let message = message.map_err(mcap_err)?;
         let topic = message.channel.topic.as_str();
         present.insert(topic.to_string());
@@ -205,7 +215,7 @@ pub fn read_recording(path: &Path, layout: &RecordingLayout) -> Result<Recording
             stream.samples.push((message.log_time, msg.position));
         }
     }
-    let metadata = read_metadata(path, &bytes)?;
+    let metadata = read_metadata(path, bytes)?;
     let (instruction, success) = match &layout.instruction {
         InstructionSource::Topic(t) => match topic_instruction {
             Some((_, text)) => (text, None),

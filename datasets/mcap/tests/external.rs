@@ -18,6 +18,7 @@ use serde_json::Value;
 use stellar_data::EpisodeSource;
 use stellar_mcap::{
     CameraTopic, Error, InstructionSource, McapSource, Recording, RecordingLayout, read_recording,
+    read_recording_bytes,
 };
 use stellar_ros2::{CompressedImage, Image as RosImage, JointState, Message};
 
@@ -331,6 +332,13 @@ fn check_good_files(dir: &Path) {
             "{name} ({}, {} chunks): JPEG differs from libjpeg by up to {jpeg_max}, {jpeg_mean:.3} on average",
             card["writer"], card["chunk_compression"]
         );
+        let in_memory = read_recording_bytes(
+            &path,
+            &std::fs::read(&path).unwrap(),
+            &layout(by_topic(), false),
+        )
+        .unwrap();
+        assert_eq!(in_memory, rec);
         let small = read_recording(&path, &layout(by_topic(), true)).unwrap();
         check_episode(&small, &card, true);
         if card["metadata"].is_object() {
