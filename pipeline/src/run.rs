@@ -639,6 +639,18 @@ pub fn summary_rows(results: &[RunResult]) -> Vec<(String, MetricSummary)> {
 /// The report: every success matrix and the metrics table.
 pub fn report_markdown(results: &[RunResult], table: &[(String, MetricSummary)]) -> String {
     let mut out = String::from("# Stellar continual-learning report\n\n## Metrics\n\n");
+    let measure = results
+        .first()
+        .map_or(Measure::SuccessRate, |r| r.matrix.measure());
+    match measure {
+        Measure::SuccessRate => {}
+        Measure::ActionError => out.push_str(
+            "R holds offline action errors (mean squared error of the policy's chunks on each \
+             task's held-out episodes; lower is better): FWT, AUC and Final SR are mean errors, \
+             NBT is the mean rise of error after later tasks (positive: forgetting).\n\n",
+        ),
+        Measure::NotEvaluated => out.push_str("Not evaluated (`--eval none`).\n\n"),
+    }
     out.push_str(&metrics_markdown(table));
     if results.iter().any(|r| r.matrix.is_joint()) {
         out.push_str(
@@ -647,7 +659,10 @@ pub fn report_markdown(results: &[RunResult], table: &[(String, MetricSummary)])
              undefined for it (n/a); AUC = Final SR.\n",
         );
     }
-    out.push_str("\n## Success matrices (%)\n\n");
+    out.push_str(match measure {
+        Measure::SuccessRate => "\n## Success matrices (%)\n\n",
+        _ => "\n## Matrices R\n\n",
+    });
     for r in results {
         out.push_str(&format!(
             "### {} (seed {}, {:.0} s)\n\n{}\n",

@@ -216,6 +216,12 @@ pub struct Checkpointed<'s> {
     pub failures: Stream<'s, TaskRound, Vec<StageError>>,
 }
 
+/// What the checkpoint sink takes from `train`: finished tasks, checkpoints inside tasks.
+pub type TrainOutputs<'a, 's> = (
+    &'a Stream<'s, TaskRound, Vec<TaskDone>>,
+    &'a Stream<'s, TaskRound, Vec<TaskCheckpoint>>,
+);
+
 /// The knowledge space's state as checkpoints hold it: memoVB's and TS-Stellar's skills.
 pub type KnowledgeState = Arc<(MemoVbState, Option<SkillState>)>;
 
@@ -234,10 +240,7 @@ pub fn checkpoint_sink<'s>(
     sinks: &Arc<Sinks>,
     done_before: &[StageResult],
     initial: Option<KnowledgeState>,
-    (done, in_task): (
-        &Stream<'s, TaskRound, Vec<TaskDone>>,
-        &Stream<'s, TaskRound, Vec<TaskCheckpoint>>,
-    ),
+    (done, in_task): TrainOutputs<'_, 's>,
     saved: &Stream<'s, TaskRound, Vec<ReplaySaved>>,
     updates: &Stream<'s, TaskRound, Vec<KnowledgeUpdate>>,
 ) -> Checkpointed<'s> {

@@ -1,15 +1,17 @@
-//! The same code path on CUDA: returns early when no GPU is present.
+//! The same code path on CUDA. Ignored (reported so by the test runner) where the build found no
+//! CUDA libtorch or no NVIDIA device (`cfg(has_cuda)`, set by build.rs).
 mod common;
 
 use stellar_policy::{DeviceSpec, Policy, StellarPolicy, Variant, checkpoint};
 use tch::{Kind, Tensor};
 
 #[test]
+#[cfg_attr(not(has_cuda), ignore = "needs a CUDA device and a CUDA build of libtorch")]
 fn cuda_train_step_sample_and_cross_device_checkpoint() {
-    if !tch::Cuda::is_available() {
-        println!("no CUDA device: skipped");
-        return;
-    }
+    assert!(
+        tch::Cuda::is_available(),
+        "the build found CUDA, but torch sees no device"
+    );
     tch::manual_seed(0);
     for v in [Variant::TStellar, Variant::TsStellar, Variant::Er] {
         let mut cfg = common::tiny_cfg(v);

@@ -808,7 +808,7 @@ fn run_steps<E: TextEncoder>(
     while a.next_step < steps {
         let step = a.next_step;
         let every = cfg.checkpoint_every;
-        if every > 0 && step > 0 && step % every == 0 && a.checkpointed != Some(step) {
+        if every > 0 && step > 0 && step.is_multiple_of(every) && a.checkpointed != Some(step) {
             return Ok(Next::Checkpoint(logs));
         }
         let batch = a.plan.batch(step);

@@ -1,4 +1,5 @@
 //! Stellar's AdamW against libtorch's (through tch) and across a save and a load.
+#![allow(clippy::unwrap_used)]
 
 use std::path::Path;
 
