@@ -6,7 +6,10 @@ use stellar_policy::{DeviceSpec, Policy, StellarPolicy, Variant, checkpoint};
 use tch::{Kind, Tensor};
 
 #[test]
-#[cfg_attr(not(has_cuda), ignore = "needs a CUDA device and a CUDA build of libtorch")]
+#[cfg_attr(
+    not(has_cuda),
+    ignore = "needs a CUDA device and a CUDA build of libtorch"
+)]
 fn cuda_train_step_sample_and_cross_device_checkpoint() {
     assert!(
         tch::Cuda::is_available(),
