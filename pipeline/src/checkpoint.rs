@@ -123,6 +123,10 @@ pub struct Manifest {
     pub tasks_done: usize,
     /// The rows of R so far: row `i` has `i + 1` success rates.
     pub rows: Vec<Vec<f64>>,
+    /// The per-episode values behind each cell of `rows` (empty in checkpoints written before
+    /// they were kept).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub samples: Vec<Vec<Vec<f64>>>,
     /// Every other file of the checkpoint folder.
     pub files: BTreeMap<String, FileEntry>,
     /// Set in a checkpoint taken inside a task: which task and how far it was.
@@ -408,6 +412,7 @@ impl Checkpointer {
             run,
             tasks_done: stages.len(),
             rows: stages.iter().map(|s| s.row.clone()).collect(),
+            samples: stages.iter().map(|s| s.samples.clone()).collect(),
             files,
             in_task,
         };
@@ -478,6 +483,7 @@ impl Checkpointer {
                 stage,
                 task: task.clone(),
                 row: row.clone(),
+                samples: manifest.samples.get(stage).cloned().unwrap_or_default(),
             })
             .collect();
         Resume {

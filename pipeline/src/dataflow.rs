@@ -50,6 +50,9 @@ pub struct StageResult {
     pub task: Task,
     /// Success on every task evaluated after it, in stream order.
     pub row: Vec<f64>,
+    /// The per-episode values behind each cell of `row` (rollout successes as 1 / 0, or
+    /// held-out episodes' action errors), for intervals and paired comparisons.
+    pub samples: Vec<Vec<f64>>,
 }
 
 /// What a run produced.
@@ -264,6 +267,7 @@ where
         stage: d.stage,
         task: d.task.clone(),
         row: d.row.row.clone(),
+        samples: d.row.samples.clone(),
     }));
     let failure = messages(&fail_rx)
         .into_iter()

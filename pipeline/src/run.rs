@@ -9,8 +9,9 @@ use stellar_data::Task;
 use stellar_eval::{EvalMode, OfflineScorer, Scorer, SimScorer};
 use stellar_lerobot::LeRobotDataset;
 use stellar_report::{
-    ClMetrics, Measure, MetricSummary, SuccessMatrix, matrix_markdown, metrics_csv,
-    metrics_markdown, plot_metric_bars, plot_run, write_csv,
+    ClMetrics, Measure, MetricIntervals, MetricSummary, RunSamples, SuccessMatrix,
+    bootstrap_metrics, differences_markdown, matrix_markdown, metrics_csv, metrics_markdown,
+    paired_difference, plot_metric_bars, plot_run, write_csv,
 };
 use stellar_rerun::SinkTarget;
 use stellar_sim::{SimClient, SimConfig, metaworld_knows};
@@ -66,6 +67,8 @@ pub struct RunResult {
     pub seed: u64,
     /// Its success matrix.
     pub matrix: SuccessMatrix,
+    /// The per-episode values behind each cell of it.
+    pub samples: RunSamples,
     /// Its metrics.
     pub metrics: ClMetrics,
     /// Per-task training records.
@@ -443,6 +446,20 @@ pub fn run_one(
         SuccessMatrix::with_measure(names, rows, measure, &label)?
     };
     let metrics = ClMetrics::from_matrix(&matrix);
+    let samples = RunSamples {
+        measure,
+        tasks: matrix.tasks().to_vec(),
+        samples: outcome
+            .stages
+            .iter()
+            .map(|s| {
+                let mut row = s.samples.clone();
+                row.resize(matrix.tasks().len(), Vec::new());
+                row
+            })
+            .collect(),
+        joint: matrix.is_joint(),
+    };
     let records = outcome
         .done
         .into_iter()
@@ -456,6 +473,7 @@ pub fn run_one(
         variant: cfg.variant,
         seed: cfg.seed,
         matrix,
+        samples,
         metrics,
         records,
         seconds: started.elapsed().as_secs_f64(),
@@ -586,6 +604,9 @@ pub fn run_experiment_with(
             crate::lock::write_atomic(&exp.out.join(format!("{stem}.csv")), |p| {
                 Ok(write_csv(&result.matrix, p)?)
             })?;
+            crate::lock::write_atomic(&exp.out.join(format!("{stem}.samples.json")), |p| {
+                Ok(result.samples.write(p)?)
+            })?;
             plot_run(
                 &result.matrix,
                 variant.label(),
@@ -607,11 +628,12 @@ pub fn run_experiment_with(
     crate::lock::write_atomic(&exp.out.join("metrics.csv"), |p| {
         Ok(std::fs::write(p, &csv)?)
     })?;
-    plot_metric_bars(
-        &table,
-        "metrics: mean ± std over seeds",
-        &exp.out.join("metrics.png"),
-    )?;
+    let title = if table.iter().all(|(_, s)| s.ci.is_some()) {
+        "metrics: mean and 95% interval (bootstrap over seeds and episodes)"
+    } else {
+        "metrics: mean ± std over seeds"
+    };
+    plot_metric_bars(&table, title, &exp.out.join("metrics.png"))?;
     Ok(results)
 }
 
@@ -626,14 +648,50 @@ pub fn summary_rows(results: &[RunResult]) -> Vec<(String, MetricSummary)> {
     variants
         .into_iter()
         .filter_map(|v| {
-            let m: Vec<ClMetrics> = results
-                .iter()
-                .filter(|r| r.variant == v)
-                .map(|r| r.metrics)
-                .collect();
-            MetricSummary::over_seeds(&m).map(|s| (v.label().to_string(), s))
+            let runs: Vec<&RunResult> = results.iter().filter(|r| r.variant == v).collect();
+            let m: Vec<ClMetrics> = runs.iter().map(|r| r.metrics).collect();
+            let mut summary = MetricSummary::over_seeds(&m)?;
+            summary.ci = intervals(&runs.iter().map(|r| r.samples.clone()).collect::<Vec<_>>());
+            Some((v.label().to_string(), summary))
         })
         .collect()
+}
+
+/// Bootstrap draws behind every interval of a report.
+pub const BOOTSTRAP_DRAWS: usize = 2000;
+
+/// Whether every evaluated cell of `runs` has its per-episode values (not so for checkpoints
+/// written before they were kept, or a run that was not evaluated).
+fn sampled(runs: &[RunSamples]) -> bool {
+    !runs.is_empty()
+        && runs.iter().all(|r| {
+            r.measure != Measure::NotEvaluated
+                && r.matrix()
+                    .is_ok_and(|m| m.rows().iter().flatten().flatten().count() > 0)
+        })
+}
+
+/// The 95% intervals of a method's metrics over its seeds' runs, when their samples are known.
+pub fn intervals(runs: &[RunSamples]) -> Option<MetricIntervals> {
+    sampled(runs)
+        .then(|| bootstrap_metrics(runs, BOOTSTRAP_DRAWS, 0).ok())
+        .flatten()
+}
+
+/// Paired differences between every two methods of `groups` (name, runs by seed) that were
+/// evaluated on the same seeds and episodes.
+pub fn pairwise(groups: &[(String, Vec<RunSamples>)]) -> Vec<(String, String, MetricIntervals)> {
+    let mut out = Vec::new();
+    for (i, (a, ra)) in groups.iter().enumerate() {
+        for (b, rb) in groups.iter().skip(i + 1) {
+            if sampled(ra) && sampled(rb) && !ra.iter().chain(rb).any(|r| r.joint) {
+                if let Ok(d) = paired_difference(ra, rb, BOOTSTRAP_DRAWS, 0) {
+                    out.push((a.clone(), b.clone(), d));
+                }
+            }
+        }
+    }
+    out
 }
 
 /// The report: every success matrix and the metrics table.
@@ -652,6 +710,19 @@ pub fn report_markdown(results: &[RunResult], table: &[(String, MetricSummary)])
         Measure::NotEvaluated => out.push_str("Not evaluated (`--eval none`).\n\n"),
     }
     out.push_str(&metrics_markdown(table));
+    let mut groups: Vec<(String, Vec<RunSamples>)> = Vec::new();
+    for r in results {
+        let name = r.variant.label().to_string();
+        match groups.iter_mut().find(|(n, _)| *n == name) {
+            Some((_, runs)) => runs.push(r.samples.clone()),
+            None => groups.push((name, vec![r.samples.clone()])),
+        }
+    }
+    let differences = pairwise(&groups);
+    if !differences.is_empty() {
+        out.push_str("\n### Paired differences\n\n");
+        out.push_str(&differences_markdown(&differences));
+    }
     if results.iter().any(|r| r.matrix.is_joint()) {
         out.push_str(
             "\nMultitask is the upper bound, not a continual run: one model trained on all tasks \

@@ -323,6 +323,7 @@ pub fn checkpoint_sink<'s>(
                     stage,
                     task: d.task.clone(),
                     row: d.row.row.clone(),
+                    samples: d.row.samples.clone(),
                 });
                 let state = knowledge
                     .range(..boundary)

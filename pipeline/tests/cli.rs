@@ -155,3 +155,71 @@ fn config_prints_a_valid_resolved_preset() {
     let (ok, _, err) = stellar(&["config", "--preset", "nope"]);
     assert!(!ok && err.contains("nope"), "{err}");
 }
+
+#[test]
+fn metrics_with_per_episode_values_print_intervals_and_paired_differences() {
+    let dir = tempfile::tempdir().unwrap();
+    // Two tasks, 20 rollouts per cell, two seeds per method. T-Stellar succeeds on every
+    // rollout ER succeeds on plus 6 more of 20 in every cell of the last row (the same
+    // evaluation seeds): paired, its Final SR is ahead by 30 points with an interval above 0.
+    let wins = |n: usize| -> Vec<f64> { (0..20).map(|i| if i < n { 1.0 } else { 0.0 }).collect() };
+    let write = |stem: &str, last: usize| {
+        let samples = serde_json::json!({
+            "measure": "success_rate",
+            "tasks": ["a", "b"],
+            "samples": [[wins(10), []], [wins(last), wins(last)]],
+        });
+        let mean = last as f64 / 20.0;
+        std::fs::write(
+            dir.path().join(format!("{stem}.csv")),
+            format!("stage,a,b\n1,0.5,\n2,{mean},{mean}\n"),
+        )
+        .unwrap();
+        std::fs::write(
+            dir.path().join(format!("{stem}.samples.json")),
+            samples.to_string(),
+        )
+        .unwrap();
+    };
+    write("R_t_stellar_seed0", 14);
+    write("R_t_stellar_seed1", 16);
+    write("R_er_seed0", 8);
+    write("R_er_seed1", 10);
+    let files: Vec<String> = [
+        "R_t_stellar_seed0",
+        "R_t_stellar_seed1",
+        "R_er_seed0",
+        "R_er_seed1",
+    ]
+    .iter()
+    .map(|s| dir.path().join(format!("{s}.csv")).display().to_string())
+    .collect();
+    let mut args = vec!["metrics", "--by-variant"];
+    args.extend(files.iter().map(String::as_str));
+    let (ok, md, err) = stellar(&args);
+    assert!(ok, "{err}");
+    // T-Stellar's Final SR: (0.7 + 0.8) / 2 = 75%, with a bracketed interval.
+    assert!(md.contains("| 75.0 ["), "{md}");
+    assert!(md.contains("95% intervals"), "{md}");
+    let diff = md
+        .lines()
+        .find(|l| l.starts_with("| T-Stellar - ER"))
+        .unwrap_or_else(|| panic!("no paired difference: {md}"));
+    // Final SR differs by 75 - 45 = 30 points, and the interval excludes 0.
+    assert!(
+        diff.trim_end().ends_with("* |") && diff.contains("30.0 ["),
+        "{diff}"
+    );
+    // A samples file that does not average to its CSV is refused, naming it.
+    std::fs::write(
+        dir.path().join("R_er_seed1.csv"),
+        "stage,a,b\n1,0.5,\n2,0.9,0.9\n",
+    )
+    .unwrap();
+    let (ok, _, err) = stellar(&args);
+    assert!(!ok);
+    assert!(
+        err.contains("R_er_seed1.samples.json") && err.contains("do not average"),
+        "{err}"
+    );
+}

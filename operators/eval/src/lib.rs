@@ -60,10 +60,29 @@ pub enum Error {
     },
 }
 
+/// One cell of R: its value and the per-episode values it is the mean of (each rollout's
+/// success as 1 or 0; each held-out episode's action error), in evaluation-seed order, so
+/// intervals can be bootstrapped over them and two methods compared episode by episode.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Score {
+    /// The cell: the mean of `samples`.
+    pub value: f64,
+    /// Per-episode values.
+    pub samples: Vec<f64>,
+}
+
+impl Score {
+    /// The score whose value is the mean of `samples` (0 for none).
+    pub fn of(samples: Vec<f64>) -> Self {
+        let value = samples.iter().sum::<f64>() / samples.len().max(1) as f64;
+        Self { value, samples }
+    }
+}
+
 /// Scores a lent policy on one task: one cell of R.
 pub trait Scorer {
     /// The score of `policy` on `task` (its `prepare` / `finish` are called around it).
-    fn score(&mut self, policy: &mut dyn ChunkPolicy, task: &Task) -> Result<f64>;
+    fn score(&mut self, policy: &mut dyn ChunkPolicy, task: &Task) -> Result<Score>;
 }
 
 /// Closed-loop scoring: the success rate of `episodes` rollouts of at most `max_steps` steps
@@ -95,14 +114,20 @@ where
     F: FnMut() -> Result<E>,
     E: Environment,
 {
-    fn score(&mut self, policy: &mut dyn ChunkPolicy, task: &Task) -> Result<f64> {
+    fn score(&mut self, policy: &mut dyn ChunkPolicy, task: &Task) -> Result<Score> {
         if self.env.is_none() {
             self.env = Some((self.environment)()?);
         }
         let Some(env) = self.env.as_mut() else {
-            return Ok(0.0);
+            return Ok(Score::default());
         };
-        Ok(success_rate(env, policy, task, self.episodes, self.max_steps)?.0)
+        let (_, rollouts) = success_rate(env, policy, task, self.episodes, self.max_steps)?;
+        Ok(Score::of(
+            rollouts
+                .iter()
+                .map(|r| if r.success { 1.0 } else { 0.0 })
+                .collect(),
+        ))
     }
 }
 

@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 
 use stellar_data::{Episode, Observation, Task};
 
-use crate::{ChunkPolicy, Error, Result, Scorer};
+use crate::{ChunkPolicy, Error, Result, Score, Scorer};
 
 /// Where a task's held-out episodes come from (the pipeline reads them from the dataset).
 pub type HeldOut = Box<dyn FnMut(&Task) -> std::result::Result<Vec<Episode>, String>>;
@@ -13,8 +13,9 @@ pub type HeldOut = Box<dyn FnMut(&Task) -> std::result::Result<Vec<Episode>, Str
 /// Scores a task by the mean squared action error on its held-out episodes: the policy acts
 /// as in closed loop, a chunk every chunk-length steps, but on the demonstration's own
 /// observations; each predicted action is compared with the demonstrated one at the same step
-/// (a chunk running past the episode's end is compared as far as it goes). Lower is better;
-/// 0 is a perfect imitation.
+/// (a chunk running past the episode's end is compared as far as it goes). An episode's
+/// error is the mean over its compared values, the task's the mean over its episodes. Lower
+/// is better; 0 is a perfect imitation.
 pub struct OfflineScorer {
     held_out: HeldOut,
     cache: BTreeMap<String, Vec<Episode>>,
@@ -54,7 +55,7 @@ pub fn chunk_error(chunk: &[Vec<f32>], actions: &[&[f32]], task: &str) -> Result
 }
 
 impl Scorer for OfflineScorer {
-    fn score(&mut self, policy: &mut dyn ChunkPolicy, task: &Task) -> Result<f64> {
+    fn score(&mut self, policy: &mut dyn ChunkPolicy, task: &Task) -> Result<Score> {
         let name = task
             .name
             .clone()
@@ -76,8 +77,9 @@ impl Scorer for OfflineScorer {
                 message: "no held-out frames to evaluate on".into(),
             });
         }
-        let (mut sum, mut count) = (0.0, 0usize);
-        for episode in episodes {
+        let mut samples = Vec::with_capacity(episodes.len());
+        for episode in episodes.iter().filter(|e| !e.is_empty()) {
+            let (mut sum, mut count) = (0.0, 0usize);
             policy.reset();
             let mut t = 0;
             while t < episode.len() {
@@ -108,7 +110,8 @@ impl Scorer for OfflineScorer {
                 count += c;
                 t += chunk.len();
             }
+            samples.push(sum / count.max(1) as f64);
         }
-        Ok(sum / count.max(1) as f64)
+        Ok(Score::of(samples))
     }
 }

@@ -17,7 +17,7 @@ use timely::dataflow::channels::pact::Pipeline;
 use timely::dataflow::operators::generic::OutputBuilder;
 use timely::dataflow::operators::generic::builder_rc::OperatorBuilder;
 
-use crate::{ChunkPolicy, Error, Scorer};
+use crate::{ChunkPolicy, Error, Score, Scorer};
 
 /// A request to evaluate a lent policy on `tasks`.
 pub struct EvalRequest<P> {
@@ -49,8 +49,11 @@ pub struct EvalRow {
     pub stage: usize,
     /// The task just learned.
     pub learned: Task,
-    /// Success rate in `[0, 1]` on each evaluated task, in order.
+    /// The score of each evaluated task, in order (success rate in `[0, 1]`, or offline
+    /// action error).
     pub row: Vec<f64>,
+    /// The per-episode values behind each score ([`crate::Score::samples`]).
+    pub samples: Vec<Vec<f64>>,
     /// Wall time of the evaluation.
     pub took: Duration,
 }
@@ -119,7 +122,7 @@ impl<'scope, P: ChunkPolicy + 'static> Evaluate<'scope, P>
                     for batch in data {
                         for request in batch.drain(..) {
                             let started = Instant::now();
-                            let result = (|| -> Result<Vec<f64>, Error> {
+                            let result = (|| -> Result<Vec<Score>, Error> {
                                 let Some(scorer) = scorer.as_mut() else {
                                     return Ok(Vec::new());
                                 };
@@ -135,15 +138,15 @@ impl<'scope, P: ChunkPolicy + 'static> Evaluate<'scope, P>
                                         task: task.instruction.clone(),
                                         message,
                                     })?;
-                                    let rate = scorer.score(&mut *policy, task);
+                                    let score = scorer.score(&mut *policy, task);
                                     let finished = policy.finish();
-                                    let rate = rate?;
+                                    let score = score?;
                                     finished.map_err(|message| Error::Policy {
                                         task: task.instruction.clone(),
                                         message,
                                     })?;
-                                    on_task(task, rate);
-                                    row.push(rate);
+                                    on_task(task, score.value);
+                                    row.push(score);
                                 }
                                 Ok(row)
                             })();
@@ -153,7 +156,8 @@ impl<'scope, P: ChunkPolicy + 'static> Evaluate<'scope, P>
                                     rows_s.session(&c).give(EvalRow {
                                         stage: request.stage,
                                         learned: request.learned,
-                                        row,
+                                        row: row.iter().map(|s| s.value).collect(),
+                                        samples: row.into_iter().map(|s| s.samples).collect(),
                                         took: started.elapsed(),
                                     });
                                 }

@@ -1,11 +1,32 @@
-//! `stellar metrics`: FWT / NBT / AUC / Final SR from success-matrix CSV files.
+//! `stellar metrics`: FWT / NBT / AUC / Final SR from success-matrix CSV files, with 95%
+//! bootstrap intervals and paired differences between methods where the per-episode values
+//! `stellar run` writes beside each CSV (`R_<variant>_seed<s>.samples.json`) are there.
 
 use std::path::{Path, PathBuf};
 
 use stellar_report::{
-    ClMetrics, MetricSummary, SuccessMatrix, matrix_markdown, metrics_csv, metrics_markdown,
-    plot_metric_bars, plot_run, read_csv,
+    ClMetrics, MetricSummary, RunSamples, SuccessMatrix, differences_markdown, matrix_markdown,
+    metrics_csv, metrics_markdown, plot_metric_bars, plot_run, read_csv,
 };
+
+use crate::run::{intervals, pairwise};
+
+/// The samples file `stellar run` writes beside a CSV, read when it is there and matches it.
+fn samples_of(csv: &Path, r: &SuccessMatrix) -> anyhow::Result<Option<RunSamples>> {
+    let path = csv.with_extension("samples.json");
+    if !path.exists() {
+        return Ok(None);
+    }
+    let samples = RunSamples::read(&path)?;
+    if samples.matrix().ok().as_ref() != Some(r) {
+        anyhow::bail!(
+            "{}: its per-episode values do not average to the matrix in {}",
+            path.display(),
+            csv.display()
+        );
+    }
+    Ok(Some(samples))
+}
 
 /// Output formats of `stellar metrics`.
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -96,15 +117,27 @@ pub fn run(args: &MetricsArgs) -> anyhow::Result<()> {
         files.push((path.clone(), r));
     }
     let mut table = Vec::with_capacity(groups.len());
+    let mut sampled: Vec<(String, Vec<RunSamples>)> = Vec::new();
     for (method, files) in &groups {
         let per_seed: Vec<ClMetrics> = files
             .iter()
             .map(|(_, r)| ClMetrics::from_matrix(r))
             .collect();
-        let summary = MetricSummary::over_seeds(&per_seed)
+        let mut summary = MetricSummary::over_seeds(&per_seed)
             .ok_or_else(|| anyhow::anyhow!("no success matrices given"))?;
+        let samples: Option<Vec<RunSamples>> = files
+            .iter()
+            .map(|(p, r)| samples_of(p, r))
+            .collect::<anyhow::Result<Vec<_>>>()?
+            .into_iter()
+            .collect();
+        if let Some(samples) = samples {
+            summary.ci = intervals(&samples);
+            sampled.push((method.clone(), samples));
+        }
         table.push((method.clone(), summary, per_seed));
     }
+    let differences = pairwise(&sampled);
     if let Some(dir) = &args.plot {
         std::fs::create_dir_all(dir)
             .map_err(|e| anyhow::anyhow!("creating {}: {e}", dir.display()))?;
@@ -122,7 +155,12 @@ pub fn run(args: &MetricsArgs) -> anyhow::Result<()> {
             let rows: Vec<(String, MetricSummary)> =
                 table.iter().map(|(m, s, _)| (m.clone(), *s)).collect();
             let bars = dir.join("metrics.png");
-            plot_metric_bars(&rows, "metrics: mean ± std over seeds", &bars)?;
+            let title = if rows.iter().all(|(_, s)| s.ci.is_some()) {
+                "metrics: mean and 95% interval (bootstrap over seeds and episodes)"
+            } else {
+                "metrics: mean ± std over seeds"
+            };
+            plot_metric_bars(&rows, title, &bars)?;
             eprintln!("wrote {}", bars.display());
         }
     }
@@ -145,6 +183,12 @@ pub fn run(args: &MetricsArgs) -> anyhow::Result<()> {
                 rows.push((method.clone(), *summary));
             }
             print!("{}", metrics_markdown(&rows));
+            if !differences.is_empty() {
+                print!(
+                    "\nPaired differences:\n\n{}",
+                    differences_markdown(&differences)
+                );
+            }
         }
         MetricsFormat::Csv => {
             let rows: Vec<(String, MetricSummary)> =

@@ -12,6 +12,7 @@
 //! ```
 #![forbid(missing_docs)]
 
+mod bootstrap;
 mod csv;
 mod error;
 mod matrix;
@@ -20,10 +21,13 @@ mod metrics;
 mod plot;
 mod render;
 
+pub use crate::bootstrap::{
+    Interval, MetricIntervals, RunSamples, bootstrap_metrics, paired_difference,
+};
 pub use crate::csv::{parse_csv, read_csv, to_csv, write_csv};
 pub use crate::error::{Error, Result};
 pub use crate::matrix::SuccessMatrix;
 pub use crate::measure::Measure;
 pub use crate::metrics::{ClMetrics, MetricSummary};
 pub use crate::plot::{plot_metric_bars, plot_run, plot_success_curves, plot_success_heatmap};
-pub use crate::render::{matrix_markdown, metrics_csv, metrics_markdown};
+pub use crate::render::{differences_markdown, matrix_markdown, metrics_csv, metrics_markdown};

@@ -109,6 +109,10 @@ pub struct MetricSummary {
     pub std: ClMetrics,
     /// How many seeds went in.
     pub seeds: usize,
+    /// 95% intervals bootstrapped over seeds and episodes, when the per-episode values are
+    /// known ([`crate::bootstrap_metrics`]).
+    #[serde(default)]
+    pub ci: Option<crate::MetricIntervals>,
 }
 
 impl MetricSummary {
@@ -137,6 +141,7 @@ impl MetricSummary {
             mean: ClMetrics::from_array(mean),
             std: ClMetrics::from_array(std),
             seeds: runs.len(),
+            ci: None,
         })
     }
 }

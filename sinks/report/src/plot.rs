@@ -241,9 +241,21 @@ pub fn plot_run(
     Ok(written)
 }
 
+/// The whisker of metric `k` (0 FWT .. 3 Final SR): the 95% interval, or mean +- std.
+fn whisker(s: &MetricSummary, k: usize) -> (f64, f64) {
+    if let Some(ci) = &s.ci {
+        let i = ci.as_array()[k];
+        return (i.lo, i.hi);
+    }
+    let (m, d) = (s.mean.as_array()[k], s.std.as_array()[k]);
+    let d = if d.is_finite() { d } else { 0.0 };
+    (m - d, m + d)
+}
+
 /// The metrics of several methods side by side: for each method a group of bars (FWT, NBT,
-/// AUC, Final SR, in percent) with whiskers of one standard deviation over seeds. A metric that
-/// does not apply (NaN: FWT and NBT of the multitask bound) has no bar.
+/// AUC, Final SR, in percent) with whiskers: the 95% bootstrap interval where the summary has
+/// one, else one standard deviation over seeds. A metric that does not apply (NaN: FWT and NBT
+/// of the multitask bound) has no bar.
 pub fn plot_metric_bars(rows: &[(String, MetricSummary)], title: &str, path: &Path) -> Result<()> {
     register_font();
     if rows.is_empty() {
@@ -261,13 +273,7 @@ pub fn plot_metric_bars(rows: &[(String, MetricSummary)], title: &str, path: &Pa
     root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
     let top = rows
         .iter()
-        .flat_map(|(_, s)| {
-            s.mean
-                .as_array()
-                .into_iter()
-                .zip(s.std.as_array())
-                .map(|(m, d)| 100.0 * (m + if d.is_finite() { d } else { 0.0 }))
-        })
+        .flat_map(|(_, s)| (0..4).map(|k| 100.0 * whisker(s, k).1))
         .filter(|v| v.is_finite())
         .fold(0.0f64, f64::max);
     // Headroom for the legend above the tallest whisker.
@@ -303,10 +309,12 @@ pub fn plot_metric_bars(rows: &[(String, MetricSummary)], title: &str, path: &Pa
     for (k, (metric, colour)) in METRICS.iter().zip(colours).enumerate() {
         let mut first = true;
         for (i, (_, s)) in rows.iter().enumerate() {
-            let (mean, std) = (100.0 * s.mean.as_array()[k], 100.0 * s.std.as_array()[k]);
+            let mean = 100.0 * s.mean.as_array()[k];
             if !mean.is_finite() {
                 continue;
             }
+            let (lo, hi) = whisker(s, k);
+            let (lo, hi) = (100.0 * lo, 100.0 * hi);
             let x0 = i as f64 + 0.14 + bar * k as f64;
             let series = chart
                 .draw_series(std::iter::once(Rectangle::new(
@@ -320,11 +328,11 @@ pub fn plot_metric_bars(rows: &[(String, MetricSummary)], title: &str, path: &Pa
                 });
                 first = false;
             }
-            if std.is_finite() && std > 0.0 {
+            if lo.is_finite() && hi.is_finite() && hi > lo {
                 let xc = x0 + bar * 0.45;
                 chart
                     .draw_series(std::iter::once(PathElement::new(
-                        vec![(xc, (mean - std).max(0.0)), (xc, mean + std)],
+                        vec![(xc, lo.max(0.0)), (xc, hi)],
                         BLACK.stroke_width(1),
                     )))
                     .map_err(|e| plot_error(path, e))?;

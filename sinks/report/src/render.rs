@@ -1,5 +1,6 @@
 //! Human-readable renderings: the metrics table in markdown and CSV, the matrix in markdown.
 
+use crate::bootstrap::{Interval, MetricIntervals};
 use crate::matrix::SuccessMatrix;
 use crate::metrics::MetricSummary;
 
@@ -14,22 +15,81 @@ fn pct(mean: f64, std: f64, seeds: usize) -> String {
     }
 }
 
-/// A markdown table with one row per method (in percent, `mean ± std` over seeds; `n/a` where
-/// a metric is undefined, as FWT and NBT are for the multitask bound).
+/// An interval in percent: `mean [lo, hi]`.
+fn pct_ci(i: &Interval) -> String {
+    if i.mean.is_nan() {
+        "n/a".into()
+    } else {
+        format!(
+            "{:.1} [{:.1}, {:.1}]",
+            100.0 * i.mean,
+            100.0 * i.lo,
+            100.0 * i.hi
+        )
+    }
+}
+
+/// A markdown table with one row per method (in percent, `mean ± std` over seeds, and where
+/// the per-episode values are known `mean [95% interval]`, bootstrapped over seeds and
+/// episodes; `n/a` where a metric is undefined, as FWT and NBT are for the multitask bound).
 pub fn metrics_markdown(rows: &[(String, MetricSummary)]) -> String {
+    let with_ci = rows.iter().any(|(_, s)| s.ci.is_some());
     let mut out = String::from(
         "| method | seeds | FWT (↑) | NBT (↓) | AUC (↑) | Final SR (↑) |\n|---|---|---|---|---|---|\n",
     );
     for (name, s) in rows {
+        let cells: Vec<String> = match &s.ci {
+            Some(ci) => ci.as_array().iter().map(pct_ci).collect(),
+            None => s
+                .mean
+                .as_array()
+                .into_iter()
+                .zip(s.std.as_array())
+                .map(|(m, d)| pct(m, d, s.seeds))
+                .collect(),
+        };
         out.push_str(&format!(
-            "| {name} | {} | {} | {} | {} | {} |\n",
+            "| {name} | {} | {} |\n",
             s.seeds,
-            pct(s.mean.fwt, s.std.fwt, s.seeds),
-            pct(s.mean.nbt, s.std.nbt, s.seeds),
-            pct(s.mean.auc, s.std.auc, s.seeds),
-            pct(s.mean.final_sr, s.std.final_sr, s.seeds),
+            cells.join(" | ")
         ));
     }
+    if with_ci {
+        out.push_str(
+            "\nIn brackets: 95% intervals, percentile bootstrap over seeds and over the episodes \
+             behind every cell of R.\n",
+        );
+    }
+    out
+}
+
+/// Paired differences `a - b` of methods evaluated on the same seeds and episodes, in
+/// percent with their 95% intervals; `holds` where the interval excludes 0.
+pub fn differences_markdown(rows: &[(String, String, MetricIntervals)]) -> String {
+    let mut out =
+        String::from("| a - b | seeds | FWT | NBT | AUC | Final SR |\n|---|---|---|---|---|---|\n");
+    for (a, b, d) in rows {
+        let cells: Vec<String> = d
+            .as_array()
+            .iter()
+            .map(|i| {
+                let mark = match i.sign() {
+                    std::cmp::Ordering::Equal => "",
+                    _ => " *",
+                };
+                format!("{}{mark}", pct_ci(i))
+            })
+            .collect();
+        out.push_str(&format!(
+            "| {a} - {b} | {} | {} |\n",
+            d.seeds,
+            cells.join(" | ")
+        ));
+    }
+    out.push_str(
+        "\n`*`: the 95% interval of the paired difference excludes 0 (same seeds and evaluation \
+         episodes for both methods; percentile bootstrap).\n",
+    );
     out
 }
 
