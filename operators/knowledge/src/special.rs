@@ -88,6 +88,34 @@ pub fn digamma(x: f64) -> f64 {
     acc + z.ln() - 0.5 / z - series
 }
 
+/// Trigamma `psi'(x)` for `x > 0` (NaN otherwise): the recurrence `psi'(x) = psi'(x + 1) + 1/x^2`
+/// up to `x >= 10`, then `psi'(z) ~ 1/z + 1/(2z^2) + sum B_2k / z^(2k+1)` (scipy's
+/// `polygamma(1, x)`, which bnpy's stick optimiser uses for its gradient).
+pub fn trigamma(x: f64) -> f64 {
+    if x.is_nan() || x <= 0.0 || !x.is_finite() {
+        return if x == f64::INFINITY { 0.0 } else { f64::NAN };
+    }
+    let mut z = x;
+    let mut acc = 0.0;
+    while z < SHIFT_TO {
+        acc += 1.0 / (z * z);
+        z += 1.0;
+    }
+    let zi = 1.0 / z;
+    let zi2 = zi * zi;
+    let series = zi
+        + 0.5 * zi2
+        + zi * zi2
+            * (1.0 / 6.0
+                - zi2
+                    * (1.0 / 30.0
+                        - zi2
+                            * (1.0 / 42.0
+                                - zi2
+                                    * (1.0 / 30.0 - zi2 * (5.0 / 66.0 - zi2 * (691.0 / 2730.0))))));
+    acc + series
+}
+
 /// `c_B(a, b) = lnG(a + b) - lnG(a) - lnG(b)`, the log normaliser of Beta(a, b) (bnpy's `c_Beta`).
 pub fn c_beta(a: f64, b: f64) -> f64 {
     ln_gamma(a + b) - ln_gamma(a) - ln_gamma(b)
@@ -139,6 +167,23 @@ mod tests {
             let e = 1e-5;
             let fd = (ln_gamma(x + e) - ln_gamma(x - e)) / (2.0 * e);
             assert!((fd - digamma(x)).abs() < 1e-8, "x={x}");
+        }
+    }
+
+    #[test]
+    fn trigamma_known_values() {
+        // psi'(1) = pi^2 / 6, psi'(1/2) = pi^2 / 2, and the derivative of digamma elsewhere.
+        let pi2 = std::f64::consts::PI * std::f64::consts::PI;
+        assert!(rel(trigamma(1.0), pi2 / 6.0) < 1e-14);
+        assert!(rel(trigamma(0.5), pi2 / 2.0) < 1e-14);
+        for &x in &[0.01_f64, 0.3, 1.7, 4.25, 9.99, 10.5, 33.3, 1e4] {
+            let e = 1e-4 * x;
+            let fd = (digamma(x + e) - digamma(x - e)) / (2.0 * e);
+            assert!(
+                rel(trigamma(x), fd) < 1e-7,
+                "x={x}: {} vs {fd}",
+                trigamma(x)
+            );
         }
     }
 
