@@ -1,17 +1,21 @@
 //! TS-Stellar's skill level of the knowledge space (paper Eq. hdp2, Algorithm 2 lines 8-11):
 //! an HDP over the skill latents with one group per task. Every task keeps the skill latents of
 //! its latest knowledge update, so old tasks' groups persist after their data are gone (as
-//! memoVB batches persist for the task-level DP); each update replaces the current task's group
-//! and refits the HDP on all groups. The maths is [`crate::hdp`]; this only keeps the
-//! groups and gives each task its mixture over the shared skills.
+//! memoVB batches persist for the task-level DP). Each update adds the task's group, or
+//! replaces its batch (`SS - SS_old + SS_new`), and continues the HDP's memoVB from where it
+//! stood ([`crate::hdp::HdpMemo`]): nothing is refitted from scratch. The maths is
+//! [`crate::hdp`]; this keeps the task-to-group map, gives each task its mixture over the
+//! shared skills, and infers the mixture of an unknown group from the latents it has seen
+//! ([`SkillKnowledge::inferred_snapshot`]), which evaluation uses instead of the task index.
 
 use std::path::Path;
 
 use crate::config::{KnowledgeConfig, ModelKind};
 use crate::error::{Error, Result};
-use crate::hdp::{HdpModel, fit_hdp};
+use crate::hdp::memo::HdpMemoState;
+use crate::hdp::{HdpMemo, HdpModel};
 use crate::snapshot::KnowledgeSnapshot;
-use ndarray::{Array2, concatenate};
+use ndarray::{Array2, ArrayView2};
 use serde::{Deserialize, Serialize};
 
 /// The skill-level HDP and the per-task skill latents it is fitted to.
@@ -21,6 +25,7 @@ pub struct SkillKnowledge {
     /// (task index, its latest skill latents `n x D`), in the order tasks were first seen:
     /// the position is the task's HDP group.
     groups: Vec<(usize, Array2<f64>)>,
+    memo: Option<HdpMemo>,
     model: Option<HdpModel>,
     training: Option<usize>,
     version: u64,
@@ -38,14 +43,16 @@ impl SkillKnowledge {
         Ok(Self {
             cfg,
             groups: Vec::new(),
+            memo: None,
             model: None,
             training: None,
             version: 0,
         })
     }
 
-    /// Replaces task `task`'s skill latents (`n x D`, n >= 1) and refits the HDP on every
-    /// task's group; `task` becomes the task being trained.
+    /// Adds task `task`'s group, or replaces its skill latents (`n x D`, n >= 1), and
+    /// continues the HDP's memoVB (new topics proposed from the latents, laps, merges);
+    /// `task` becomes the task being trained.
     pub fn update(&mut self, task: usize, latents: Array2<f64>) -> Result<&HdpModel> {
         if latents.nrows() == 0 {
             return Err(Error::input(format!(
@@ -61,14 +68,52 @@ impl SkillKnowledge {
                 first.ncols()
             )));
         }
-        match self.groups.iter_mut().find(|(t, _)| *t == task) {
+        let pos = self.group_of(task).unwrap_or(self.groups.len());
+        let mut memo = match self.memo.take() {
+            Some(m) => m,
+            None => HdpMemo::new(self.cfg.clone(), latents.ncols())?,
+        };
+        // On error the engine is left as it was before this update.
+        let before = memo.clone();
+        if let Err(e) = memo.set_groups(vec![(pos, latents.clone())]) {
+            self.memo = Some(before);
+            return Err(e);
+        }
+        let model = HdpModel::from_memo(&memo)?
+            .ok_or_else(|| Error::input(format!("skill latents of task {task}: no model")))?;
+        self.memo = Some(memo);
+        match self.groups.get_mut(pos) {
             Some((_, x)) => *x = latents,
             None => self.groups.push((task, latents)),
         }
-        let model = fit_groups(&self.cfg, &self.groups)?;
         self.version += 1;
         self.training = Some(task);
         Ok(self.model.insert(model))
+    }
+
+    /// The HDP's memoVB engine (None before the first update).
+    pub fn memo(&self) -> Option<&HdpMemo> {
+        self.memo.as_ref()
+    }
+
+    /// The skill mixture of a group the model has not been told the task of, inferred from
+    /// skill latents `z` it has seen (`n x D`; the HDP's local step with the learned global
+    /// sticks and topics, [`HdpModel::infer_group`]); the top-level mixture `E[beta]` when `z`
+    /// has no rows. None before the first update.
+    pub fn inferred_snapshot(&self, z: ArrayView2<f64>) -> Result<Option<KnowledgeSnapshot>> {
+        match &self.model {
+            Some(m) => Ok(Some(m.inferred_snapshot(z, self.version)?)),
+            None => Ok(None),
+        }
+    }
+
+    /// The top-level skill mixture (weights `E[beta]`), the prior of a group with no latents
+    /// seen yet; None before the first update.
+    pub fn top_snapshot(&self) -> Result<Option<KnowledgeSnapshot>> {
+        match &self.model {
+            Some(m) => Ok(Some(m.top_snapshot(self.version)?)),
+            None => Ok(None),
+        }
     }
 
     /// The fitted HDP (None before the first update).
@@ -119,8 +164,9 @@ impl SkillKnowledge {
 pub const SKILL_STATE_FORMAT: u32 = 1;
 
 /// What a checkpoint keeps of the skill space: every task's group of skill latents, the task
-/// being trained and the version. The HDP itself is refitted from them on restore (its fit is
-/// deterministic: no random moves), so the restored space is the saved one.
+/// being trained, the version and the HDP's memoVB state, so the restored space continues
+/// exactly. A state without `hdp` (written before the HDP was incremental) is restored by
+/// adding its groups one at a time.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SkillState {
     /// [`SKILL_STATE_FORMAT`].
@@ -131,6 +177,9 @@ pub struct SkillState {
     pub training: Option<usize>,
     /// (task index, its skill latents `n x D`), in group order.
     pub groups: Vec<(usize, Array2<f64>)>,
+    /// The HDP's memoVB state (absent in older files).
+    #[serde(default)]
+    pub hdp: Option<HdpMemoState>,
 }
 
 impl SkillKnowledge {
@@ -141,6 +190,7 @@ impl SkillKnowledge {
             version: self.version,
             training: self.training,
             groups: self.groups.clone(),
+            hdp: self.memo.as_ref().map(HdpMemo::to_state),
         }
     }
 
@@ -177,7 +227,8 @@ impl SkillKnowledge {
         Ok(state)
     }
 
-    /// Replaces this space by `state` and refits the HDP on its groups.
+    /// Replaces this space by `state`: the HDP's memoVB state as saved, or (older files) the
+    /// groups added one at a time.
     pub fn restore(&mut self, state: SkillState) -> Result<()> {
         let cols = state.groups.first().map(|(_, x)| x.ncols());
         for (task, x) in &state.groups {
@@ -196,30 +247,37 @@ impl SkillKnowledge {
                 "skill state: training task {t} has no group"
             )));
         }
-        let model = if state.groups.is_empty() {
-            None
-        } else {
-            Some(fit_groups(&self.cfg, &state.groups)?)
+        let memo = match (state.hdp, cols) {
+            (Some(h), _) => {
+                if h.batches.len() != state.groups.len() {
+                    return Err(Error::input(format!(
+                        "skill state: field `hdp.batches` has {} groups, `groups` {}",
+                        h.batches.len(),
+                        state.groups.len()
+                    )));
+                }
+                Some(HdpMemo::from_state(self.cfg.clone(), h)?)
+            }
+            (None, Some(d)) => {
+                let mut m = HdpMemo::new(self.cfg.clone(), d)?;
+                for (pos, (_, x)) in state.groups.iter().enumerate() {
+                    m.set_groups(vec![(pos, x.clone())])?;
+                }
+                Some(m)
+            }
+            (None, None) => None,
+        };
+        let model = match &memo {
+            Some(m) => HdpModel::from_memo(m)?,
+            None => None,
         };
         self.groups = state.groups;
         self.training = state.training;
         self.version = state.version;
+        self.memo = memo;
         self.model = model;
         Ok(())
     }
-}
-
-/// The HDP fitted to every group's latents stacked, each row in its group.
-fn fit_groups(cfg: &KnowledgeConfig, groups: &[(usize, Array2<f64>)]) -> Result<HdpModel> {
-    let views: Vec<_> = groups.iter().map(|(_, x)| x.view()).collect();
-    let x = concatenate(ndarray::Axis(0), &views)
-        .map_err(|e| Error::input(format!("skill latents: {e}")))?;
-    let ids: Vec<usize> = groups
-        .iter()
-        .enumerate()
-        .flat_map(|(g, (_, x))| std::iter::repeat_n(g, x.nrows()))
-        .collect();
-    fit_hdp(cfg, x.view(), &ids)
 }
 
 #[cfg(test)]

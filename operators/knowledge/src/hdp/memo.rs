@@ -492,11 +492,13 @@ impl HdpMemo {
         Ok(record)
     }
 
-    /// Laps until no count moves by more than `count_tol` in a lap and no merge was accepted,
-    /// at most `cfg.laps`; the first lap a full pass, merges from the second lap on (bnpy's
-    /// `m_startLap`).
+    /// Laps until no count N_k and no rho_k moves by more than `count_tol` in a lap and no
+    /// merge was accepted, at most `cfg.laps`; the first lap a full pass, merges from the
+    /// second lap on (bnpy's `m_startLap`). bnpy stops on the counts alone; the sticks are
+    /// checked too because `rho` and the groups' `E[log pi]` settle more slowly than the
+    /// assignments once these are nearly hard.
     pub fn run_laps(&mut self) -> Result<usize> {
-        let mut prev: Option<Array1<f64>> = None;
+        let mut prev: Option<(Array1<f64>, Vec<f64>)> = None;
         for lap in 0..self.cfg.laps {
             let rec = self.lap(lap >= 1, lap == 0)?;
             let merged = rec.is_some_and(|r| r.trials.iter().any(|t| t.2));
@@ -505,16 +507,21 @@ impl HdpMemo {
                 .as_ref()
                 .map(|t| t.obs.n.clone())
                 .ok_or_else(|| Error::input("hdp: no data"))?;
-            let settled = prev.as_ref().is_some_and(|p| {
+            let rho = self
+                .global
+                .as_ref()
+                .map(|g| g.rho.clone())
+                .unwrap_or_default();
+            let tol = self.cfg.count_tol;
+            let settled = prev.as_ref().is_some_and(|(p, r)| {
                 p.len() == n.len()
-                    && p.iter()
-                        .zip(n.iter())
-                        .all(|(a, b)| (a - b).abs() <= self.cfg.count_tol)
+                    && p.iter().zip(n.iter()).all(|(a, b)| (a - b).abs() <= tol)
+                    && r.iter().zip(&rho).all(|(a, b)| (a - b).abs() <= tol)
             });
             if settled && !merged {
                 return Ok(lap + 1);
             }
-            prev = Some(n);
+            prev = Some((n, rho));
         }
         Ok(self.cfg.laps)
     }
@@ -571,6 +578,109 @@ impl HdpMemo {
         }
         self.global = None;
         Ok(())
+    }
+}
+
+/// Format tag of [`HdpMemoState`].
+pub const HDP_STATE_FORMAT: &str = "stellar-hdp-memovb-state-v1";
+
+/// Everything [`HdpMemo`] needs to continue exactly: the batches (latents, local parameters,
+/// summaries), the whole-data summary, rho and omega (the topic posteriors are the global step
+/// of the summary and are recomputed), topic uids and the merge bookkeeping.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HdpMemoState {
+    /// [`HDP_STATE_FORMAT`].
+    pub format: String,
+    /// Latent dimension D.
+    pub d: usize,
+    /// The groups, in order.
+    pub batches: Vec<HdpBatch>,
+    /// The whole-data summary (None before data).
+    pub total: Option<HdpSummary>,
+    /// rho (empty before data).
+    pub rho: Vec<f64>,
+    /// omega (empty before data).
+    pub omega: Vec<f64>,
+    /// Topic uids.
+    pub uids: Vec<u64>,
+    /// The next uid to hand out.
+    pub next_uid: u64,
+    /// Failed merge pairs: ((uid, uid), (lap, smaller count)).
+    pub failed: Vec<((u64, u64), (usize, f64))>,
+    /// Laps so far.
+    pub laps_done: usize,
+    /// Per-lap history.
+    pub history: Vec<IterRecord>,
+}
+
+impl HdpMemo {
+    /// The complete state (a copy).
+    pub fn to_state(&self) -> HdpMemoState {
+        let mut failed: Vec<_> = self.failed.iter().map(|(k, v)| (*k, *v)).collect();
+        failed.sort_by_key(|a| a.0);
+        HdpMemoState {
+            format: HDP_STATE_FORMAT.to_string(),
+            d: self.prior.d,
+            batches: self.batches.clone(),
+            total: self.total.clone(),
+            rho: self
+                .global
+                .as_ref()
+                .map(|g| g.rho.clone())
+                .unwrap_or_default(),
+            omega: self
+                .global
+                .as_ref()
+                .map(|g| g.omega.clone())
+                .unwrap_or_default(),
+            uids: self.uids.clone(),
+            next_uid: self.next_uid,
+            failed,
+            laps_done: self.laps_done,
+            history: self.history.clone(),
+        }
+    }
+
+    /// Rebuilds an engine from [`HdpMemo::to_state`] under `cfg`; checks the shapes.
+    pub fn from_state(cfg: KnowledgeConfig, state: HdpMemoState) -> Result<Self> {
+        let bad = |what: String| Error::input(format!("hdp state: {what}"));
+        if state.format != HDP_STATE_FORMAT {
+            return Err(bad(format!(
+                "field `format` is `{}`, expected `{HDP_STATE_FORMAT}`",
+                state.format
+            )));
+        }
+        let mut memo = Self::new(cfg, state.d)?;
+        let k = state.uids.len();
+        for (j, b) in state.batches.iter().enumerate() {
+            if b.x.ncols() != state.d || b.summary.k() != k || b.local.theta.len() != k {
+                return Err(bad(format!(
+                    "field `batches[{j}]` does not have D = {} and K = {k}",
+                    state.d
+                )));
+            }
+        }
+        if let Some(t) = &state.total {
+            if t.k() != k || state.rho.len() != k || state.omega.len() != k {
+                return Err(bad(format!(
+                    "fields `total`, `rho`, `omega` do not have K = {k}"
+                )));
+            }
+            memo.global = Some(HdpGlobal {
+                obs: ObsPosterior::from_summary(&memo.prior, &t.obs)?,
+                rho: state.rho.clone(),
+                omega: state.omega.clone(),
+                grad_inf: f64::NAN,
+            });
+        }
+        memo.batches = state.batches;
+        memo.total = state.total;
+        memo.uids = state.uids;
+        memo.next_uid = state.next_uid;
+        memo.failed = state.failed.into_iter().collect();
+        memo.laps_done = state.laps_done;
+        memo.history = state.history;
+        Ok(memo)
     }
 }
 
