@@ -42,6 +42,10 @@ pub struct PolicyModel<E: TextEncoder> {
     device: Device,
     /// TS-Stellar: the skill space of the latest update and the task it was trained for.
     skills: Option<(Arc<SkillKnowledge>, usize)>,
+    /// TS-Stellar at evaluation: the skill latents of the episode so far and the mixture
+    /// inferred from them (the skill prior in use).
+    episode_skill: Vec<Vec<f64>>,
+    eval_skill_prior: Option<KnowledgeSnapshot>,
 }
 
 impl<E: TextEncoder> std::fmt::Debug for PolicyModel<E> {
@@ -65,6 +69,8 @@ impl<E: TextEncoder> PolicyModel<E> {
             cameras,
             device,
             skills: None,
+            episode_skill: Vec::new(),
+            eval_skill_prior: None,
         })
     }
 
@@ -140,6 +146,38 @@ impl<E: TextEncoder> PolicyModel<E> {
         let prior = prior_tensors(&snapshot, self.max_components(), self.device)?;
         self.policy.set_skill_prior(Box::new(prior))?;
         Ok(())
+    }
+
+    /// TS-Stellar at evaluation, before acting on `obs`: encodes its skill latent (posterior
+    /// mean), adds it to the episode's, and installs as the skill prior the HDP mixture
+    /// inferred from them with the learned global sticks ([`SkillKnowledge::inferred_snapshot`]):
+    /// the task index is not looked up. Does nothing for the other variants.
+    pub fn infer_skill_prior(&mut self, task: &Task, obs: &EnvObservation) -> Result<()> {
+        let Some((space, _)) = &self.skills else {
+            return Ok(());
+        };
+        let space = Arc::clone(space);
+        let sample = env_sample(task, obs);
+        let z = self.encode_latents(&[&sample], 1, false)?;
+        self.episode_skill
+            .extend(z.outer_iter().map(|r| r.to_vec()));
+        let n = self.episode_skill.len();
+        let flat: Vec<f64> = self.episode_skill.iter().flatten().copied().collect();
+        let window = Array2::from_shape_vec((n, z.ncols()), flat)
+            .map_err(|e| Error::Data(format!("episode skill latents: {e}")))?;
+        let Some(snapshot) = space.inferred_snapshot(window.view())? else {
+            return Ok(());
+        };
+        let prior = prior_tensors(&snapshot, self.max_components(), self.device)?;
+        self.policy.set_skill_prior(Box::new(prior))?;
+        self.eval_skill_prior = Some(snapshot);
+        Ok(())
+    }
+
+    /// The skill mixture the last evaluation step inferred (TS-Stellar; None otherwise or
+    /// before the first step of an evaluation).
+    pub fn eval_skill_prior(&self) -> Option<&KnowledgeSnapshot> {
+        self.eval_skill_prior.as_ref()
     }
 
     /// The skill mixture training runs under (TS-Stellar, after an update).
@@ -266,16 +304,7 @@ impl<E: TextEncoder> PolicyModel<E> {
 
     /// One action chunk for an environment observation of `task`.
     pub fn act(&mut self, task: &Task, obs: &EnvObservation) -> Result<Vec<Vec<f32>>> {
-        let sample = ChunkSample {
-            task: Arc::new(task.clone()),
-            episode: 0,
-            frame: 0,
-            state: obs.state.clone(),
-            images: obs.images.clone(),
-            actions: Vec::new(),
-            action_dim: 1,
-            valid: 0,
-        };
+        let sample = env_sample(task, obs);
         let o = observation(&[&sample], &self.cameras, &mut self.text, self.device)?;
         let chunk: Tensor = tch::no_grad(|| self.policy.predict_action_chunk(&o))?;
         let chunk = chunk
@@ -288,13 +317,19 @@ impl<E: TextEncoder> PolicyModel<E> {
     }
 }
 
-/// Rollouts: each task is rolled out in evaluation mode under its own skill mixture (the
-/// instruction names the task); afterwards training resumes under the trained task's.
+/// Rollouts in evaluation mode; TS-Stellar's skill prior at every step is the mixture inferred
+/// from the episode's skill latents so far ([`PolicyModel::infer_skill_prior`]), never looked
+/// up by task index; afterwards training resumes under the trained task's mixture.
 impl<E: TextEncoder> ChunkPolicy for PolicyModel<E> {
-    fn prepare(&mut self, task: &Task) -> std::result::Result<(), String> {
+    fn prepare(&mut self, _task: &Task) -> std::result::Result<(), String> {
         self.policy.set_training(false);
-        self.use_skill_prior_of(task.index)
-            .map_err(|e| e.to_string())
+        self.episode_skill.clear();
+        self.eval_skill_prior = None;
+        Ok(())
+    }
+
+    fn reset(&mut self) {
+        self.episode_skill.clear();
     }
 
     fn finish(&mut self) -> std::result::Result<(), String> {
@@ -312,7 +347,23 @@ impl<E: TextEncoder> ChunkPolicy for PolicyModel<E> {
         task: &Task,
         observation: &EnvObservation,
     ) -> std::result::Result<Vec<Vec<f32>>, String> {
+        self.infer_skill_prior(task, observation)
+            .map_err(|e| e.to_string())?;
         PolicyModel::act(self, task, observation).map_err(|e| e.to_string())
+    }
+}
+
+/// An environment observation as a chunk sample without actions (what the encoders read).
+fn env_sample(task: &Task, obs: &EnvObservation) -> ChunkSample {
+    ChunkSample {
+        task: Arc::new(task.clone()),
+        episode: 0,
+        frame: 0,
+        state: obs.state.clone(),
+        images: obs.images.clone(),
+        actions: Vec::new(),
+        action_dim: 1,
+        valid: 0,
     }
 }
 
