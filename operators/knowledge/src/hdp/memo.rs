@@ -387,7 +387,7 @@ impl HdpMemo {
                 continue;
             };
             let m = self.batches.iter().fold(MergeTerms::zero(), |acc, bt| {
-                acc.add(MergeTerms::of_group(&bt.local, a, b))
+                acc.plus(MergeTerms::of_group(&bt.local, a, b))
             });
             let total = self
                 .total

@@ -51,7 +51,7 @@ pub struct MergeTerms {
 }
 
 impl MergeTerms {
-    /// Zero terms (the identity of [`MergeTerms::add`]).
+    /// Zero terms (the identity of [`MergeTerms::plus`]).
     pub fn zero() -> Self {
         Self {
             hresp: 0.0,
@@ -62,7 +62,7 @@ impl MergeTerms {
     }
 
     /// Sum over batches.
-    pub fn add(self, o: Self) -> Self {
+    pub fn plus(self, o: Self) -> Self {
         Self {
             hresp: self.hresp + o.hresp,
             sum_log_pi: self.sum_log_pi + o.sum_log_pi,
