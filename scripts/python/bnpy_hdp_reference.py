@@ -7,8 +7,16 @@ operators/knowledge/tests/bnpy_hdp_reference.rs checks the Rust HDP against.
 Runs bnpy itself (GitHub bnpy/bnpy, commit ffc2242, exported without bnpy/datasets) as
 /work/shared/reference/README.md describes: a venv with that README's pins and two shims.
 
+    mkdir -p ~/.cache/stellar/bnpy/src
+    git -C <bnpy clone at ffc2242> archive HEAD -- . ':!bnpy/datasets' \
+        | tar -x -C ~/.cache/stellar/bnpy/src
+    python3 -m venv ~/.cache/stellar/bnpy/venv
+    ~/.cache/stellar/bnpy/venv/bin/pip install -r /work/shared/reference/bnpy_requirements.txt
     BNPY_SRC=~/.cache/stellar/bnpy/src ~/.cache/stellar/bnpy/venv/bin/python \
         scripts/python/bnpy_hdp_reference.py operators/knowledge/tests/bnpy_hdp_reference.json
+
+(the JSON is shipped; the Rust test reads it and needs neither bnpy nor this script). Rerunning
+it reproduces the JSON byte for byte here (checked).
 
 The data (deterministic, no RNG; the DPMM reference's make_data style):
   T = 4 topics in D = 3 dimensions, G = 4 groups; group j holds N_PER = 20 points of topic
