@@ -684,10 +684,12 @@ pub fn pairwise(groups: &[(String, Vec<RunSamples>)]) -> Vec<(String, String, Me
     let mut out = Vec::new();
     for (i, (a, ra)) in groups.iter().enumerate() {
         for (b, rb) in groups.iter().skip(i + 1) {
-            if sampled(ra) && sampled(rb) && !ra.iter().chain(rb).any(|r| r.joint) {
-                if let Ok(d) = paired_difference(ra, rb, BOOTSTRAP_DRAWS, 0) {
-                    out.push((a.clone(), b.clone(), d));
-                }
+            if sampled(ra)
+                && sampled(rb)
+                && !ra.iter().chain(rb).any(|r| r.joint)
+                && let Ok(d) = paired_difference(ra, rb, BOOTSTRAP_DRAWS, 0)
+            {
+                out.push((a.clone(), b.clone(), d));
             }
         }
     }
