@@ -71,11 +71,14 @@ fn a_paired_comparison_cancels_what_both_methods_share() {
     // rates' own intervals.
     let b = one_cell(bernoulli(100, 40));
     let a = one_cell(bernoulli(100, 50));
-    let d = paired_difference(&[a.clone()], &[b.clone()], 4000, 11).unwrap();
+    let d =
+        paired_difference(std::slice::from_ref(&a), std::slice::from_ref(&b), 4000, 11).unwrap();
     assert!((d.final_sr.mean - 0.1).abs() < 1e-12);
     assert!(d.final_sr.lo > 0.0, "a beats b: {:?}", d.final_sr);
     let (ia, ib) = (
-        bootstrap_metrics(&[a.clone()], 4000, 11).unwrap().final_sr,
+        bootstrap_metrics(std::slice::from_ref(&a), 4000, 11)
+            .unwrap()
+            .final_sr,
         bootstrap_metrics(&[b], 4000, 11).unwrap().final_sr,
     );
     // Unpaired, the two intervals overlap; paired, the difference is clearly positive.
@@ -87,7 +90,8 @@ fn a_paired_comparison_cancels_what_both_methods_share() {
         "{d:?}"
     );
     // A method against itself differs by exactly nothing.
-    let same = paired_difference(&[a.clone()], &[a.clone()], 500, 2).unwrap();
+    let same =
+        paired_difference(std::slice::from_ref(&a), std::slice::from_ref(&a), 500, 2).unwrap();
     assert_eq!((same.final_sr.lo, same.final_sr.hi), (0.0, 0.0));
     // Runs that were not evaluated on the same episodes do not pair.
     let short = one_cell(bernoulli(99, 40));
@@ -109,7 +113,7 @@ fn nbt_intervals_follow_forgetting_and_samples_round_trip() {
         ],
         joint: false,
     };
-    let r = bootstrap_metrics(&[run.clone()], 2000, 5).unwrap();
+    let r = bootstrap_metrics(std::slice::from_ref(&run), 2000, 5).unwrap();
     // NBT = (1 - 0.5) / 2 = 0.25, its interval inside (0, 0.5).
     assert!((r.nbt.mean - 0.25).abs() < 1e-12, "{r:?}");
     assert!(r.nbt.lo > 0.05 && r.nbt.hi < 0.45, "{r:?}");
