@@ -24,6 +24,10 @@ pub enum Command {
     Continue(commands::continue_run::ContinueArgs),
     /// Close tasks of an open stream (`run --follow`), or end it.
     Close(commands::close::CloseArgs),
+    /// The fleet ingestion service (robots upload MCAP episodes over HTTPS) and the learner following its dataset.
+    Serve(commands::serve::ServeArgs),
+    /// A simulated fleet: N robot clients record Meta-World scripted experts as ROS 2 MCAP and upload them to `stellar serve`.
+    FleetSim(commands::fleet_sim::FleetSimArgs),
     /// Export Meta-World scripted-expert demonstrations as a LeRobot v3.0 dataset (CW10 order by default).
     Export(commands::export::ExportArgs),
     /// Fit the knowledge space (DPMM or HDP, memoized VB with moves) to latents from a CSV or .npy file.
@@ -41,6 +45,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Run(args) => commands::run::run(&args),
         Command::Continue(args) => commands::continue_run::run(&args),
         Command::Close(args) => commands::close::run(&args),
+        Command::Serve(args) => commands::serve::run(&args),
+        Command::FleetSim(args) => commands::fleet_sim::run(&args),
         Command::Export(args) => commands::export::run(&args),
         Command::Knowledge(args) => commands::knowledge::run(&args),
         Command::Metrics(args) => commands::metrics::run(&args),

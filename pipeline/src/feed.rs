@@ -14,7 +14,6 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use serde::{Deserialize, Serialize};
 use stellar_data::{Episode, Task};
 use stellar_lerobot::LeRobotDataset;
 
@@ -160,45 +159,7 @@ impl TaskFeed for PooledTasks {
     }
 }
 
-/// The closing record of an open stream: `meta/stellar_stream.json`.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct StreamRecord {
-    /// Instructions of the tasks that are complete.
-    #[serde(default)]
-    pub closed: Vec<String>,
-    /// No task will be added after the ones in the dataset.
-    #[serde(default)]
-    pub ended: bool,
-}
-
-/// The closing record's path in a dataset.
-pub fn stream_record_path(dataset: &Path) -> PathBuf {
-    dataset.join("meta").join("stellar_stream.json")
-}
-
-impl StreamRecord {
-    /// Reads the record of `dataset` (an empty record when there is none); errors name the
-    /// file.
-    pub fn load(dataset: &Path) -> anyhow::Result<Self> {
-        let path = stream_record_path(dataset);
-        match std::fs::read(&path) {
-            Ok(bytes) => serde_json::from_slice(&bytes)
-                .map_err(|e| anyhow::anyhow!("{}: not a stream record: {e}", path.display())),
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Self::default()),
-            Err(e) => Err(anyhow::anyhow!("reading {}: {e}", path.display())),
-        }
-    }
-
-    /// Writes the record atomically (a temporary file renamed over the old one).
-    pub fn save(&self, dataset: &Path) -> anyhow::Result<()> {
-        let path = stream_record_path(dataset);
-        let tmp = path.with_extension("json.partial");
-        std::fs::write(&tmp, serde_json::to_vec_pretty(self)?)
-            .map_err(|e| anyhow::anyhow!("writing {}: {e}", tmp.display()))?;
-        std::fs::rename(&tmp, &path)
-            .map_err(|e| anyhow::anyhow!("renaming into {}: {e}", path.display()))
-    }
-}
+pub use stellar_ingest::{StreamRecord, stream_record_path};
 
 /// An open stream over a dataset that grows while the run learns.
 #[derive(Debug)]

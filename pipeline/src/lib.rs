@@ -9,6 +9,7 @@ pub mod dataflow;
 pub mod error;
 pub mod feed;
 mod feeder;
+pub mod fleet;
 mod learner;
 pub mod lock;
 pub mod rerun_log;

@@ -19,6 +19,10 @@
 //! - `lerobot-after-commit`: the commit point has passed; the old metadata is not yet removed.
 //! - `train-step`: the trainer has taken an optimisation step (mid-training).
 //! - `evaluate-task`: the evaluator is about to roll out one task (mid-evaluation).
+//! - `ingest-before-append`: the ingestion service's writer has taken spooled (acknowledged)
+//!   uploads off its queue and appended none of them yet.
+//! - `ingest-before-commit`: the writer has added the uploads to the dataset writer; the commit
+//!   (episodes and ingest ledger together) is next.
 //! - `checkpoint-before-rename`: a checkpoint's files are written and synced into its temporary
 //!   folder; renaming it into place is next (mid-checkpoint-write).
 

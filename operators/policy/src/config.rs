@@ -73,7 +73,8 @@ impl Variant {
 pub enum RoutingAblation {
     /// `f_know = [z || f_R || f_S]`.
     Full,
-    /// `f_know = [z]` ("w/o (f_R + f_S)").
+    /// `f_know = [z]` ("w/o (f_R + f_S)"), and the routers do not see e_know: they route on
+    /// `[e_lang || e_noise]` (the knowledge token stays in the transformer's sequence).
     NoKnow,
     /// `f_know = [z || f_R]`.
     FROnly,

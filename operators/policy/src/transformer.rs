@@ -6,7 +6,7 @@
 
 use tch::{Kind, Tensor, nn, nn::Module};
 
-use crate::config::{EdmConfig, PolicyConfig};
+use crate::config::{EdmConfig, PolicyConfig, RoutingAblation};
 use crate::edm::{ddim_sample, exponential_schedule, precondition, sample_training_sigma};
 use crate::mlp::Mlp;
 use crate::moe::{MoeFeedForward, Router, Routing, load_balancing_loss};
@@ -113,6 +113,8 @@ pub struct DenoisingHead {
     width: i64,
     chunk: i64,
     action_dim: i64,
+    /// Whether the routers see e_know (not in ER, nor in the `no_know` routing ablation).
+    route_know: bool,
 }
 
 impl DenoisingHead {
@@ -123,7 +125,10 @@ impl DenoisingHead {
         let has_know = cfg.variant.has_knowledge();
         // e_noise, e_know?, e_lang, obs tokens, e_proprio, action tokens.
         let tokens = 1 + i64::from(has_know) + 1 + cfg.obs_tokens() + 1 + cfg.chunk;
-        let route_dim = w * (2 + i64::from(has_know));
+        // The `no_know` ablation keeps the knowledge token in the sequence but routes on
+        // [e_lang || e_noise] alone.
+        let route_know = has_know && cfg.routing != RoutingAblation::NoKnow;
+        let route_dim = w * (2 + i64::from(route_know));
         let a = &cfg.action_head;
         DenoisingHead {
             noise_mlp: Mlp::new(&(p / "noise_mlp"), w, w, w, 1),
@@ -151,14 +156,16 @@ impl DenoisingHead {
             width: w,
             chunk: cfg.chunk,
             action_dim: cfg.data.action_dim,
+            route_know,
         }
     }
 
-    /// The routing features [e_know || e_lang || e_noise] (no e_know in the ER baseline).
+    /// The routing features [e_know || e_lang || e_noise] (no e_know in the ER baseline and
+    /// the `no_know` ablation).
     pub fn routing_features(&self, cond: &Conditioning, e_noise: &Tensor) -> Tensor {
         match &cond.know {
-            Some(k) => Tensor::cat(&[k, &cond.lang, e_noise], -1),
-            None => Tensor::cat(&[&cond.lang, e_noise], -1),
+            Some(k) if self.route_know => Tensor::cat(&[k, &cond.lang, e_noise], -1),
+            _ => Tensor::cat(&[&cond.lang, e_noise], -1),
         }
     }
 

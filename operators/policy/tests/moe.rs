@@ -247,3 +247,30 @@ fn routing_sensitivity_matches_swapped_routing_by_hand() {
             .is_err()
     );
 }
+
+/// The `no_know` routing ablation takes e_know out of the routers' input: swapping it between
+/// batches moves no routing, while with full routing it does; the knowledge token stays in the
+/// denoiser's sequence, so the actions still depend on it.
+#[test]
+fn no_know_routing_ignores_e_know() {
+    tch::manual_seed(9);
+    let mut cfg = common::tiny_cfg(Variant::TStellar);
+    cfg.routing = stellar_policy::RoutingAblation::NoKnow;
+    let policy = StellarPolicy::new(cfg.clone()).expect("policy");
+    let (a, b) = (common::random_obs(&cfg, 3), common::random_obs(&cfg, 3));
+    let s = policy
+        .routing_sensitivity(&a, &b)
+        .expect("sensitivity")
+        .expect("no_know still has e_know");
+    assert_eq!(s.know, 0.0, "{s:?}");
+    assert!(s.lang > 0.0, "{s:?}");
+    tch::manual_seed(9);
+    let mut full_cfg = cfg.clone();
+    full_cfg.routing = stellar_policy::RoutingAblation::Full;
+    let full = StellarPolicy::new(full_cfg).expect("policy");
+    let f = full
+        .routing_sensitivity(&a, &b)
+        .expect("sensitivity")
+        .expect("T-Stellar has e_know");
+    assert!(f.know > 0.0, "{f:?}");
+}

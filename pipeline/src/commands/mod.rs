@@ -5,6 +5,8 @@ pub mod config;
 pub mod continue_run;
 pub mod demo;
 pub mod export;
+pub mod fleet_sim;
 pub mod knowledge;
 pub mod metrics;
 pub mod run;
+pub mod serve;

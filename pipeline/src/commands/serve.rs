@@ -1,0 +1,240 @@
+//! `stellar serve`: the fleet ingestion service in front of the learner.
+//!
+//! By default one process runs both: the ingestion service (`stellar-ingest`: robots upload
+//! MCAP episodes over HTTPS, accepted ones are appended to `--dataset`) and the learner, a
+//! `stellar run --follow` on that dataset, which learns each task as it completes. A restart
+//! restarts both: the service appends what it had spooled, the learner continues the stream
+//! from its position. `--ingest-only` runs the service alone (the learner can then be a
+//! separate `stellar run --follow`).
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use stellar_ingest::{IngestConfig, IngestService, LearnerHook, LearnerStatus, TlsFiles};
+use stellar_mcap::{InstructionSource, RecordingLayout};
+
+use crate::checkpoint::{KNOWLEDGE, LATEST, MANIFEST, Manifest, run_dir};
+use crate::commands::run::{config_origin, parse_variant, print_results, stop_on_signals};
+use crate::config::{StellarConfig, Variant};
+use crate::run::{Experiment, Start, run_experiment_with};
+
+/// Arguments of `stellar serve`.
+#[derive(Debug, clap::Args)]
+pub struct ServeArgs {
+    /// The LeRobot v3.0 dataset uploads are appended to (created by the first upload when
+    /// absent; then --fps is needed).
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// Robot tokens: a TOML `[robots]` table of robot id = "sha256:<hex of the token's
+    /// SHA-256>"; read again whenever it changes.
+    #[arg(long)]
+    pub tokens: PathBuf,
+    /// Address to listen on (port 0: any free port, printed at start). Plain HTTP only on
+    /// loopback; anything else needs --tls-cert / --tls-key.
+    #[arg(long, default_value = "127.0.0.1:7878")]
+    pub bind: SocketAddr,
+    /// PEM certificate chain for HTTPS.
+    #[arg(long, requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key for HTTPS.
+    #[arg(long, requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// A task is complete after this many accepted episodes (later uploads of it are refused);
+    /// without it only `POST /v1/tasks/close` completes tasks.
+    #[arg(long)]
+    pub episodes_per_task: Option<usize>,
+    /// Where uploads wait, durable, until appended; default `<dataset>.ingest`.
+    #[arg(long)]
+    pub spool: Option<PathBuf>,
+    /// Frame rate of a dataset the service creates (an existing dataset keeps its own).
+    #[arg(long)]
+    pub fps: Option<u32>,
+    /// JointState topics of the state, in order, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "/joint_states")]
+    pub state_topic: Vec<String>,
+    /// JointState command topics of the action, in order, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "/joint_command")]
+    pub action_topic: Vec<String>,
+    /// A `std_msgs/msg/String` topic holding the instruction; default the `instruction` key
+    /// of the recording's `task` metadata record.
+    #[arg(long)]
+    pub instruction_topic: Option<String>,
+    /// Largest upload accepted, in MiB.
+    #[arg(long, default_value_t = 256)]
+    pub max_upload_mb: usize,
+    /// Run the ingestion service only, no learner.
+    #[arg(long)]
+    pub ingest_only: bool,
+    /// Learner: configuration file (TOML, over its preset).
+    #[arg(long, conflicts_with = "preset")]
+    pub config: Option<PathBuf>,
+    /// Learner: shipped preset when no --config is given.
+    #[arg(long, default_value = "cpu-small")]
+    pub preset: String,
+    /// Learner: variants (er, wo_vae, wo_ks, t_stellar); default the configuration's.
+    #[arg(long, value_delimiter = ',', value_parser = parse_variant)]
+    pub variants: Vec<Variant>,
+    /// Learner: seeds, comma separated; default the configuration's.
+    #[arg(long, value_delimiter = ',')]
+    pub seeds: Vec<u64>,
+    /// Learner: timely worker threads.
+    #[arg(short = 'w', long, default_value_t = 1)]
+    pub workers: usize,
+    /// Learner: report folder (as `stellar run --out`).
+    #[arg(long, default_value = "runs/serve")]
+    pub out: PathBuf,
+    /// Learner: Rerun recording (`.rrd` path, viewer URL or `none`); default `<out>/stellar.rrd`.
+    #[arg(long, value_name = "PATH_OR_URL")]
+    pub rerun: Option<String>,
+}
+
+impl ServeArgs {
+    /// The service's configuration.
+    pub fn ingest_config(&self) -> IngestConfig {
+        IngestConfig {
+            dataset: self.dataset.clone(),
+            spool: self.spool.clone(),
+            tokens: self.tokens.clone(),
+            bind: self.bind,
+            tls: match (&self.tls_cert, &self.tls_key) {
+                (Some(cert), Some(key)) => Some(TlsFiles {
+                    cert: cert.clone(),
+                    key: key.clone(),
+                }),
+                _ => None,
+            },
+            episodes_per_task: self.episodes_per_task,
+            layout: RecordingLayout {
+                state_topics: self.state_topic.clone(),
+                action_topics: self.action_topic.clone(),
+                instruction: match &self.instruction_topic {
+                    Some(t) => InstructionSource::Topic(t.clone()),
+                    None => InstructionSource::Metadata {
+                        name: "task".into(),
+                        key: "instruction".into(),
+                    },
+                },
+                // Replaced by the dataset's rate.
+                rate_hz: f64::from(self.fps.unwrap_or(30)),
+                cameras: Vec::new(),
+            },
+            fps: self.fps,
+            max_upload_bytes: self.max_upload_mb.saturating_mul(1 << 20),
+        }
+    }
+}
+
+/// Runs `stellar serve`.
+pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
+    // Check the learner's configuration before taking uploads.
+    let learner_cfg = if args.ingest_only {
+        None
+    } else {
+        Some(match &args.config {
+            Some(path) => StellarConfig::from_file(path)?,
+            None => StellarConfig::preset(&args.preset)?,
+        })
+    };
+    let stop = stop_on_signals()?;
+    let service = IngestService::open(args.ingest_config())?;
+    println!(
+        "stellar serve: listening on {}://{} (dataset {}, spool {}, {} spooled upload(s) recovered){}",
+        service.scheme(),
+        service.local_addr()?,
+        args.dataset.display(),
+        args.ingest_config().spool_dir().display(),
+        service.recovered(),
+        if args.ingest_only {
+            ", ingest only"
+        } else {
+            ""
+        }
+    );
+    let Some(cfg) = learner_cfg else {
+        service.run_until(Arc::clone(&stop))?;
+        println!("stellar serve: stopped");
+        return Ok(());
+    };
+    let hook = service.learner_hook();
+    let server_stop = Arc::clone(&stop);
+    let server = std::thread::Builder::new()
+        .name("stellar-serve".into())
+        .spawn(move || service.run_until(server_stop))?;
+    let exp = Experiment {
+        dataset: args.dataset.clone(),
+        tasks: Vec::new(),
+        variants: if args.variants.is_empty() {
+            vec![cfg.variant]
+        } else {
+            args.variants.clone()
+        },
+        seeds: if args.seeds.is_empty() {
+            vec![cfg.seed]
+        } else {
+            args.seeds.clone()
+        },
+        workers: args.workers.max(1),
+        out: args.out.clone(),
+        rerun: crate::rerun_log::rerun_arg(args.rerun.as_deref(), &args.out)?,
+        follow: Some(args.episodes_per_task),
+        config_origin: config_origin(args.config.as_deref(), &args.preset),
+        stop: Arc::clone(&stop),
+    };
+    let watcher = {
+        let dir = run_dir(&exp.out, exp.variants[0].slug(), exp.seeds[0]);
+        let stop = Arc::clone(&stop);
+        std::thread::spawn(move || watch_learner(&dir, &hook, &stop))
+    };
+    let learned = run_experiment_with(&cfg, &exp, &Start::Fresh);
+    // The learner is done (the stream ended, a signal, or an error): stop taking uploads.
+    stop.store(true, Ordering::SeqCst);
+    let served = server
+        .join()
+        .map_err(|_| anyhow::anyhow!("the ingestion service panicked"))?;
+    let _ = watcher.join();
+    let results = learned?;
+    served?;
+    if !results.is_empty() {
+        print_results(&results);
+        println!("report: {}", args.out.join("metrics.md").display());
+    }
+    println!("stellar serve: stopped");
+    Ok(())
+}
+
+/// Fills the service's learner status from the run's latest checkpoint (tasks learned, the
+/// last row of R, the knowledge space's K) once a second until `stop`.
+fn watch_learner(dir: &Path, hook: &LearnerHook, stop: &AtomicBool) {
+    let mut seen = String::new();
+    while !stop.load(Ordering::SeqCst) {
+        if let Ok(latest) = std::fs::read_to_string(dir.join(LATEST))
+            && latest.trim() != seen
+            && let Some(status) = learner_status(&dir.join(latest.trim()))
+        {
+            seen = latest.trim().to_string();
+            hook.set(status);
+        }
+        std::thread::sleep(Duration::from_millis(500));
+    }
+}
+
+/// The learner's status from one checkpoint folder.
+pub fn learner_status(checkpoint: &Path) -> Option<LearnerStatus> {
+    let manifest: Manifest =
+        serde_json::from_slice(&std::fs::read(checkpoint.join(MANIFEST)).ok()?).ok()?;
+    // memoVB's state: the global summary's counts N_k have one entry per component.
+    let knowledge_components = std::fs::read(checkpoint.join(KNOWLEDGE))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+        .and_then(|v| v["total"]["n"]["dim"][0].as_u64())
+        .map(|k| k as usize);
+    Some(LearnerStatus {
+        tasks_learned: manifest.tasks_done,
+        knowledge_components,
+        latest_r_row: manifest.rows.last().cloned(),
+        source: Some(checkpoint.display().to_string()),
+    })
+}
