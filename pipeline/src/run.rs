@@ -295,7 +295,11 @@ pub fn run_one(
     }
     let scorer: ScorerFactory = match mode {
         EvalMode::Sim | EvalMode::Auto => {
-            let (episodes, max_steps) = (cfg.eval.episodes_per_task, cfg.eval.max_steps);
+            let (episodes, spec, workers) = (
+                cfg.eval.episodes_per_task,
+                cfg.eval.rollout_spec(),
+                cfg.eval.workers,
+            );
             Arc::new(move || {
                 let sim = sim.clone();
                 let start = move || {
@@ -304,7 +308,7 @@ pub fn run_one(
                         message: format!("{e:#}"),
                     })
                 };
-                Some(Box::new(SimScorer::new(start, episodes, max_steps)) as Box<dyn Scorer>)
+                Some(Box::new(SimScorer::new(start, episodes, spec, workers)) as Box<dyn Scorer>)
             })
         }
         EvalMode::Offline => {

@@ -27,6 +27,21 @@ pub const CW10: [&str; 10] = [
     "peg-unplug-side-v3",
 ];
 
+/// The validation sequence of Meta-World v3 tasks, disjoint from CW10: what presets and
+/// methods are tuned on, so that CW10 gives final numbers only.
+pub const VAL10: [&str; 10] = [
+    "reach-v3",
+    "door-open-v3",
+    "drawer-close-v3",
+    "button-press-v3",
+    "window-open-v3",
+    "faucet-open-v3",
+    "handle-pull-v3",
+    "coffee-button-v3",
+    "pick-place-v3",
+    "peg-insert-side-v3",
+];
+
 /// Names of Meta-World's 39-d observation (hand, gripper, two objects' pose, the previous
 /// frame's 18 values, goal).
 pub fn metaworld_state_names() -> Vec<String> {
@@ -116,12 +131,26 @@ pub struct TaskExport {
     pub frames: usize,
     /// Wall time for the task, seconds.
     pub seconds: f64,
+    /// Steps of each written (successful) episode, in order: what an evaluation horizon must
+    /// cover.
+    pub lengths: Vec<usize>,
 }
 
 impl TaskExport {
     /// Expert success rate over the attempts.
     pub fn success_rate(&self) -> f64 {
         self.successes as f64 / self.attempts.max(1) as f64
+    }
+
+    /// The `q`-quantile (0..=1, nearest rank) of the written episodes' lengths; 0 when none.
+    pub fn length_quantile(&self, q: f64) -> usize {
+        let mut sorted = self.lengths.clone();
+        sorted.sort_unstable();
+        if sorted.is_empty() {
+            return 0;
+        }
+        let rank = (q.clamp(0.0, 1.0) * sorted.len() as f64).ceil() as usize;
+        sorted[rank.clamp(1, sorted.len()) - 1]
     }
 }
 
@@ -274,6 +303,7 @@ pub fn export_demos(
             successes: 0,
             frames: 0,
             seconds: 0.0,
+            lengths: Vec::new(),
         };
         let max_attempts = cfg.episodes_per_task * cfg.attempts_factor.max(1);
         while rep.episodes < cfg.episodes_per_task && rep.attempts < max_attempts {
@@ -305,6 +335,7 @@ pub fn export_demos(
                 metadata,
             };
             rep.frames += ep.len();
+            rep.lengths.push(ep.len());
             writer.add_episode(&ep)?;
             rep.episodes += 1;
         }

@@ -53,6 +53,15 @@ pub struct EvalConfig {
     pub episodes_per_task: usize,
     /// Step limit of one rollout (`sim`).
     pub max_steps: usize,
+    /// Actions of each chunk executed before the policy plans again (`sim`; 0: the whole
+    /// chunk).
+    #[serde(default)]
+    pub execute: usize,
+    /// Simulator processes a task's rollouts run on side by side (`sim`), answered by the
+    /// policy in one batch per round; results depend on it (the policy's noise is drawn per
+    /// batch), not on the machine.
+    #[serde(default = "default_workers")]
+    pub workers: usize,
     /// How rows of R are measured.
     #[serde(default)]
     pub mode: EvalMode,
@@ -62,11 +71,23 @@ pub struct EvalConfig {
     pub holdout: f64,
 }
 
+fn default_workers() -> usize {
+    1
+}
+
 fn default_holdout() -> f64 {
     0.1
 }
 
 impl EvalConfig {
+    /// The rollouts' step limit and replanning.
+    pub fn rollout_spec(&self) -> crate::RolloutSpec {
+        crate::RolloutSpec {
+            max_steps: self.max_steps,
+            execute: self.execute,
+        }
+    }
+
     /// Checks every field; errors name the key (`eval.max_steps`, ...).
     pub fn validate(&self) -> Result<(), Error> {
         let bad = |key: &'static str, value: String, reason: &str| Error::Config {
@@ -77,6 +98,7 @@ impl EvalConfig {
         for (key, v) in [
             ("eval.episodes_per_task", self.episodes_per_task),
             ("eval.max_steps", self.max_steps),
+            ("eval.workers", self.workers),
         ] {
             if v == 0 {
                 return Err(bad(key, v.to_string(), "must be at least 1"));

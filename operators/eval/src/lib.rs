@@ -9,10 +9,12 @@
 mod config;
 mod offline;
 mod operator;
+mod parallel;
 
 pub use config::{EvalConfig, EvalMode, held_out_count};
 pub use offline::{OfflineScorer, chunk_error};
 pub use operator::{EvalFailure, EvalRequest, EvalRow, EvalStage, Evaluate, OnTask};
+pub use parallel::parallel_rollouts;
 
 use stellar_data::{Environment, Observation, ResetRequest, Task};
 
@@ -85,26 +87,30 @@ pub trait Scorer {
     fn score(&mut self, policy: &mut dyn ChunkPolicy, task: &Task) -> Result<Score>;
 }
 
-/// Closed-loop scoring: the success rate of `episodes` rollouts of at most `max_steps` steps
-/// in an environment started on first use.
+/// Closed-loop scoring: the success rate of `episodes` rollouts of at most `max_steps` steps,
+/// run on `workers` environments (processes, for the simulator server) started on first use,
+/// in lockstep ([`parallel_rollouts`]).
 pub struct SimScorer<F, E> {
-    /// Starts the environment.
+    /// Starts one environment.
     pub environment: F,
     /// Rollouts per task.
     pub episodes: usize,
-    /// Step limit of a rollout.
-    pub max_steps: usize,
-    env: Option<E>,
+    /// Step limit and replanning of a rollout.
+    pub spec: RolloutSpec,
+    /// Environments run side by side.
+    pub workers: usize,
+    envs: Vec<E>,
 }
 
 impl<F, E> SimScorer<F, E> {
-    /// A scorer that starts its environment with `environment` when first used.
-    pub fn new(environment: F, episodes: usize, max_steps: usize) -> Self {
+    /// A scorer that starts `workers` environments with `environment` when first used.
+    pub fn new(environment: F, episodes: usize, spec: RolloutSpec, workers: usize) -> Self {
         Self {
             environment,
             episodes,
-            max_steps,
-            env: None,
+            spec,
+            workers: workers.max(1),
+            envs: Vec::new(),
         }
     }
 }
@@ -112,16 +118,13 @@ impl<F, E> SimScorer<F, E> {
 impl<F, E> Scorer for SimScorer<F, E>
 where
     F: FnMut() -> Result<E>,
-    E: Environment,
+    E: Environment + Send,
 {
     fn score(&mut self, policy: &mut dyn ChunkPolicy, task: &Task) -> Result<Score> {
-        if self.env.is_none() {
-            self.env = Some((self.environment)()?);
+        while self.envs.len() < self.workers.min(self.episodes.max(1)) {
+            self.envs.push((self.environment)()?);
         }
-        let Some(env) = self.env.as_mut() else {
-            return Ok(Score::default());
-        };
-        let (_, rollouts) = success_rate(env, policy, task, self.episodes, self.max_steps)?;
+        let rollouts = parallel_rollouts(&mut self.envs, policy, task, self.episodes, self.spec)?;
         Ok(Score::of(
             rollouts
                 .iter()
@@ -144,14 +147,54 @@ pub trait ChunkPolicy {
     fn finish(&mut self) -> std::result::Result<(), String> {
         Ok(())
     }
-    /// Called at the start of each episode.
+    /// Called at the start of each episode (of rollout slot 0).
     fn reset(&mut self) {}
-    /// The next chunk of actions (each of the environment's action width) for `task`.
+    /// The next chunk of actions (each of the environment's action width) for `task` (in
+    /// rollout slot 0).
     fn act(
         &mut self,
         task: &Task,
         observation: &Observation,
     ) -> std::result::Result<Vec<Vec<f32>>, String>;
+    /// Called when rollout slot `slot` starts an episode (several rollouts can be under way
+    /// at once, one per slot). The default is [`ChunkPolicy::reset`], right for a policy
+    /// without per-episode state.
+    fn reset_slot(&mut self, slot: usize) {
+        let _ = slot;
+        self.reset();
+    }
+    /// One chunk per observation, `observations[i]` that of rollout slot `slots[i]`: every
+    /// slot waiting for actions at once, so a policy can answer them in one batch. The
+    /// default acts on them one by one, right for a policy without per-episode state.
+    fn act_slots(
+        &mut self,
+        task: &Task,
+        slots: &[usize],
+        observations: &[&Observation],
+    ) -> std::result::Result<Vec<Vec<Vec<f32>>>, String> {
+        let _ = slots;
+        observations.iter().map(|o| self.act(task, o)).collect()
+    }
+}
+
+/// How a rollout drives its policy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RolloutSpec {
+    /// Step limit of the episode.
+    pub max_steps: usize,
+    /// Actions of each chunk executed before the policy sees a fresh observation and plans
+    /// again (receding horizon); 0 executes the whole chunk.
+    pub execute: usize,
+}
+
+impl RolloutSpec {
+    /// At most `max_steps` steps, every chunk executed whole.
+    pub fn whole_chunks(max_steps: usize) -> Self {
+        Self {
+            max_steps,
+            execute: 0,
+        }
+    }
 }
 
 /// The outcome of one rollout.
@@ -165,17 +208,9 @@ pub struct Rollout {
     pub steps: usize,
 }
 
-/// Runs one episode of `task` from `seed`, at most `max_steps` steps.
-pub fn rollout(
-    env: &mut dyn Environment,
-    policy: &mut dyn ChunkPolicy,
-    task: &Task,
-    seed: u64,
-    max_steps: usize,
-) -> Result<Rollout> {
-    // Datasets may carry only the instruction; the environment knows its tasks' names.
-    let name = task
-        .name
+/// The name the environment knows `task` by: datasets may carry only the instruction.
+pub(crate) fn env_task_name(env: &dyn Environment, task: &Task) -> String {
+    task.name
         .clone()
         .or_else(|| {
             env.spec()
@@ -184,7 +219,51 @@ pub fn rollout(
                 .find(|t| t.instruction == task.instruction)
                 .and_then(|t| t.name.clone())
         })
-        .unwrap_or_else(|| task.instruction.clone());
+        .unwrap_or_else(|| task.instruction.clone())
+}
+
+/// Refuses an empty chunk or an action that is not `action_dim` finite values; cuts the chunk
+/// to what `spec` executes of it with `steps` of the episode taken.
+pub(crate) fn checked_chunk(
+    mut chunk: Vec<Vec<f32>>,
+    action_dim: usize,
+    spec: RolloutSpec,
+    steps: usize,
+    name: &str,
+) -> Result<Vec<Vec<f32>>> {
+    if chunk.is_empty() {
+        return Err(Error::Policy {
+            task: name.to_string(),
+            message: "returned an empty action chunk".into(),
+        });
+    }
+    if let Some(bad) = chunk
+        .iter()
+        .find(|a| a.len() != action_dim || a.iter().any(|v| !v.is_finite()))
+    {
+        return Err(Error::Policy {
+            task: name.to_string(),
+            message: format!(
+                "returned action {bad:?}; the environment takes {action_dim} finite values"
+            ),
+        });
+    }
+    if spec.execute > 0 {
+        chunk.truncate(spec.execute);
+    }
+    chunk.truncate(spec.max_steps.saturating_sub(steps));
+    Ok(chunk)
+}
+
+/// Runs one episode of `task` from `seed`, as `spec` says.
+pub fn rollout(
+    env: &mut dyn Environment,
+    policy: &mut dyn ChunkPolicy,
+    task: &Task,
+    seed: u64,
+    spec: RolloutSpec,
+) -> Result<Rollout> {
+    let name = env_task_name(env, task);
     let env_err = |source| Error::Environment {
         task: name.clone(),
         source,
@@ -196,31 +275,14 @@ pub fn rollout(
     policy.reset();
     let mut observation = start.observation;
     let mut steps = 0;
-    while steps < max_steps {
-        let mut chunk = policy
+    while steps < spec.max_steps {
+        let chunk = policy
             .act(task, &observation)
             .map_err(|message| Error::Policy {
                 task: name.clone(),
                 message,
             })?;
-        if chunk.is_empty() {
-            return Err(Error::Policy {
-                task: name.clone(),
-                message: "returned an empty action chunk".into(),
-            });
-        }
-        if let Some(bad) = chunk
-            .iter()
-            .find(|a| a.len() != action_dim || a.iter().any(|v| !v.is_finite()))
-        {
-            return Err(Error::Policy {
-                task: name.clone(),
-                message: format!(
-                    "returned action {bad:?}; the environment takes {action_dim} finite values"
-                ),
-            });
-        }
-        chunk.truncate(max_steps - steps);
+        let chunk = checked_chunk(chunk, action_dim, spec, steps, &name)?;
         let outcome = env.step_chunk(&chunk).map_err(env_err)?;
         steps += outcome.executed.max(1);
         if outcome.success {
@@ -248,7 +310,7 @@ pub fn success_rate(
     policy: &mut dyn ChunkPolicy,
     task: &Task,
     episodes: usize,
-    max_steps: usize,
+    spec: RolloutSpec,
 ) -> Result<(f64, Vec<Rollout>)> {
     let mut rollouts = Vec::with_capacity(episodes);
     for i in 0..episodes {
@@ -257,7 +319,7 @@ pub fn success_rate(
             policy,
             task,
             EVAL_SEED_OFFSET + i as u64,
-            max_steps,
+            spec,
         )?);
     }
     let wins = rollouts.iter().filter(|r| r.success).count();

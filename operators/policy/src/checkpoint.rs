@@ -45,7 +45,7 @@ pub fn to_bytes(policy: &StellarPolicy, path: &Path) -> Result<Vec<u8>> {
         ),
         (FORMAT_KEY.to_owned(), FORMAT.to_owned()),
     ]);
-    tensors_to_bytes(policy.var_store().variables(), meta, path)
+    tensors_to_bytes(policy.saved_variables(), meta, path)
 }
 
 /// Float32 tensors (on any device) and string metadata as safetensors bytes, sorted by name;
@@ -158,7 +158,6 @@ pub fn load(path: &Path, device: Option<DeviceSpec>) -> Result<StellarPolicy> {
         cfg.device = d;
     }
     let mut policy = StellarPolicy::new(cfg)?;
-    policy.set_training(false);
     let st = SafeTensors::deserialize(&bytes).map_err(|e| file_err(path, e))?;
     let vars = policy.var_store_mut().variables();
     if st.len() != vars.len() {
@@ -174,5 +173,7 @@ pub fn load(path: &Path, device: Option<DeviceSpec>) -> Result<StellarPolicy> {
     for (name, mut var) in vars {
         copy_tensor_into(&st, &name, &mut var, path)?;
     }
+    // After loading, so moving averages (when saved) are swapped in over the loaded weights.
+    policy.set_training(false);
     Ok(policy)
 }

@@ -6,6 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+pub use crate::normalize::NormalizeConfig;
 
 /// Which network the configuration builds (the paper's method and its ablations, Table 4).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -342,6 +343,13 @@ pub struct NetworkConfig {
     /// Diffusion (default: [`EdmConfig::paper`]).
     #[serde(default = "EdmConfig::paper")]
     pub edm: EdmConfig,
+    /// Normalisation of the state and the actions from the data seen so far (default: off).
+    #[serde(default)]
+    pub normalize: NormalizeConfig,
+    /// Decay of the moving average of the weights that evaluation uses (0: none, evaluate
+    /// the last step's weights; see [`crate::ema`]).
+    #[serde(default)]
+    pub ema_decay: f64,
     /// Loss weights.
     pub loss: LossWeights,
 }
@@ -421,6 +429,8 @@ impl NetworkConfig {
                 hidden: 128,
             },
             edm: EdmConfig::paper(),
+            normalize: NormalizeConfig::default(),
+            ema_decay: 0.0,
             loss: LossWeights::paper(),
         }
     }
@@ -458,6 +468,7 @@ impl NetworkConfig {
         }
         pos("chunk", self.chunk)?;
         pos("width", self.width)?;
+        prob("ema_decay", self.ema_decay)?;
         pos("text.dim", self.text.dim)?;
         if self.vision.channels.is_empty() {
             return Err(Error::config(

@@ -10,10 +10,12 @@
 pub mod checkpoint;
 pub mod config;
 pub mod edm;
+pub mod ema;
 pub mod error;
 pub mod knowledge_embed;
 pub mod loss;
 pub mod mlp;
+pub mod normalize;
 pub mod moe;
 pub mod policy;
 pub mod posenc;

@@ -9,7 +9,9 @@ use tch::{Device, Kind, Tensor, nn, nn::Module};
 use crate::config::{PolicyConfig, Variant};
 use crate::error::{Error, Result};
 use crate::knowledge_embed::KnowledgeEmbedding;
+use crate::ema::{Ema, shadow_name};
 use crate::loss::{LossDict, LossTerms, total_loss};
+use crate::normalize::Normalizers;
 use crate::prior::{KnowledgePrior, KnowledgeSnapshotTensors, check_prior};
 use crate::transformer::{Conditioning, DenoisingHead};
 use crate::vae::{HierVae, TaskVae, VaeInput, VaeOutput};
@@ -80,6 +82,8 @@ pub struct StellarPolicy {
     latent: LatentEncoder,
     know: Option<KnowledgeEmbedding>,
     head: DenoisingHead,
+    norm: Normalizers,
+    ema: Option<Ema>,
     task_prior: Box<dyn KnowledgePrior>,
     skill_prior: Box<dyn KnowledgePrior>,
     train: bool,
@@ -120,6 +124,15 @@ impl StellarPolicy {
         };
         let know = (levels > 0).then(|| KnowledgeEmbedding::new(&(&lat_p / "know"), &cfg, levels));
         let head = DenoisingHead::new(&(&head_p / "head"), &cfg);
+        let norm = Normalizers::new(
+            &root,
+            cfg.normalize,
+            cfg.data.proprio_dim,
+            cfg.data.action_dim,
+            cfg.edm.sigma_data,
+        );
+        // After every trainable variable exists: each gets its shadow.
+        let ema = (cfg.ema_decay > 0.0).then(|| Ema::new(&vs, cfg.ema_decay));
         let d = cfg.vae.latent_dim;
         Ok(StellarPolicy {
             task_prior: Box::new(KnowledgeSnapshotTensors::standard_normal(d, device)?),
@@ -131,6 +144,8 @@ impl StellarPolicy {
             latent,
             know,
             head,
+            norm,
+            ema,
             train: true,
             queue: VecDeque::new(),
         })
@@ -160,9 +175,42 @@ impl StellarPolicy {
             .map(|t| t.numel() as i64)
             .sum()
     }
-    /// Dropout and sampled routing on (`true`) or off.
+    /// Dropout and sampled routing on (`true`) or off. With `model.ema_decay` set, evaluation
+    /// mode also swaps the weights' moving averages in, and training mode swaps them out.
     pub fn set_training(&mut self, train: bool) {
         self.train = train;
+        if let Some(ema) = &mut self.ema
+            && ema.swapped() == train
+        {
+            ema.swap();
+        }
+    }
+
+    /// Moves the weights' moving averages after the task's optimisation step `step` (nothing
+    /// without `model.ema_decay`; call in training mode, after the optimiser's update).
+    pub fn update_ema(&mut self, step: usize) {
+        if let Some(ema) = &mut self.ema {
+            ema.update(step);
+        }
+    }
+
+    /// Every variable by the name it is saved under: in evaluation mode with moving averages
+    /// swapped in, each weight and its shadow trade places again, so a checkpoint holds the
+    /// trained weights under their own names whatever the mode.
+    pub fn saved_variables(&self) -> Vec<(String, Tensor)> {
+        let mut vars = self.vs.variables();
+        if let Some(ema) = &self.ema
+            && ema.swapped()
+        {
+            for name in ema.names() {
+                let shadow = shadow_name(name);
+                if let (Some(w), Some(s)) = (vars.remove(name), vars.remove(&shadow)) {
+                    vars.insert(name.to_string(), s);
+                    vars.insert(shadow, w);
+                }
+            }
+        }
+        vars.into_iter().collect()
     }
     /// Whether it is in training mode.
     pub fn is_training(&self) -> bool {
@@ -227,7 +275,9 @@ impl StellarPolicy {
             .iter()
             .map(|(k, v)| (k.clone(), v.to_device(dev)))
             .collect();
-        let proprio = self.obs.encode_proprio(&obs.proprio.to_device(dev), b)?;
+        let proprio = self
+            .obs
+            .encode_proprio(&self.norm.state(&obs.proprio.to_device(dev)), b)?;
         let e_obs = if self.cfg.data.cameras.is_empty() {
             self.obs.state_token(&proprio)
         } else {
@@ -305,6 +355,18 @@ impl StellarPolicy {
             },
             vae,
         ))
+    }
+
+    /// Merges a task's own samples into the normalisation statistics and fixes the maps for
+    /// the task (`states [N, P]`, `actions [N, A]`, one action per sample; call once when the
+    /// task starts, never on a resume inside it). Does nothing when normalisation is off.
+    pub fn observe_normalization(&mut self, states: &Tensor, actions: &Tensor) -> Result<()> {
+        self.norm.observe(states, actions)
+    }
+
+    /// Whether the configuration normalises the state or the actions.
+    pub fn normalizes(&self) -> bool {
+        self.norm.enabled()
     }
 
     /// The denoising head (for analysis and benchmarks).
@@ -403,7 +465,9 @@ impl StellarPolicy {
             if noise.size() != want {
                 return Err(Error::shape("noise", format!("{want:?}"), noise.size()));
             }
-            Ok(self.head.sample_from(&cond, noise))
+            Ok(self
+                .norm
+                .denormalize_actions(&self.head.sample_from(&cond, noise)))
         })
     }
 
@@ -421,7 +485,9 @@ impl StellarPolicy {
         let (cond, vae) = self.conditioning(&batch.obs, self.train)?;
         let b = cond.lang.size()[0];
         self.check_actions(&batch.actions, b)?;
-        let actions = batch.actions.to_device(self.device()).to_kind(Kind::Float);
+        let actions = self
+            .norm
+            .actions(&batch.actions.to_device(self.device()).to_kind(Kind::Float));
         let (sm, bal) = match sigma {
             Some(s) => {
                 self.head
@@ -455,7 +521,7 @@ impl Policy for StellarPolicy {
     fn predict_action_chunk(&self, obs: &Observation) -> Result<Tensor> {
         tch::no_grad(|| {
             let (cond, _) = self.conditioning(obs, false)?;
-            Ok(self.head.sample(&cond))
+            Ok(self.norm.denormalize_actions(&self.head.sample(&cond)))
         })
     }
 

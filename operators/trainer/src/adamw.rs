@@ -94,6 +94,11 @@ impl AdamW {
         }
     }
 
+    /// Sets the learning rate of the next steps (a schedule's rate of the coming step).
+    pub fn set_lr(&mut self, lr: f64) {
+        self.cfg.lr = lr;
+    }
+
     /// Steps taken.
     pub fn step_count(&self) -> u64 {
         self.step

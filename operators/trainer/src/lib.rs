@@ -9,6 +9,7 @@ mod batch;
 mod error;
 mod latent;
 mod model;
+mod schedule;
 mod train;
 mod trainer;
 
@@ -17,6 +18,7 @@ pub use crate::batch::{image_tensor, observation, training_batch};
 pub use crate::error::{Error, Result};
 pub use crate::latent::EncodeLatents;
 pub use crate::model::{Inspection, PolicyModel, prior_tensors};
+pub use crate::schedule::{LrDecay, LrSchedule};
 pub use crate::train::{
     LatentRequest, StepLog, TaskCheckpoint, TaskDone, TaskLog, TaskProgress, TaskResume,
     TaskTraining, Train, TrainFailure, TrainStage, TrainStreams, TrainerConfig,

@@ -5,6 +5,7 @@
 //! trains) to `latent` and `evaluate` with each request; it takes no optimisation step until
 //! the reply is back, so a lent model is never changed under a reader.
 
+use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use ndarray::Array2;
@@ -42,9 +43,9 @@ pub struct PolicyModel<E: TextEncoder> {
     device: Device,
     /// TS-Stellar: the skill space of the latest update and the task it was trained for.
     skills: Option<(Arc<SkillKnowledge>, usize)>,
-    /// TS-Stellar at evaluation: the skill latents of the episode so far and the mixture
-    /// inferred from them (the skill prior in use).
-    episode_skill: Vec<Vec<f64>>,
+    /// TS-Stellar at evaluation: the skill latents of each rollout slot's episode so far, and
+    /// the mixture last inferred from them (the skill prior in use).
+    episode_skill: BTreeMap<usize, Vec<Vec<f64>>>,
     eval_skill_prior: Option<KnowledgeSnapshot>,
 }
 
@@ -69,7 +70,7 @@ impl<E: TextEncoder> PolicyModel<E> {
             cameras,
             device,
             skills: None,
-            episode_skill: Vec::new(),
+            episode_skill: BTreeMap::new(),
             eval_skill_prior: None,
         })
     }
@@ -153,16 +154,26 @@ impl<E: TextEncoder> PolicyModel<E> {
     /// inferred from them with the learned global sticks ([`SkillKnowledge::inferred_snapshot`]):
     /// the task index is not looked up. Does nothing for the other variants.
     pub fn infer_skill_prior(&mut self, task: &Task, obs: &EnvObservation) -> Result<()> {
+        self.infer_skill_prior_in(0, task, obs)
+    }
+
+    /// [`Self::infer_skill_prior`] for the episode of rollout slot `slot`.
+    pub fn infer_skill_prior_in(
+        &mut self,
+        slot: usize,
+        task: &Task,
+        obs: &EnvObservation,
+    ) -> Result<()> {
         let Some((space, _)) = &self.skills else {
             return Ok(());
         };
         let space = Arc::clone(space);
         let sample = env_sample(task, obs);
         let z = self.encode_latents(&[&sample], 1, false)?;
-        self.episode_skill
-            .extend(z.outer_iter().map(|r| r.to_vec()));
-        let n = self.episode_skill.len();
-        let flat: Vec<f64> = self.episode_skill.iter().flatten().copied().collect();
+        let episode = self.episode_skill.entry(slot).or_default();
+        episode.extend(z.outer_iter().map(|r| r.to_vec()));
+        let n = episode.len();
+        let flat: Vec<f64> = episode.iter().flatten().copied().collect();
         let window = Array2::from_shape_vec((n, z.ncols()), flat)
             .map_err(|e| Error::Data(format!("episode skill latents: {e}")))?;
         let Some(snapshot) = space.inferred_snapshot(window.view())? else {
@@ -302,18 +313,62 @@ impl<E: TextEncoder> PolicyModel<E> {
         Ok(self.policy.routing_sensitivity(&oa, &ob)?)
     }
 
+    /// Merges a task's own samples into the policy's normalisation statistics (their states
+    /// and each sample's first action, so every demonstrated step counts once). Nothing when
+    /// the policy does not normalise.
+    pub fn observe_normalization(&mut self, own: &[ChunkSample]) -> Result<()> {
+        if !self.policy.normalizes() || own.is_empty() {
+            return Ok(());
+        }
+        let (p, a) = (own[0].state.len(), own[0].action_dim);
+        let mut states = Vec::with_capacity(own.len() * p);
+        let mut actions = Vec::with_capacity(own.len() * a);
+        for s in own {
+            if s.state.len() != p || s.action_dim != a || s.actions.len() < a {
+                return Err(Error::Data(format!(
+                    "episode {} frame {}: {} state values and {} actions of width {}, expected \
+                     {p} and width {a}",
+                    s.episode,
+                    s.frame,
+                    s.state.len(),
+                    s.actions.len(),
+                    s.action_dim
+                )));
+            }
+            states.extend_from_slice(&s.state);
+            actions.extend_from_slice(&s.actions[..a]);
+        }
+        let n = own.len() as i64;
+        let states = Tensor::from_slice(&states).view([n, p as i64]);
+        let actions = Tensor::from_slice(&actions).view([n, a as i64]);
+        Ok(self.policy.observe_normalization(&states, &actions)?)
+    }
+
     /// One action chunk for an environment observation of `task`.
     pub fn act(&mut self, task: &Task, obs: &EnvObservation) -> Result<Vec<Vec<f32>>> {
-        let sample = env_sample(task, obs);
-        let o = observation(&[&sample], &self.cameras, &mut self.text, self.device)?;
-        let chunk: Tensor = tch::no_grad(|| self.policy.predict_action_chunk(&o))?;
-        let chunk = chunk
-            .squeeze_dim(0)
-            .to_device(Device::Cpu)
-            .to_kind(tch::Kind::Float);
-        let a = chunk.size()[1] as usize;
-        let flat: Vec<f32> = Vec::<f32>::try_from(chunk.contiguous().view([-1]))?;
-        Ok(flat.chunks(a).map(<[f32]>::to_vec).collect())
+        let mut chunks = self.act_batch(task, &[obs])?;
+        chunks
+            .pop()
+            .ok_or_else(|| Error::Data("the policy returned no chunk".into()))
+    }
+
+    /// One action chunk per environment observation of `task`, sampled in one batch.
+    pub fn act_batch(
+        &mut self,
+        task: &Task,
+        observations: &[&EnvObservation],
+    ) -> Result<Vec<Vec<Vec<f32>>>> {
+        let samples: Vec<ChunkSample> = observations.iter().map(|o| env_sample(task, o)).collect();
+        let refs: Vec<&ChunkSample> = samples.iter().collect();
+        let o = observation(&refs, &self.cameras, &mut self.text, self.device)?;
+        let chunks: Tensor = tch::no_grad(|| self.policy.predict_action_chunk(&o))?;
+        let chunks = chunks.to_device(Device::Cpu).to_kind(tch::Kind::Float);
+        let (chunk, a) = (chunks.size()[1] as usize, chunks.size()[2] as usize);
+        let flat: Vec<f32> = Vec::<f32>::try_from(chunks.contiguous().view([-1]))?;
+        Ok(flat
+            .chunks(chunk * a)
+            .map(|c| c.chunks(a).map(<[f32]>::to_vec).collect())
+            .collect())
     }
 }
 
@@ -329,7 +384,11 @@ impl<E: TextEncoder> ChunkPolicy for PolicyModel<E> {
     }
 
     fn reset(&mut self) {
-        self.episode_skill.clear();
+        self.reset_slot(0);
+    }
+
+    fn reset_slot(&mut self, slot: usize) {
+        self.episode_skill.remove(&slot);
     }
 
     fn finish(&mut self) -> std::result::Result<(), String> {
@@ -350,6 +409,26 @@ impl<E: TextEncoder> ChunkPolicy for PolicyModel<E> {
         self.infer_skill_prior(task, observation)
             .map_err(|e| e.to_string())?;
         PolicyModel::act(self, task, observation).map_err(|e| e.to_string())
+    }
+
+    fn act_slots(
+        &mut self,
+        task: &Task,
+        slots: &[usize],
+        observations: &[&EnvObservation],
+    ) -> std::result::Result<Vec<Vec<Vec<f32>>>, String> {
+        if self.skills.is_none() {
+            return self.act_batch(task, observations).map_err(|e| e.to_string());
+        }
+        // TS-Stellar: each episode acts under the skill mixture of its own latents, one prior
+        // at a time.
+        let mut chunks = Vec::with_capacity(observations.len());
+        for (&slot, obs) in slots.iter().zip(observations) {
+            self.infer_skill_prior_in(slot, task, obs)
+                .map_err(|e| e.to_string())?;
+            chunks.push(PolicyModel::act(self, task, obs).map_err(|e| e.to_string())?);
+        }
+        Ok(chunks)
     }
 }
 

@@ -37,6 +37,7 @@ use crate::adamw::{AdamW, AdamWConfig};
 use crate::batch::training_batch;
 use crate::error::{Error, Result};
 use crate::model::{Inspection, PolicyModel};
+use crate::schedule::LrSchedule;
 
 /// The trainer's schedule and optimiser (paper Algorithm 2 and its hyperparameter table):
 /// Stellar's `[train]` table. Its schedule's keys sit in the table itself
@@ -48,8 +49,11 @@ pub struct TrainerConfig {
     /// Steps, batch size and the knowledge updates' timing.
     #[serde(flatten)]
     pub schedule: BatchSchedule,
-    /// AdamW learning rate.
+    /// AdamW learning rate (the peak of [`LrSchedule`]).
     pub lr: f64,
+    /// The rate over each task: warm-up and decay (default: constant `lr`).
+    #[serde(flatten)]
+    pub lr_schedule: LrSchedule,
     /// AdamW weight decay.
     pub weight_decay: f64,
     /// Global gradient-norm clip (0 disables it; default 1).
@@ -92,6 +96,7 @@ impl TrainerConfig {
         if !(self.lr.is_finite() && self.lr > 0.0) {
             return bad("train.lr", self.lr, "must be a finite number > 0");
         }
+        self.lr_schedule.validate(self.schedule.steps_per_task)?;
         for (key, v) in [
             ("train.weight_decay", self.weight_decay),
             ("train.grad_clip", self.grad_clip),
@@ -191,6 +196,9 @@ pub struct TaskResume {
 /// One task's optimisation: AdamW (fresh at the task's start) and the record of its steps.
 pub struct TaskTraining {
     opt: AdamW,
+    lr: f64,
+    lr_schedule: LrSchedule,
+    steps: usize,
     seed: u64,
     grad_clip: f64,
     tail_from: usize,
@@ -202,22 +210,30 @@ pub struct TaskTraining {
 }
 
 impl TaskTraining {
-    /// Starts task `task` with AdamW built afresh (every task starts from state a checkpoint
-    /// holds).
+    /// Starts a task whose own samples are `own`: merges them into the policy's normalisation
+    /// statistics (when it normalises) and builds AdamW afresh (every task starts from state a
+    /// checkpoint holds).
     pub fn start<E: TextEncoder>(
         model: &mut PolicyModel<E>,
         cfg: &TrainerConfig,
-        task: &Task,
+        own: &[ChunkSample],
     ) -> Result<Self> {
-        let _ = task;
+        model.observe_normalization(own)?;
+        Ok(Self::fresh(model, cfg))
+    }
+
+    fn fresh<E: TextEncoder>(model: &mut PolicyModel<E>, cfg: &TrainerConfig) -> Self {
         let opt = AdamW::new(
             model.policy().var_store(),
             AdamWConfig::new(cfg.lr, cfg.weight_decay),
         );
         model.policy_mut().set_training(true);
         let steps = cfg.schedule.steps_per_task;
-        Ok(Self {
+        Self {
             opt,
+            lr: cfg.lr,
+            lr_schedule: cfg.lr_schedule,
+            steps,
             seed: cfg.seed,
             grad_clip: cfg.grad_clip,
             tail_from: steps.saturating_sub(steps / 10 + 1),
@@ -225,19 +241,18 @@ impl TaskTraining {
             log: TaskLog::default(),
             started: Instant::now(),
             before: Duration::ZERO,
-        })
+        }
     }
 
-    /// Picks task `task` up from a checkpoint inside it: the optimiser's moments and step
-    /// count, the loss tail and the times so far (the policy and the knowledge space are
-    /// restored by their owners).
+    /// Picks a task up from a checkpoint inside it: the optimiser's moments and step count,
+    /// the loss tail and the times so far (the policy, with the normalisation the task
+    /// started with, and the knowledge space are restored by their owners).
     pub fn resume<E: TextEncoder>(
         model: &mut PolicyModel<E>,
         cfg: &TrainerConfig,
-        task: &Task,
         resume: &TaskResume,
     ) -> Result<Self> {
-        let mut t = Self::start(model, cfg, task)?;
+        let mut t = Self::fresh(model, cfg);
         t.opt
             .load_state(&resume.optimizer, &resume.optimizer_path)?;
         let p = &resume.progress;
@@ -279,6 +294,8 @@ impl TaskTraining {
         let device = model.device();
         let batch = training_batch(batch, &cameras, model.text_mut(), device)?;
         let (loss, terms) = model.policy().forward(&batch)?;
+        self.opt
+            .set_lr(self.lr_schedule.rate(self.lr, step, self.steps));
         if !terms.total.is_finite() {
             return Err(Error::Diverged {
                 task,
@@ -287,6 +304,7 @@ impl TaskTraining {
             });
         }
         self.opt.backward_step(&loss, self.grad_clip)?;
+        model.policy_mut().update_ema(step);
         stellar_data::crash_point("train-step");
         if step >= self.tail_from {
             self.tail.push(terms);
@@ -636,8 +654,8 @@ impl<'scope> Train<'scope> for Stream<'scope, TaskRound, Vec<TaskPlan>> {
                             .try_borrow_mut()
                             .map_err(|_| Error::Data("the model is still lent out".into()))
                             .and_then(|mut m| match &picked_up {
-                                Some(r) => TaskTraining::resume(&mut m, &cfg, &plan.task, r),
-                                None => TaskTraining::start(&mut m, &cfg, &plan.task),
+                                Some(r) => TaskTraining::resume(&mut m, &cfg, r),
+                                None => TaskTraining::start(&mut m, &cfg, plan.own_samples()),
                             });
                         match started {
                             Ok(training) => {

@@ -10,7 +10,7 @@ use ndarray::Array2;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use stellar_data::{Environment, Task, round_seed, task_seed};
-use stellar_eval::{ChunkPolicy, success_rate};
+use stellar_eval::{ChunkPolicy, RolloutSpec, success_rate};
 use stellar_knowledge::{KnowledgeSpace, MemoVb, SkillKnowledge, SkillState, SpaceKind};
 use stellar_memovb::{KnowledgeUpdate, exact_snapshot};
 use stellar_policy::{PolicyConfig, RoutingSensitivity, StellarPolicy, TextEncoder, Variant};
@@ -119,7 +119,7 @@ impl<E: TextEncoder> ContinualTrainer<E> {
             self.knowledge.is_some(),
             &mut rng,
         )?;
-        let mut training = TaskTraining::start(&mut self.model, &self.cfg, task)?;
+        let mut training = TaskTraining::start(&mut self.model, &self.cfg, plan.own_samples())?;
         let mut update = 0;
         for step in 0..self.cfg.schedule.steps_per_task {
             let loss = training.step(&mut self.model, task.index, step, &plan.batch(step))?;
@@ -237,7 +237,13 @@ impl<E: TextEncoder> ContinualTrainer<E> {
         let mut rates = Vec::with_capacity(tasks.len());
         for task in tasks {
             self.model.prepare(task).map_err(Error::Data)?;
-            let rate = success_rate(env, &mut self.model, task, episodes, max_steps);
+            let rate = success_rate(
+                env,
+                &mut self.model,
+                task,
+                episodes,
+                RolloutSpec::whole_chunks(max_steps),
+            );
             self.model.finish().map_err(Error::Data)?;
             rates.push(rate?.0);
         }

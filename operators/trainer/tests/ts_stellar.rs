@@ -132,6 +132,7 @@ fn trainer_cfg() -> TrainerConfig {
             k_know: 64,
         },
         lr: 1e-3,
+        lr_schedule: Default::default(),
         weight_decay: 0.0,
         grad_clip: 1.0,
         replay_fraction: 0.25,

@@ -6,12 +6,13 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use indicatif::{ProgressBar, ProgressStyle};
-use stellar_sim::{CW10, ExportConfig, ExportEvent, SimConfig, export_demos};
+use stellar_sim::{CW10, ExportConfig, ExportEvent, SimConfig, VAL10, export_demos};
 
 /// Arguments of `stellar export`.
 #[derive(clap::Args, Debug)]
 pub struct ExportArgs {
-    /// Tasks in order: `cw10`, or a comma-separated list of Meta-World names (`push-v3,reach-v3`).
+    /// Tasks in order: `cw10`, `val10` (the validation sequence presets are tuned on), or a
+    /// comma-separated list of Meta-World names (`push-v3,reach-v3`).
     #[arg(long, default_value = "cw10")]
     pub tasks: String,
     /// Successful demonstrations to record per task.
@@ -47,6 +48,8 @@ pub struct ExportArgs {
 fn task_list(spec: &str) -> anyhow::Result<Vec<String>> {
     let tasks: Vec<String> = if spec.eq_ignore_ascii_case("cw10") {
         CW10.iter().map(|s| s.to_string()).collect()
+    } else if spec.eq_ignore_ascii_case("val10") {
+        VAL10.iter().map(|s| s.to_string()).collect()
     } else {
         spec.split(',')
             .map(|s| s.trim().to_string())
@@ -118,10 +121,12 @@ pub fn run(args: &ExportArgs) -> anyhow::Result<()> {
         // `suspend` prints even when the bar is hidden (output not a terminal).
         ExportEvent::TaskDone(t) => bar.suspend(|| {
             println!(
-                "{:<22} {:>3} demos {:>6} frames  expert success {:>5.1}% ({}/{})  {:>6.1} s",
+                "{:<22} {:>3} demos {:>6} frames  length p99 {:>3} max {:>3}  expert success {:>5.1}% ({}/{})  {:>6.1} s",
                 t.task,
                 t.episodes,
                 t.frames,
+                t.length_quantile(0.99),
+                t.length_quantile(1.0),
                 100.0 * t.success_rate(),
                 t.successes,
                 t.attempts,
