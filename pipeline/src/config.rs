@@ -525,6 +525,16 @@ impl StellarConfig {
                 "T-Stellar uses the DP mixture; set variant = \"ts_stellar\" for the HDP",
             ));
         }
+        if self.eval.execute as i64 > self.model.chunk {
+            return Err(bad(
+                "eval.execute",
+                self.eval.execute.to_string(),
+                &format!(
+                    "executes more actions than a chunk holds (model.chunk = {})",
+                    self.model.chunk
+                ),
+            ));
+        }
         Ok(())
     }
 }

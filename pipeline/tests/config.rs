@@ -118,6 +118,14 @@ fn values_that_cannot_run_are_refused_naming_the_key_and_the_file() {
         ("[train]\nsteps_per_task = 0\n", "train.steps_per_task"),
         ("[eval]\nepisodes_per_task = 0\n", "eval.episodes_per_task"),
         ("[eval]\nmax_steps = 0\n", "eval.max_steps"),
+        ("[eval]\nworkers = 0\n", "eval.workers"),
+        ("[eval]\nexecute = 11\n[model]\nchunk = 10\n", "eval.execute"),
+        (
+            "[train]\nsteps_per_task = 100\nwarmup_steps = 100\n",
+            "train.warmup_steps",
+        ),
+        ("[train]\nlr_min_ratio = 1.5\n", "train.lr_min_ratio"),
+        ("[model]\nema_decay = 1.0\n", "model.ema_decay"),
         (
             "variant = \"t_stellar\"\n[train]\nn_max = 0\n",
             "train.n_max",
