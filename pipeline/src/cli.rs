@@ -18,7 +18,7 @@ pub struct Cli {
 pub enum Command {
     /// The whole system on a small Meta-World sequence: export demos, train T-Stellar and ER, evaluate, report.
     Demo(commands::demo::DemoArgs),
-    /// A continual-learning experiment on a recorded LeRobot dataset: train, evaluate closed loop, report.
+    /// A continual-learning experiment on a recorded dataset (LeRobot, or HDF5 imported on the way): train, evaluate, report.
     Run(commands::run::RunArgs),
     /// Continue a finished run on a dataset with more tasks: learn the tasks it has not seen.
     Continue(commands::continue_run::ContinueArgs),
@@ -28,6 +28,8 @@ pub enum Command {
     Serve(commands::serve::ServeArgs),
     /// A simulated fleet: N robot clients record Meta-World scripted experts as ROS 2 MCAP and upload them to `stellar serve`.
     FleetSim(commands::fleet_sim::FleetSimArgs),
+    /// Convert LIBERO / robomimic HDF5, AgiBot World HDF5 or MCAP recordings to a LeRobot v3.0 dataset.
+    Import(commands::import::ImportArgs),
     /// Export Meta-World scripted-expert demonstrations as a LeRobot v3.0 dataset (CW10 order by default).
     Export(commands::export::ExportArgs),
     /// Fit the knowledge space (DPMM or HDP, memoized VB with moves) to latents from a CSV or .npy file.
@@ -47,6 +49,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Close(args) => commands::close::run(&args),
         Command::Serve(args) => commands::serve::run(&args),
         Command::FleetSim(args) => commands::fleet_sim::run(&args),
+        Command::Import(args) => commands::import::run(&args),
         Command::Export(args) => commands::export::run(&args),
         Command::Knowledge(args) => commands::knowledge::run(&args),
         Command::Metrics(args) => commands::metrics::run(&args),

@@ -10,6 +10,7 @@ pub mod error;
 pub mod feed;
 mod feeder;
 pub mod fleet;
+pub mod import;
 mod learner;
 pub mod lock;
 pub mod rerun_log;

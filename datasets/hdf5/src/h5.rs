@@ -265,16 +265,6 @@ impl H5 {
         }
     }
 
-    /// The string attribute `name` of the group or dataset at `object`.
-    pub fn attr_string(&self, object: &str, name: &str) -> Result<String> {
-        self.attr_string_opt(object, name)?
-            .ok_or_else(|| Error::Missing {
-                path: self.path.clone(),
-                object: format!("{object}@{name}"),
-                present: self.attr_names(object).unwrap_or_default(),
-            })
-    }
-
     /// The names of the attributes of the group or dataset at `object`.
     pub fn attr_names(&self, object: &str) -> Result<Vec<String>> {
         let loc = self.location(object)?;
@@ -291,7 +281,7 @@ impl H5 {
         }
         match self.file.group(object) {
             Ok(g) => Ok((*g).clone()),
-            Err(_) => Ok((*self.dataset(object)?).clone()),
+            Err(_) => Ok((**self.dataset(object)?).clone()),
         }
     }
 

@@ -349,6 +349,26 @@ impl Hdf5Source {
         self.format
     }
 
+    /// Every file the source reads (the HDF5 files, and AgiBot World's `task_info/` lists).
+    pub fn files(&self) -> Vec<PathBuf> {
+        match &self.layout {
+            Layout::Robomimic { files, .. } => files.iter().map(|f| f.path.clone()).collect(),
+            Layout::Agibot { episodes, .. } => {
+                let mut tasks: Vec<PathBuf> = episodes
+                    .iter()
+                    .map(|e| {
+                        self.root
+                            .join("task_info")
+                            .join(format!("task_{}.json", e.task_id))
+                    })
+                    .collect();
+                tasks.dedup();
+                tasks.extend(episodes.iter().map(|e| e.path.clone()));
+                tasks
+            }
+        }
+    }
+
     /// What the reader left out and why (cameras absent or not decoded, listed episodes
     /// without their file).
     pub fn warnings(&self) -> &[String] {

@@ -6,6 +6,7 @@ pub mod continue_run;
 pub mod demo;
 pub mod export;
 pub mod fleet_sim;
+pub mod import;
 pub mod knowledge;
 pub mod metrics;
 pub mod run;

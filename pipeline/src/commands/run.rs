@@ -29,7 +29,9 @@ pub fn stop_on_signals() -> anyhow::Result<std::sync::Arc<std::sync::atomic::Ato
 /// Arguments of `stellar run`.
 #[derive(Debug, clap::Args)]
 pub struct RunArgs {
-    /// A LeRobot v3.0 / v2.1 dataset whose tasks are learned one after another.
+    /// A LeRobot v3.0 / v2.1 dataset whose tasks are learned one after another; or HDF5 data
+    /// (a LIBERO / robomimic `.hdf5` file or folder of them, one task per file; an AgiBot World
+    /// folder), imported first into `<out>/imported/<name>` (reused by later runs).
     #[arg(long)]
     pub dataset: PathBuf,
     /// Configuration file (TOML, over its preset).
@@ -111,8 +113,19 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     if let Some(mode) = args.eval {
         cfg.eval.mode = mode;
     }
+    let dataset = if args.follow {
+        if crate::import::detect(&args.dataset) == Some(crate::import::DatasetFormat::Hdf5) {
+            anyhow::bail!(
+                "{}: --follow follows a LeRobot dataset as it grows; import HDF5 data first (`stellar import`)",
+                args.dataset.display()
+            );
+        }
+        args.dataset.clone()
+    } else {
+        crate::import::resolve_dataset(&args.dataset, &args.out)?
+    };
     let exp = Experiment {
-        dataset: args.dataset.clone(),
+        dataset,
         tasks: args.tasks.clone(),
         variants: if args.variants.is_empty() {
             vec![cfg.variant]

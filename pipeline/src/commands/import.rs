@@ -1,0 +1,146 @@
+//! `stellar import`: LIBERO / robomimic HDF5, AgiBot World HDF5 and MCAP recordings written as
+//! a LeRobot v3.0 dataset (state, action, and the cameras the reader decodes as PNG images;
+//! AgiBot World's MP4 videos are not converted yet).
+
+use std::path::PathBuf;
+
+use anyhow::bail;
+use stellar_data::EpisodeSource;
+use stellar_hdf5::{Hdf5Config, Hdf5Source};
+use stellar_mcap::{InstructionSource, McapSource, RecordingLayout};
+
+use crate::import::{DatasetFormat, ImportRecord, detect, write_lerobot};
+
+/// Arguments of `stellar import`.
+#[derive(Debug, clap::Args)]
+pub struct ImportArgs {
+    /// What to convert: a LIBERO / robomimic `.hdf5` file or a folder of them (one task per
+    /// file), an AgiBot World folder (`task_info/`, `proprio_stats/`), or an `.mcap` recording
+    /// or a folder of them (one episode per file).
+    pub input: PathBuf,
+    /// The LeRobot v3.0 dataset to write (must not exist or be empty).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Leave the cameras out: a state-only dataset.
+    #[arg(long)]
+    pub no_images: bool,
+    /// LIBERO / robomimic: the instruction of every file's task, replacing the file's
+    /// (robomimic files carry no language: by default the task is the environment's name).
+    #[arg(long)]
+    pub instruction: Option<String>,
+    /// LIBERO / robomimic: the `obs/` datasets concatenated into the state, comma separated
+    /// (default LIBERO `ee_states,gripper_states`; robomimic
+    /// `robot0_eef_pos,robot0_eef_quat,robot0_gripper_qpos`).
+    #[arg(long, value_delimiter = ',')]
+    pub state_keys: Vec<String>,
+    /// Frames per second, replacing the file's rate (HDF5), or the rate recordings are
+    /// resampled to (MCAP, default 30).
+    #[arg(long)]
+    pub fps: Option<u32>,
+    /// MCAP: JointState topics of the state, in order, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "/joint_states")]
+    pub state_topic: Vec<String>,
+    /// MCAP: JointState command topics of the action, in order, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "/joint_command")]
+    pub action_topic: Vec<String>,
+    /// MCAP: a `std_msgs/msg/String` topic holding the instruction; default the
+    /// `instruction` key of the recording's `task` metadata record.
+    #[arg(long)]
+    pub instruction_topic: Option<String>,
+}
+
+impl ImportArgs {
+    /// The HDF5 readers' configuration these arguments ask for.
+    pub fn hdf5_config(&self) -> Hdf5Config {
+        let mut cfg = Hdf5Config::default();
+        if self.no_images {
+            cfg = cfg.without_cameras();
+        }
+        for layout in [&mut cfg.libero, &mut cfg.robomimic] {
+            if !self.state_keys.is_empty() {
+                layout.state_keys = self.state_keys.clone();
+            }
+            layout.instruction = self.instruction.clone();
+            layout.fps = self.fps.map(|f| f as f32);
+        }
+        cfg.agibot.fps = self.fps.map(|f| f as f32);
+        cfg
+    }
+
+    /// The MCAP recordings' layout these arguments ask for.
+    pub fn mcap_layout(&self) -> RecordingLayout {
+        RecordingLayout::new(
+            self.state_topic.clone(),
+            self.action_topic.clone(),
+            match &self.instruction_topic {
+                Some(t) => InstructionSource::Topic(t.clone()),
+                None => InstructionSource::Metadata {
+                    name: "task".into(),
+                    key: "instruction".into(),
+                },
+            },
+            f64::from(self.fps.unwrap_or(30)),
+        )
+    }
+}
+
+/// Runs `stellar import`.
+pub fn run(args: &ImportArgs) -> anyhow::Result<()> {
+    let started = std::time::Instant::now();
+    let mut progress = |n: usize| {
+        if n % 50 == 0 {
+            eprintln!("  {n} episodes");
+        }
+    };
+    let (summary, what) = match detect(&args.input) {
+        Some(DatasetFormat::Hdf5) => {
+            let mut source = Hdf5Source::open(&args.input, &args.hdf5_config())?;
+            for w in source.warnings() {
+                eprintln!("warning: {w}");
+            }
+            let record = ImportRecord::of(&source, !args.no_images)?;
+            let what = format!(
+                "{} ({}, {} tasks)",
+                args.input.display(),
+                source.format().name(),
+                source.spec().tasks.len()
+            );
+            let summary = write_lerobot(
+                &mut source,
+                &args.input,
+                &args.out,
+                Some(&record),
+                &mut progress,
+            )?;
+            (summary, what)
+        }
+        Some(DatasetFormat::Mcap) => {
+            let layout = args.mcap_layout();
+            let mut source = if args.input.is_dir() {
+                McapSource::open_dir(&args.input, layout)?
+            } else {
+                McapSource::open(vec![args.input.clone()], layout)?
+            };
+            let what = format!("{} (MCAP)", args.input.display());
+            let summary = write_lerobot(&mut source, &args.input, &args.out, None, &mut progress)?;
+            (summary, what)
+        }
+        Some(DatasetFormat::LeRobot) => {
+            bail!("{} is a LeRobot dataset already", args.input.display())
+        }
+        None => bail!(
+            "{}: neither HDF5 (a .hdf5 / .h5 file, a folder of them, an AgiBot World folder) nor MCAP",
+            args.input.display()
+        ),
+    };
+    println!(
+        "wrote {} episodes, {} frames, {} tasks, {:.1} MB from {what} to {} in {:.1} s",
+        summary.episodes,
+        summary.frames,
+        summary.tasks,
+        summary.bytes as f64 / 1e6,
+        summary.root.display(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}

@@ -1,0 +1,189 @@
+//! `stellar run` and `stellar import` on HDF5 data written by h5py in LIBERO's and AgiBot
+//! World's layouts (`datasets/hdf5/python/write_fixtures.py`): each trains on the cpu-small
+//! preset and is evaluated offline (no LIBERO simulator here; AgiBot World has none); the
+//! import holds the values the script wrote and a second run reuses it.
+#![allow(clippy::unwrap_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::Value;
+use stellar_lerobot::LeRobotDataset;
+use stellar_report::{Measure, read_csv};
+
+const CONFIG: &str = r#"
+preset = "cpu-small"
+[train]
+steps_per_task = 10
+batch_size = 8
+n_dp = 5
+n_max = 10
+k_know = 32
+torch_threads = 1
+[eval]
+episodes_per_task = 1
+max_steps = 20
+holdout = 0.25
+"#;
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// Writes the fixtures with h5py into `dir`: LIBERO files of 4 demonstrations (128 x 128
+/// cameras), an AgiBot World folder of 2 tasks x 4 episodes.
+fn write_fixtures(dir: &Path) -> Value {
+    let env = Command::new("bash")
+        .arg(repo().join("scripts/hdf5-env.sh"))
+        .output()
+        .unwrap();
+    assert!(env.status.success(), "{}", String::from_utf8_lossy(&env.stderr));
+    let python = String::from_utf8_lossy(&env.stdout).trim().to_string();
+    let out = Command::new(python)
+        .arg(repo().join("datasets/hdf5/python/write_fixtures.py"))
+        .arg(dir)
+        .args(["--demos", "4", "--frames", "16"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_str(&std::fs::read_to_string(dir.join("expected.json")).unwrap()).unwrap()
+}
+
+fn stellar(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_stellar"))
+        .current_dir(repo())
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn text(out: &Output) -> String {
+    format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
+}
+
+fn run(data: &Path, config: &Path, out: &Path) -> Output {
+    let (data, config, out) = (
+        data.display().to_string(),
+        config.display().to_string(),
+        out.display().to_string(),
+    );
+    stellar(&[
+        "run", "--dataset", &data, "--config", &config, "--variants", "er", "--seeds", "0",
+        "--out", &out, "--rerun", "none", "--eval", "offline",
+    ])
+}
+
+/// The run learned both tasks and scored them by action error on held-out episodes.
+fn assert_offline_report(out: &Path, log: &str) {
+    assert!(log.contains("evaluation: offline"), "{log}");
+    let r = read_csv(&out.join("R_er_seed0.csv")).unwrap();
+    assert_eq!(r.measure(), Measure::ActionError);
+    assert_eq!(r.stages(), 2);
+    for (i, j) in [(0, 0), (1, 0), (1, 1)] {
+        let v = r.get(i, j).unwrap();
+        assert!(v.is_finite() && v > 0.0, "R[{i}][{j}] = {v}");
+    }
+    assert!(
+        out.join("checkpoints/er_seed0/task_1/policy.safetensors")
+            .is_file()
+    );
+}
+
+#[test]
+fn a_libero_hdf5_folder_trains_through_stellar_run_with_offline_evaluation() {
+    let dir = tempfile::tempdir().unwrap();
+    let expected = write_fixtures(dir.path());
+    let config = dir.path().join("tiny.toml");
+    std::fs::write(&config, CONFIG).unwrap();
+    let data = dir.path().join("libero");
+    let out = dir.path().join("out");
+    let o = run(&data, &config, &out);
+    let log = text(&o);
+    assert!(o.status.success(), "{log}");
+    assert!(log.contains("importing"), "{log}");
+    assert_offline_report(&out, &log);
+
+    // The import: LeRobot's LIBERO names, the cameras as images, the values h5py wrote.
+    let imported = out.join("imported/libero");
+    let ds = LeRobotDataset::open(&imported).unwrap();
+    let tasks: Vec<&str> = ds.spec().tasks.iter().map(|t| t.instruction.as_str()).collect();
+    assert_eq!(
+        tasks,
+        vec![
+            "turn on the stove and put the moka pot on it",
+            "put both the alphabet soup and the tomato sauce in the basket"
+        ]
+    );
+    assert_eq!(ds.spec().fps, 20.0);
+    for cam in ["image", "wrist_image"] {
+        let f = ds.spec().feature(&format!("observation.images.{cam}")).unwrap();
+        assert_eq!(f.shape, vec![128, 128, 3]);
+    }
+    let ep = ds.read_episode(1).unwrap();
+    let want = &expected["libero"][0]["episodes"][1];
+    assert_eq!(ep.len(), want["frames"].as_u64().unwrap() as usize);
+    for (i, f) in ep.frames.iter().enumerate() {
+        let a: Vec<f32> = want["actions"][i]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap() as f32)
+            .collect();
+        assert_eq!(f.action, a, "frame {i}");
+        let sum: u64 = f.images["wrist_image"].data().iter().map(|&b| u64::from(b)).sum();
+        assert_eq!(sum, want["cameras"]["wrist_image"][i]["sum"].as_u64().unwrap());
+    }
+
+    // A second run with the same --out reuses the import.
+    let again = run(&data, &config, &out);
+    let log = text(&again);
+    assert!(again.status.success(), "{log}");
+    assert!(!log.contains("importing"), "{log}");
+}
+
+#[test]
+fn an_agibot_world_folder_trains_through_stellar_run_and_imports_state_and_action() {
+    let dir = tempfile::tempdir().unwrap();
+    let expected = write_fixtures(dir.path());
+    let config = dir.path().join("tiny.toml");
+    std::fs::write(&config, CONFIG).unwrap();
+    let data = dir.path().join("agibot");
+    let out = dir.path().join("out");
+    let o = run(&data, &config, &out);
+    let log = text(&o);
+    assert!(o.status.success(), "{log}");
+    assert_offline_report(&out, &log);
+
+    // `stellar import` writes the same episodes: G1 joint names, the values h5py wrote.
+    let imported = dir.path().join("agibot_lerobot");
+    let o = stellar(&[
+        "import",
+        &data.display().to_string(),
+        "--out",
+        &imported.display().to_string(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let ds = LeRobotDataset::open(&imported).unwrap();
+    assert_eq!(ds.spec().fps, 30.0);
+    let names = ds.spec().feature("action").unwrap().names.clone().unwrap();
+    assert_eq!(names[0], "idx21_arm_l_joint1");
+    assert_eq!(names[15], "right_gripper");
+    let want = expected["agibot"].as_array().unwrap();
+    assert_eq!(ds.episodes().len(), want.len());
+    for (p, w) in want.iter().enumerate() {
+        let ep = ds.read_episode(p).unwrap();
+        assert_eq!(ep.task.instruction, w["instruction"].as_str().unwrap());
+        let last = w["frames"].as_u64().unwrap() as usize - 1;
+        let state: Vec<f32> = w["state"][last]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap() as f32)
+            .collect();
+        assert_eq!(ep.frames[last].state, state, "episode {p}");
+    }
+}
