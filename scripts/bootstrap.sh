@@ -20,7 +20,12 @@ PACKAGES=(
   "numpy"
   "mcap"
   "mcap-ros2-support"
+  "h5py"
 )
+
+# Debian's libhdf5, which stellar-hdf5 links, must be there before any build (and h5py's
+# writer environment for the HDF5 tests); idempotent, about a second when already done.
+"$(dirname "${BASH_SOURCE[0]}")/hdf5-env.sh" >/dev/null
 
 if [[ -f "$STAMP" ]] && [[ "$(cat "$STAMP")" == "${PACKAGES[*]}" ]]; then
   exit 0
