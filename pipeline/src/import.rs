@@ -55,7 +55,10 @@ pub fn detect(path: &Path) -> Option<DatasetFormat> {
 
 /// The LeRobot writer's configuration for the episodes of `spec`: its rate (a whole number of
 /// frames per second), state and action names, and its image features as cameras.
-pub fn writer_config(spec: &stellar_data::DatasetSpec, origin: &Path) -> anyhow::Result<WriterConfig> {
+pub fn writer_config(
+    spec: &stellar_data::DatasetSpec,
+    origin: &Path,
+) -> anyhow::Result<WriterConfig> {
     let fps = spec.fps.round();
     if !(fps >= 1.0 && (spec.fps - fps).abs() < 1e-3) {
         bail!(
@@ -76,7 +79,11 @@ pub fn writer_config(spec: &stellar_data::DatasetSpec, origin: &Path) -> anyhow:
     let mut cameras = Vec::new();
     for f in spec.cameras() {
         if f.dtype != DType::Image {
-            bail!("{}: `{}` is a video feature, which import does not write", origin.display(), f.key);
+            bail!(
+                "{}: `{}` is a video feature, which import does not write",
+                origin.display(),
+                f.key
+            );
         }
         let (Some(&height), Some(&width)) = (f.shape.first(), f.shape.get(1)) else {
             bail!("{}: `{}` has shape {:?}", origin.display(), f.key, f.shape);

@@ -37,7 +37,11 @@ fn write_fixtures(dir: &Path) -> Value {
         .arg(repo().join("scripts/hdf5-env.sh"))
         .output()
         .unwrap();
-    assert!(env.status.success(), "{}", String::from_utf8_lossy(&env.stderr));
+    assert!(
+        env.status.success(),
+        "{}",
+        String::from_utf8_lossy(&env.stderr)
+    );
     let python = String::from_utf8_lossy(&env.stdout).trim().to_string();
     let out = Command::new(python)
         .arg(repo().join("datasets/hdf5/python/write_fixtures.py"))
@@ -45,7 +49,11 @@ fn write_fixtures(dir: &Path) -> Value {
         .args(["--demos", "4", "--frames", "16"])
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     serde_json::from_str(&std::fs::read_to_string(dir.join("expected.json")).unwrap()).unwrap()
 }
 
@@ -72,8 +80,21 @@ fn run(data: &Path, config: &Path, out: &Path) -> Output {
         out.display().to_string(),
     );
     stellar(&[
-        "run", "--dataset", &data, "--config", &config, "--variants", "er", "--seeds", "0",
-        "--out", &out, "--rerun", "none", "--eval", "offline",
+        "run",
+        "--dataset",
+        &data,
+        "--config",
+        &config,
+        "--variants",
+        "er",
+        "--seeds",
+        "0",
+        "--out",
+        &out,
+        "--rerun",
+        "none",
+        "--eval",
+        "offline",
     ])
 }
 
@@ -110,7 +131,12 @@ fn a_libero_hdf5_folder_trains_through_stellar_run_with_offline_evaluation() {
     // The import: LeRobot's LIBERO names, the cameras as images, the values h5py wrote.
     let imported = out.join("imported/libero");
     let ds = LeRobotDataset::open(&imported).unwrap();
-    let tasks: Vec<&str> = ds.spec().tasks.iter().map(|t| t.instruction.as_str()).collect();
+    let tasks: Vec<&str> = ds
+        .spec()
+        .tasks
+        .iter()
+        .map(|t| t.instruction.as_str())
+        .collect();
     assert_eq!(
         tasks,
         vec![
@@ -120,7 +146,10 @@ fn a_libero_hdf5_folder_trains_through_stellar_run_with_offline_evaluation() {
     );
     assert_eq!(ds.spec().fps, 20.0);
     for cam in ["image", "wrist_image"] {
-        let f = ds.spec().feature(&format!("observation.images.{cam}")).unwrap();
+        let f = ds
+            .spec()
+            .feature(&format!("observation.images.{cam}"))
+            .unwrap();
         assert_eq!(f.shape, vec![128, 128, 3]);
     }
     let ep = ds.read_episode(1).unwrap();
@@ -134,8 +163,15 @@ fn a_libero_hdf5_folder_trains_through_stellar_run_with_offline_evaluation() {
             .map(|x| x.as_f64().unwrap() as f32)
             .collect();
         assert_eq!(f.action, a, "frame {i}");
-        let sum: u64 = f.images["wrist_image"].data().iter().map(|&b| u64::from(b)).sum();
-        assert_eq!(sum, want["cameras"]["wrist_image"][i]["sum"].as_u64().unwrap());
+        let sum: u64 = f.images["wrist_image"]
+            .data()
+            .iter()
+            .map(|&b| u64::from(b))
+            .sum();
+        assert_eq!(
+            sum,
+            want["cameras"]["wrist_image"][i]["sum"].as_u64().unwrap()
+        );
     }
 
     // A second run with the same --out reuses the import.

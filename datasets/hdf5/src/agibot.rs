@@ -363,12 +363,18 @@ pub(crate) fn read_episode(
         .collect::<Result<Vec<_>>>()?;
     let t0 = stamps[0];
     let mut frames = Vec::with_capacity(n);
-    for i in 0..n {
+    for (i, stamp) in stamps.iter().enumerate() {
         frames.push(Frame {
             frame_index: i,
-            timestamp: ((stamps[i] - t0) as f64 / 1e9) as f32,
-            state: state.iter().flat_map(|r| r.row(i).iter().copied()).collect(),
-            action: action.iter().flat_map(|r| r.row(i).iter().copied()).collect(),
+            timestamp: ((stamp - t0) as f64 / 1e9) as f32,
+            state: state
+                .iter()
+                .flat_map(|r| r.row(i).iter().copied())
+                .collect(),
+            action: action
+                .iter()
+                .flat_map(|r| r.row(i).iter().copied())
+                .collect(),
             images: BTreeMap::new(),
         });
     }

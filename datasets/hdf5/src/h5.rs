@@ -291,7 +291,10 @@ impl H5 {
     pub fn attr_string_opt(&self, object: &str, name: &str) -> Result<Option<String>> {
         let loc = self.location(object)?;
         let what = format!("{object}@{name}");
-        if !loc.attr_names().is_ok_and(|names| names.iter().any(|n| n == name)) {
+        if !loc
+            .attr_names()
+            .is_ok_and(|names| names.iter().any(|n| n == name))
+        {
             return Ok(None);
         }
         let attr = loc
@@ -348,7 +351,10 @@ impl H5 {
     /// The numeric scalar attribute `name` of `object`, or `None` when absent.
     pub fn attr_f64_opt(&self, object: &str, name: &str) -> Result<Option<f64>> {
         let loc = self.location(object)?;
-        if !loc.attr_names().is_ok_and(|names| names.iter().any(|n| n == name)) {
+        if !loc
+            .attr_names()
+            .is_ok_and(|names| names.iter().any(|n| n == name))
+        {
             return Ok(None);
         }
         let what = format!("{object}@{name}");

@@ -427,7 +427,10 @@ pub(crate) fn read_demo(
             actual.extend(have);
             return Err(h5.shape_error(
                 &object,
-                format!("({t}, {}, {}, 3) like the first demonstration's", dims[0], dims[1]),
+                format!(
+                    "({t}, {}, {}, 3) like the first demonstration's",
+                    dims[0], dims[1]
+                ),
                 actual,
             ));
         }
@@ -448,9 +451,8 @@ pub(crate) fn read_demo(
             } else {
                 px.to_vec()
             };
-            let img = Image::new(*h, *w, *c, px).map_err(|e| {
-                h5.value_error(&format!("{base}/obs/{}", cam.key), e.to_string())
-            })?;
+            let img = Image::new(*h, *w, *c, px)
+                .map_err(|e| h5.value_error(&format!("{base}/obs/{}", cam.key), e.to_string()))?;
             images.insert(cam.name.clone(), img);
         }
         frames.push(Frame {

@@ -207,11 +207,18 @@ impl Hdf5Source {
                                 file.demos[0],
                                 shape.action,
                                 shape.state,
-                                shape.cameras.iter().map(|(c, d)| (&c.key, d)).collect::<Vec<_>>(),
+                                shape
+                                    .cameras
+                                    .iter()
+                                    .map(|(c, d)| (&c.key, d))
+                                    .collect::<Vec<_>>(),
                                 f0.display(),
                                 s.action,
                                 s.state,
-                                s.cameras.iter().map(|(c, d)| (&c.key, d)).collect::<Vec<_>>()
+                                s.cameras
+                                    .iter()
+                                    .map(|(c, d)| (&c.key, d))
+                                    .collect::<Vec<_>>()
                             ),
                         });
                     }
@@ -273,7 +280,11 @@ impl Hdf5Source {
         }
         let spec = DatasetSpec {
             fps,
-            robot_type: Some(if libero { "panda".into() } else { "robosuite".into() }),
+            robot_type: Some(if libero {
+                "panda".into()
+            } else {
+                "robosuite".into()
+            }),
             features,
             tasks,
             num_episodes: items.len(),
@@ -307,7 +318,10 @@ impl Hdf5Source {
         let mut num_frames = 0;
         for (i, ep) in episodes.iter().enumerate() {
             let name = format!("task_{}", ep.task_id);
-            items.push((Item::Agibot(i), task_index(&mut tasks, &ep.instruction, Some(&name))));
+            items.push((
+                Item::Agibot(i),
+                task_index(&mut tasks, &ep.instruction, Some(&name)),
+            ));
             let h5 = H5::open(&ep.path)?;
             num_frames += h5.shape("timestamp")?.first().copied().unwrap_or(0);
         }

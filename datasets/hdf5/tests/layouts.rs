@@ -28,7 +28,11 @@ fn check_episode(ep: &Episode, want: &Value, rotated: bool) {
         for (i, rec) in frames.as_array().unwrap().iter().enumerate() {
             let img = &ep.frames[i].images[camera];
             let sum: u64 = img.data().iter().map(|&b| u64::from(b)).sum();
-            assert_eq!(sum, rec["sum"].as_u64().unwrap(), "{camera} frame {i} byte sum");
+            assert_eq!(
+                sum,
+                rec["sum"].as_u64().unwrap(),
+                "{camera} frame {i} byte sum"
+            );
             for px in rec["pixels"].as_array().unwrap() {
                 let (y, x) = (
                     px[0].as_u64().unwrap() as usize,
@@ -187,7 +191,10 @@ fn robomimic_layout_reads_other_obs_keys_as_state() {
         ..cfg.robomimic
     };
     let src = Hdf5Source::open(&file, &cfg).unwrap();
-    assert_eq!(src.spec().feature("observation.state").unwrap().shape, vec![17]);
+    assert_eq!(
+        src.spec().feature("observation.state").unwrap().shape,
+        vec![17]
+    );
     assert_eq!(src.spec().cameras().count(), 0);
     assert_eq!(read_all(src).len(), 4);
 }
