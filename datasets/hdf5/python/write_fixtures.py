@@ -216,7 +216,7 @@ def write_libero(path, task, rng, demos, lengths, size, faults=()):
     return {"file": os.path.basename(path), "instruction": instruction, "name": stem, "episodes": expected}
 
 
-def write_robomimic(path, rng, demos, t, size):
+def write_robomimic(path, rng, demos, t, size, languages=None):
     expected = []
     with h5py.File(path, "w") as f:
         grp = f.create_group("data")
@@ -270,6 +270,8 @@ def write_robomimic(path, rng, demos, t, size):
             ep.create_dataset("dones", data=dones)
             ep.attrs["num_samples"] = t
             ep.attrs["model_file"] = "<mujoco model=\"lift\"/>"
+            if languages:
+                ep.attrs["language_instruction"] = languages[i % len(languages)]
             total += t
             names.append(f"demo_{i}")
             expected.append(
@@ -286,6 +288,8 @@ def write_robomimic(path, rng, demos, t, size):
         split = max(1, len(names) - 1)
         mask.create_dataset("train", data=np.array(names[:split], dtype="S"))
         mask.create_dataset("valid", data=np.array(names[split:], dtype="S"))
+    for i, e in enumerate(expected):
+        e["instruction"] = languages[i % len(languages)] if languages else "Lift"
     return {"file": os.path.basename(path), "instruction": "Lift", "name": "Lift", "episodes": expected}
 
 
@@ -433,6 +437,13 @@ def main():
     robomimic_dir = os.path.join(out, "robomimic")
     os.makedirs(robomimic_dir, exist_ok=True)
     robomimic = write_robomimic(os.path.join(robomimic_dir, "lift_image.hdf5"), rng, 4, args.frames, 84)
+    multitask_dir = os.path.join(out, "multitask")
+    os.makedirs(multitask_dir, exist_ok=True)
+    # robomimic-style files of several tasks carry each demonstration's language on its group.
+    multitask = write_robomimic(
+        os.path.join(multitask_dir, "kitchen.hdf5"), rng, 5, args.frames, 16,
+        languages=["open the top drawer", "put the bowl on the plate"],
+    )
     agibot = write_agibot(os.path.join(out, "agibot"), rng, 3 * args.frames)
     bad = os.path.join(out, "bad")
     os.makedirs(bad, exist_ok=True)
@@ -443,7 +454,7 @@ def main():
     for fault in ("narrow_joints", "no_gripper_action"):
         write_agibot(os.path.join(bad, f"agibot_{fault}"), rng, args.frames, faults=(fault,))
     with open(os.path.join(out, "expected.json"), "w") as fh:
-        json.dump({"libero": libero, "robomimic": robomimic, "agibot": agibot}, fh)
+        json.dump({"libero": libero, "robomimic": robomimic, "multitask": multitask, "agibot": agibot}, fh)
 
 
 if __name__ == "__main__":

@@ -10,6 +10,10 @@
 //! (`(T, 128, 128, 3)` uint8), `joint_states (T, 7)`, `gripper_states (T, 2)`,
 //! `ee_states (T, 6)` (position and axis-angle), `ee_pos`, `ee_ori`.
 //!
+//! The instruction of a demonstration is its own `language_instruction` attribute when it
+//! has one (a file of several tasks), else the file's (`problem_info`, or a
+//! `data@language_instruction` attribute), else the environment's name.
+//!
 //! [`RobomimicLayout`] says which `obs/` datasets make the state and which are cameras;
 //! [`RobomimicLayout::libero`] names the state and cameras as LeRobot's LIBERO datasets do
 //! (`observation.state` = end-effector position, axis-angle and gripper: 8 values;
@@ -148,8 +152,8 @@ pub struct DemoFile {
     pub demos: Vec<String>,
     /// Frames in each demonstration (the first dimension of its `actions`).
     pub lengths: Vec<usize>,
-    /// The task's instruction.
-    pub instruction: String,
+    /// Each demonstration's instruction, in `demos` order.
+    pub instructions: Vec<String>,
     /// The task's name: LIBERO's file name without `_demo` (its BDDL problem), else the
     /// environment's name.
     pub name: String,
@@ -246,29 +250,47 @@ pub(crate) fn inspect_open(h5: &H5, layout: &RobomimicLayout) -> Result<DemoFile
         None => h5.attr_string_opt("data", "env")?,
     };
     let libero = problem_info.is_some();
-    let instruction = match (&layout.instruction, &problem_info, &env_name) {
-        (Some(i), _, _) => i.clone(),
-        (None, Some(info), _) => info
-            .get("language_instruction")
-            .and_then(Value::as_str)
-            .map(str::to_string)
-            .ok_or_else(|| {
-                h5.value_error(
-                    "data@problem_info",
-                    "has no string `language_instruction` (LIBERO writes the task's instruction there)",
-                )
-            })?,
-        (None, None, Some(env)) => env.clone(),
-        (None, None, None) => {
-            return Err(Error::Missing {
-                path: h5.path().to_path_buf(),
-                object: "data@problem_info".into(),
-                present: h5.attr_names("data").unwrap_or_default(),
-            });
-        }
+    // The file's language: LIBERO's `problem_info`, else a `language_instruction` attribute.
+    let file_language = match &problem_info {
+        Some(info) => Some(
+            info.get("language_instruction")
+                .and_then(Value::as_str)
+                .map(str::to_string)
+                .ok_or_else(|| {
+                    h5.value_error(
+                        "data@problem_info",
+                        "has no string `language_instruction` (LIBERO writes the task's instruction there)",
+                    )
+                })?,
+        ),
+        None => h5.attr_string_opt("data", "language_instruction")?,
     };
-    if instruction.trim().is_empty() {
-        return Err(h5.value_error("data@problem_info", "the language instruction is empty"));
+    // Each demonstration's: its own attribute first (files of several tasks), then the file's,
+    // then the environment's name.
+    let mut instructions = Vec::with_capacity(demos.len());
+    for d in &demos {
+        let group = format!("data/{d}");
+        let own = h5.attr_string_opt(&group, "language_instruction")?;
+        let (text, from) = match (&layout.instruction, own, &file_language, &env_name) {
+            (Some(i), ..) => (i.clone(), "the layout's instruction".to_string()),
+            (None, Some(own), ..) => (own, format!("{group}@language_instruction")),
+            (None, None, Some(f), _) => (f.clone(), "data@problem_info".to_string()),
+            (None, None, None, Some(env)) => (env.clone(), "data@env_args".to_string()),
+            (None, None, None, None) => {
+                return Err(h5.value_error(
+                    "data",
+                    format!(
+                        "no language: none of `{group}@language_instruction`, `data@problem_info` (LIBERO), \
+                         `data@language_instruction`, or an environment name in `data@env_args`; \
+                         give the instruction (`stellar import --instruction`)"
+                    ),
+                ));
+            }
+        };
+        if text.trim().is_empty() {
+            return Err(h5.value_error(&from, "the language instruction is empty"));
+        }
+        instructions.push(text);
     }
     let stem = h5
         .path()
@@ -322,7 +344,7 @@ pub(crate) fn inspect_open(h5: &H5, layout: &RobomimicLayout) -> Result<DemoFile
         path: h5.path().to_path_buf(),
         demos,
         lengths,
-        instruction,
+        instructions,
         name,
         fps,
         libero,

@@ -240,8 +240,13 @@ impl Hdf5Source {
         let mut tasks: Vec<Task> = Vec::new();
         let mut items = Vec::new();
         for (f, file) in files.iter().enumerate() {
-            let task = task_index(&mut tasks, &file.instruction, Some(&file.name));
-            items.extend((0..file.demos.len()).map(|d| (Item::Demo { file: f, demo: d }, task)));
+            // A file of one task names it; the tasks of a file of several have no name.
+            let one = file.instructions.windows(2).all(|w| w[0] == w[1]);
+            let name = one.then_some(file.name.as_str());
+            for (d, instruction) in file.instructions.iter().enumerate() {
+                let task = task_index(&mut tasks, instruction, name);
+                items.push((Item::Demo { file: f, demo: d }, task));
+            }
         }
         let fps = files[0].fps;
         if let Some(other) = files.iter().find(|f| f.fps != fps) {

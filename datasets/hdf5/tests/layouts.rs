@@ -200,6 +200,36 @@ fn robomimic_layout_reads_other_obs_keys_as_state() {
 }
 
 #[test]
+fn per_demo_language_attributes_make_a_file_of_several_tasks() {
+    let file = fixtures().join("multitask").join("kitchen.hdf5");
+    let src = Hdf5Source::open(&file, &Hdf5Config::default()).unwrap();
+    let tasks: Vec<(&str, Option<&str>)> = src
+        .spec()
+        .tasks
+        .iter()
+        .map(|t| (t.instruction.as_str(), t.name.as_deref()))
+        .collect();
+    assert_eq!(
+        tasks,
+        vec![
+            ("open the top drawer", None),
+            ("put the bowl on the plate", None)
+        ]
+    );
+    let want = expected()["multitask"]["episodes"].as_array().unwrap();
+    let episodes = read_all(src);
+    assert_eq!(episodes.len(), want.len());
+    for (ep, w) in episodes.iter().zip(want) {
+        assert_eq!(ep.task.instruction, w["instruction"].as_str().unwrap());
+        assert_eq!(
+            ep.task.index,
+            usize::from(ep.task.instruction != "open the top drawer")
+        );
+        check_episode(ep, w, false);
+    }
+}
+
+#[test]
 fn agibot_folder_reads_tasks_by_id_episodes_by_id_and_holds_sparse_commands() {
     let root = fixtures().join("agibot");
     let src = Hdf5Source::open(&root, &Hdf5Config::default()).unwrap();
