@@ -106,7 +106,7 @@ pub fn writer_config(
 
 /// Writes every episode of `source` into a new LeRobot v3.0 dataset at `out` (which must not
 /// exist or be empty), with `record` as `meta/stellar_import.json` when given; calls
-/// `progress` with the count after each episode.
+/// `progress` with the count after each episode. A failed import removes the folder it made.
 pub fn write_lerobot(
     source: &mut dyn EpisodeSource,
     origin: &Path,
@@ -115,6 +115,22 @@ pub fn write_lerobot(
     progress: &mut dyn FnMut(usize),
 ) -> anyhow::Result<WriteSummary> {
     let cfg = writer_config(source.spec(), origin)?;
+    let fresh = !out.exists();
+    let written = write_all(source, out, cfg, record, progress);
+    if written.is_err() && fresh {
+        // Nothing was committed: leave no half-written folder behind.
+        let _ = std::fs::remove_dir_all(out);
+    }
+    written
+}
+
+fn write_all(
+    source: &mut dyn EpisodeSource,
+    out: &Path,
+    cfg: WriterConfig,
+    record: Option<&ImportRecord>,
+    progress: &mut dyn FnMut(usize),
+) -> anyhow::Result<WriteSummary> {
     let mut writer = LeRobotWriter::create(out, cfg)?;
     if let Some(r) = record {
         writer.stage_meta_file(IMPORT_RECORD, serde_json::to_vec_pretty(r)?)?;
@@ -129,7 +145,7 @@ pub fn write_lerobot(
         progress(n);
     }
     if n == 0 {
-        bail!("{}: no episodes to import", origin.display());
+        bail!("no episodes to import into {}", out.display());
     }
     Ok(writer.finish()?)
 }

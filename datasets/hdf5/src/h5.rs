@@ -265,13 +265,6 @@ impl H5 {
         }
     }
 
-    /// The names of the attributes of the group or dataset at `object`.
-    pub fn attr_names(&self, object: &str) -> Result<Vec<String>> {
-        let loc = self.location(object)?;
-        loc.attr_names()
-            .map_err(|e| self.value_error(object, format!("cannot list attributes: {e}")))
-    }
-
     fn location(&self, object: &str) -> Result<hdf5::Location> {
         if object.is_empty() || object == "/" {
             return Ok((**self.file).clone());

@@ -1,7 +1,8 @@
-//! `stellar run` and `stellar import` on HDF5 data written by h5py in LIBERO's and AgiBot
-//! World's layouts (`datasets/hdf5/python/write_fixtures.py`): each trains on the cpu-small
-//! preset and is evaluated offline (no LIBERO simulator here; AgiBot World has none); the
-//! import holds the values the script wrote and a second run reuses it.
+//! `stellar run` and `stellar import` on data in other formats: HDF5 written by h5py in
+//! LIBERO's and AgiBot World's layouts (`datasets/hdf5/python/write_fixtures.py`), each trained
+//! on the cpu-small preset and evaluated offline (no LIBERO simulator here; AgiBot World has
+//! none), the import holding the values the script wrote and a second run reusing it; and an
+//! MCAP recording written by rosbags (`datasets/mcap/tests/fixtures/`).
 #![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
@@ -222,4 +223,73 @@ fn an_agibot_world_folder_trains_through_stellar_run_and_imports_state_and_actio
             .collect();
         assert_eq!(ep.frames[last].state, state, "episode {p}");
     }
+}
+
+#[test]
+fn an_mcap_recording_imports_to_lerobot_with_its_instruction_and_joints() {
+    let dir = tempfile::tempdir().unwrap();
+    let fixtures = repo().join("datasets/mcap/tests/fixtures");
+    let want: Value = serde_json::from_str(
+        &std::fs::read_to_string(fixtures.join("rosbags_plain.json")).unwrap(),
+    )
+    .unwrap();
+    let out = dir.path().join("fleet");
+    let o = stellar(&[
+        "import",
+        &fixtures.join("rosbags_plain.mcap").display().to_string(),
+        "--state-topic",
+        "/robot/joint_states",
+        "--action-topic",
+        "/robot/arm_cmd,/robot/gripper_cmd",
+        "--instruction-topic",
+        "/task/instruction",
+        "--fps",
+        "50",
+        "--out",
+        &out.display().to_string(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let ds = LeRobotDataset::open(&out).unwrap();
+    assert_eq!(ds.spec().fps, 50.0);
+    assert_eq!(ds.episodes().len(), 1);
+    let ep = ds.read_episode(0).unwrap();
+    assert_eq!(ep.task.instruction, want["instruction"].as_str().unwrap());
+    let names = ds
+        .spec()
+        .feature("observation.state")
+        .unwrap()
+        .names
+        .clone()
+        .unwrap();
+    assert_eq!(names, vec!["shoulder", "elbow", "wrist"]);
+    // The first frame's state is the first JointState message (the resampling starts there).
+    let first: Vec<f32> = want["joint_topics"]["/robot/joint_states"]["messages"][0]["position"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap() as f32)
+        .collect();
+    assert_eq!(ep.frames[0].state, first);
+    assert_eq!(ep.frames[0].action.len(), 4);
+}
+
+#[test]
+fn a_bad_hdf5_file_fails_the_import_naming_the_file_and_path_and_leaves_no_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    write_fixtures(dir.path());
+    let bad = dir.path().join("bad/libero_missing_key.hdf5");
+    let out = dir.path().join("imported");
+    let o = stellar(&[
+        "import",
+        &bad.display().to_string(),
+        "--out",
+        &out.display().to_string(),
+    ]);
+    let log = text(&o);
+    assert!(!o.status.success(), "{log}");
+    assert!(
+        log.contains(&bad.display().to_string()) && log.contains("data/demo_1/obs/gripper_states"),
+        "{log}"
+    );
+    assert!(!out.exists(), "the failed import left {}", out.display());
 }
