@@ -88,7 +88,7 @@ impl ImportArgs {
 pub fn run(args: &ImportArgs) -> anyhow::Result<()> {
     let started = std::time::Instant::now();
     let mut progress = |n: usize| {
-        if n % 50 == 0 {
+        if n.is_multiple_of(50) {
             eprintln!("  {n} episodes");
         }
     };
