@@ -8,8 +8,10 @@ use hdf5::types::{FixedAscii, FixedUnicode, TypeDescriptor, VarLenAscii, VarLenU
 
 use crate::error::{Error, Result};
 
-/// Longest fixed-length string attribute read (variable-length ones have no limit).
+/// Longest fixed-length string read (variable-length ones have no limit).
 const FIXED_STRING_MAX: usize = 1 << 16;
+/// Fixed-length strings up to this length are read into buffers of this size.
+const SHORT_STRING: usize = 256;
 
 /// A numeric dataset read frame by frame: `rows` rows of `width` values each (every dimension
 /// after the first flattened, row-major), with the dataset's own shape.
@@ -299,46 +301,63 @@ impl H5 {
                 format!("expected one string, found shape {:?}", attr.shape()),
             ));
         }
-        let desc = attr
+        let text = self
+            .strings(&attr, &what)?
+            .into_iter()
+            .next()
+            .unwrap_or_default();
+        Ok(Some(text))
+    }
+
+    /// The 1-D string dataset at `object` (robomimic's `mask/<filter key>` lists).
+    pub fn read_strings(&self, object: &str) -> Result<Vec<String>> {
+        let ds = self.dataset(object)?;
+        if ds.ndim() != 1 {
+            return Err(self.shape_error(object, "(N,) strings".into(), ds.shape()));
+        }
+        self.strings(&ds, object)
+    }
+
+    /// Every string of a dataset or attribute, whatever its string type: variable-length or
+    /// fixed-length, ASCII or UTF-8 (h5py writes a Python `str` as variable-length UTF-8, numpy
+    /// `bytes_` as fixed-length ASCII).
+    fn strings(&self, c: &hdf5::Container, what: &str) -> Result<Vec<String>> {
+        let desc = c
             .dtype()
             .and_then(|t| t.to_descriptor())
-            .map_err(|e| self.value_error(&what, format!("unreadable dtype: {e}")))?;
-        let read_err = |e: hdf5::Error| self.value_error(&what, format!("cannot read: {e}"));
-        let first = |v: Vec<String>| v.into_iter().next().unwrap_or_default();
-        let text = match desc {
-            TypeDescriptor::VarLenUnicode => first(
-                attr.read_raw::<VarLenUnicode>()
-                    .map_err(read_err)?
-                    .iter()
-                    .map(|s| s.as_str().to_string())
-                    .collect(),
-            ),
-            TypeDescriptor::VarLenAscii => first(
-                attr.read_raw::<VarLenAscii>()
-                    .map_err(read_err)?
-                    .iter()
-                    .map(|s| s.as_str().to_string())
-                    .collect(),
-            ),
-            TypeDescriptor::FixedAscii(n) if n <= FIXED_STRING_MAX => first(
-                attr.read_raw::<FixedAscii<FIXED_STRING_MAX>>()
-                    .map_err(read_err)?
-                    .iter()
-                    .map(|s| s.as_str().to_string())
-                    .collect(),
-            ),
-            TypeDescriptor::FixedUnicode(n) if n <= FIXED_STRING_MAX => first(
-                attr.read_raw::<FixedUnicode<FIXED_STRING_MAX>>()
-                    .map_err(read_err)?
-                    .iter()
-                    .map(|s| s.as_str().to_string())
-                    .collect(),
-            ),
+            .map_err(|e| self.value_error(what, format!("unreadable dtype: {e}")))?;
+        let read_err = |e: hdf5::Error| self.value_error(what, format!("cannot read: {e}"));
+        fn text<T: hdf5::H5Type, S: AsRef<str>>(
+            c: &hdf5::Container,
+            f: impl Fn(&T) -> S,
+        ) -> hdf5::Result<Vec<String>> {
+            Ok(c.read_raw::<T>()?
+                .iter()
+                .map(|s| f(s).as_ref().trim_end_matches('\0').to_string())
+                .collect())
+        }
+        let out = match desc {
+            TypeDescriptor::VarLenUnicode => text(c, |s: &VarLenUnicode| s.as_str().to_string()),
+            TypeDescriptor::VarLenAscii => text(c, |s: &VarLenAscii| s.as_str().to_string()),
+            TypeDescriptor::FixedAscii(n) if n <= SHORT_STRING => {
+                text(c, |s: &FixedAscii<SHORT_STRING>| s.as_str().to_string())
+            }
+            TypeDescriptor::FixedUnicode(n) if n <= SHORT_STRING => {
+                text(c, |s: &FixedUnicode<SHORT_STRING>| s.as_str().to_string())
+            }
+            TypeDescriptor::FixedAscii(n) if n <= FIXED_STRING_MAX => {
+                text(c, |s: &FixedAscii<FIXED_STRING_MAX>| s.as_str().to_string())
+            }
+            TypeDescriptor::FixedUnicode(n) if n <= FIXED_STRING_MAX => {
+                text(c, |s: &FixedUnicode<FIXED_STRING_MAX>| {
+                    s.as_str().to_string()
+                })
+            }
             other => {
-                return Err(self.value_error(&what, format!("dtype {other:?}, expected a string")));
+                return Err(self.value_error(what, format!("dtype {other:?}, expected strings")));
             }
         };
-        Ok(Some(text))
+        out.map_err(read_err)
     }
 
     /// The numeric scalar attribute `name` of `object`, or `None` when absent.

@@ -67,6 +67,9 @@ pub struct RobomimicLayout {
     pub instruction: Option<String>,
     /// Frames per second, replacing `env_args.env_kwargs.control_freq`.
     pub fps: Option<f32>,
+    /// Read only the demonstrations a robomimic filter key lists (`mask/<key>`: `train`,
+    /// `valid`, `20_percent`, ...).
+    pub filter_key: Option<String>,
 }
 
 impl RobomimicLayout {
@@ -83,6 +86,7 @@ impl RobomimicLayout {
             rotate_180: true,
             instruction: None,
             fps: None,
+            filter_key: None,
         }
     }
 
@@ -104,6 +108,7 @@ impl RobomimicLayout {
             rotate_180: false,
             instruction: None,
             fps: None,
+            filter_key: None,
         }
     }
 
@@ -233,7 +238,22 @@ pub fn inspect(path: &Path, layout: &RobomimicLayout) -> Result<DemoFile> {
 
 pub(crate) fn inspect_open(h5: &H5, layout: &RobomimicLayout) -> Result<DemoFile> {
     h5.group("data")?;
-    let demos = demo_groups(h5)?;
+    let mut demos = demo_groups(h5)?;
+    if let Some(key) = &layout.filter_key {
+        let listed = h5.read_strings(&format!("mask/{key}"))?;
+        for name in &listed {
+            if !demos.contains(name) {
+                return Err(h5.value_error(
+                    &format!("mask/{key}"),
+                    format!("lists `{name}`, which is not a group of `data`"),
+                ));
+            }
+        }
+        demos.retain(|d| listed.contains(d));
+        if demos.is_empty() {
+            return Err(h5.value_error(&format!("mask/{key}"), "lists no demonstrations"));
+        }
+    }
     let problem_info = json_attr(h5, "problem_info")?;
     let env_args = json_attr(h5, "env_args")?;
     let env_name = match h5.attr_string_opt("data", "env_name")? {

@@ -183,6 +183,31 @@ fn robomimic_file_reads_gzip_images_and_names_the_task_by_environment() {
 }
 
 #[test]
+fn a_robomimic_filter_key_reads_only_the_demonstrations_it_lists() {
+    let file = fixtures().join("robomimic").join("lift_image.hdf5");
+    let mut cfg = Hdf5Config::default();
+    cfg.robomimic.filter_key = Some("valid".into());
+    let episodes = read_all(Hdf5Source::open(&file, &cfg).unwrap());
+    let groups: Vec<&str> = episodes
+        .iter()
+        .map(|e| e.metadata["hdf5_group"].as_str().unwrap())
+        .collect();
+    assert_eq!(groups, vec!["data/demo_3"]);
+    check_episode(&episodes[0], &expected()["robomimic"]["episodes"][3], false);
+    cfg.robomimic.filter_key = Some("train".into());
+    assert_eq!(read_all(Hdf5Source::open(&file, &cfg).unwrap()).len(), 3);
+    // An unknown key names the file and the path, and lists the keys there are.
+    cfg.robomimic.filter_key = Some("20_percent".into());
+    let err = Hdf5Source::open(&file, &cfg).unwrap_err().to_string();
+    assert!(
+        err.contains("lift_image.hdf5")
+            && err.contains("mask/20_percent")
+            && err.contains("train, valid"),
+        "{err}"
+    );
+}
+
+#[test]
 fn robomimic_layout_reads_other_obs_keys_as_state() {
     let file = fixtures().join("robomimic").join("lift_image.hdf5");
     let mut cfg = Hdf5Config::default().without_cameras();

@@ -33,6 +33,9 @@ pub struct ImportArgs {
     /// `robot0_eef_pos,robot0_eef_quat,robot0_gripper_qpos`).
     #[arg(long, value_delimiter = ',')]
     pub state_keys: Vec<String>,
+    /// robomimic: only the demonstrations of this filter key (`mask/<key>`, e.g. `train`).
+    #[arg(long)]
+    pub filter_key: Option<String>,
     /// Frames per second, replacing the file's rate (HDF5), or the rate recordings are
     /// resampled to (MCAP, default 30).
     #[arg(long)]
@@ -61,6 +64,7 @@ impl ImportArgs {
                 layout.state_keys = self.state_keys.clone();
             }
             layout.instruction = self.instruction.clone();
+            layout.filter_key = self.filter_key.clone();
             layout.fps = self.fps.map(|f| f as f32);
         }
         cfg.agibot.fps = self.fps.map(|f| f as f32);
