@@ -58,8 +58,8 @@ pub struct EvalConfig {
     #[serde(default)]
     pub execute: usize,
     /// Simulator processes a task's rollouts run on side by side (`sim`), answered by the
-    /// policy in one batch per round; results depend on it (the policy's noise is drawn per
-    /// batch), not on the machine.
+    /// policy in one batch per round. Results do not depend on it: each episode's noise comes
+    /// from its own seed.
     #[serde(default = "default_workers")]
     pub workers: usize,
     /// How rows of R are measured.

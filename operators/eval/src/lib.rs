@@ -147,8 +147,14 @@ pub trait ChunkPolicy {
     fn finish(&mut self) -> std::result::Result<(), String> {
         Ok(())
     }
-    /// Called at the start of each episode (of rollout slot 0).
-    fn reset(&mut self) {}
+    /// Called at the start of each episode (of rollout slot 0) with its seed (a rollout's
+    /// evaluation seed; an offline episode's). A policy that samples draws an episode's noise
+    /// from a stream seeded by it, so an episode's actions depend only on the policy and the
+    /// seed: not on the episodes before it, nor on which others run beside it, and `stellar
+    /// deploy` replays `stellar run`'s evaluation of a checkpoint exactly.
+    fn reset(&mut self, seed: u64) {
+        let _ = seed;
+    }
     /// The next chunk of actions (each of the environment's action width) for `task` (in
     /// rollout slot 0).
     fn act(
@@ -156,12 +162,12 @@ pub trait ChunkPolicy {
         task: &Task,
         observation: &Observation,
     ) -> std::result::Result<Vec<Vec<f32>>, String>;
-    /// Called when rollout slot `slot` starts an episode (several rollouts can be under way
-    /// at once, one per slot). The default is [`ChunkPolicy::reset`], right for a policy
-    /// without per-episode state.
-    fn reset_slot(&mut self, slot: usize) {
+    /// Called when rollout slot `slot` starts the episode of seed `seed` (several rollouts
+    /// can be under way at once, one per slot). The default is [`ChunkPolicy::reset`], right
+    /// for a policy without per-episode state.
+    fn reset_slot(&mut self, slot: usize, seed: u64) {
         let _ = slot;
-        self.reset();
+        self.reset(seed);
     }
     /// One chunk per observation, `observations[i]` that of rollout slot `slots[i]`: every
     /// slot waiting for actions at once, so a policy can answer them in one batch. The
@@ -272,7 +278,7 @@ pub fn rollout(
     let start = env
         .reset(&ResetRequest::seeded(name.clone(), seed))
         .map_err(env_err)?;
-    policy.reset();
+    policy.reset(seed);
     let mut observation = start.observation;
     let mut steps = 0;
     while steps < spec.max_steps {

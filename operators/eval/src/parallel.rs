@@ -4,9 +4,11 @@
 //! hundred simulator steps and a diffusion sample per chunk. With `N` environments (simulator
 //! processes) the rollouts of a task go `N` at a time: each round, the policy answers every
 //! waiting environment in one batched call ([`ChunkPolicy::act_slots`]), then the environments
-//! execute their chunks side by side, one thread each. The schedule is fixed (episode `i`
-//! starts in the first free slot, slots in order), so results are a function of the policy,
-//! the seeds and `N`; with `N = 1` they are exactly those of [`crate::success_rate`].
+//! execute their chunks side by side, one thread each. Episode `i` starts in the first free
+//! slot, slots in order, and the policy is reset with the episode's seed
+//! ([`ChunkPolicy::reset_slot`]); a policy that draws each episode's noise from its seed acts
+//! the same whatever runs beside it, so results do not depend on `N`, and with `N = 1` the
+//! calls are exactly those of [`crate::success_rate`].
 
 use std::thread;
 
@@ -67,7 +69,7 @@ pub fn parallel_rollouts<E: Environment + Send>(
         let starts = side_by_side(envs, &starting_slots, |env, i| env.reset(&requests[i]));
         for ((k, episode), start) in starting.into_iter().zip(starts) {
             let EpisodeStart { observation, .. } = start.map_err(env_err)?;
-            policy.reset_slot(k);
+            policy.reset_slot(k, seed(episode));
             slots[k] = Some(Running {
                 episode,
                 steps: 0,

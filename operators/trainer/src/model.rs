@@ -15,7 +15,7 @@ use stellar_data::{Observation as EnvObservation, Task};
 use stellar_eval::ChunkPolicy;
 use stellar_knowledge::{KnowledgeSnapshot, SkillKnowledge};
 use stellar_policy::{
-    CachedTextEncoder, KnowledgeSnapshotTensors, Policy, PolicyConfig, RoutingSensitivity,
+    CachedTextEncoder, KnowledgeSnapshotTensors, PolicyConfig, RoutingSensitivity,
     StellarPolicy, TextEncoder,
 };
 use stellar_replay::ChunkSample;
@@ -46,6 +46,8 @@ pub struct PolicyModel<E: TextEncoder> {
     /// TS-Stellar at evaluation: the skill latents of each rollout slot's episode so far, and
     /// the mixture last inferred from them (the skill prior in use).
     episode_skill: BTreeMap<usize, Vec<Vec<f64>>>,
+    /// At evaluation: each rollout slot's noise stream, seeded by its episode's seed.
+    episode_noise: BTreeMap<usize, StdRng>,
     eval_skill_prior: Option<KnowledgeSnapshot>,
 }
 
@@ -71,6 +73,7 @@ impl<E: TextEncoder> PolicyModel<E> {
             device,
             skills: None,
             episode_skill: BTreeMap::new(),
+            episode_noise: BTreeMap::new(),
             eval_skill_prior: None,
         })
     }
@@ -344,26 +347,43 @@ impl<E: TextEncoder> PolicyModel<E> {
         Ok(self.policy.observe_normalization(&states, &actions)?)
     }
 
-    /// One action chunk for an environment observation of `task`.
+    /// One action chunk for an environment observation of `task` (rollout slot 0).
     pub fn act(&mut self, task: &Task, obs: &EnvObservation) -> Result<Vec<Vec<f32>>> {
-        let mut chunks = self.act_batch(task, &[obs])?;
+        let mut chunks = self.act_batch(task, &[0], &[obs])?;
         chunks
             .pop()
             .ok_or_else(|| Error::Data("the policy returned no chunk".into()))
     }
 
-    /// One action chunk per environment observation of `task`, sampled in one batch.
+    /// One action chunk per environment observation of `task`, `observations[i]` that of
+    /// rollout slot `slots[i]`, sampled in one batch; each sample's initial noise comes from its
+    /// slot's stream (seeded by [`ChunkPolicy::reset_slot`]; a slot never reset starts from
+    /// seed 0), so torch's generator is left alone.
     pub fn act_batch(
         &mut self,
         task: &Task,
+        slots: &[usize],
         observations: &[&EnvObservation],
     ) -> Result<Vec<Vec<Vec<f32>>>> {
         let samples: Vec<ChunkSample> = observations.iter().map(|o| env_sample(task, o)).collect();
         let refs: Vec<&ChunkSample> = samples.iter().collect();
         let o = observation(&refs, &self.cameras, &mut self.text, self.device)?;
-        let chunks: Tensor = tch::no_grad(|| self.policy.predict_action_chunk(&o))?;
-        let chunks = chunks.to_device(Device::Cpu).to_kind(tch::Kind::Float);
-        let (chunk, a) = (chunks.size()[1] as usize, chunks.size()[2] as usize);
+        let cfg = self.policy.config();
+        let (chunk, a) = (cfg.chunk as usize, cfg.data.action_dim as usize);
+        let mut noise = Vec::with_capacity(slots.len() * chunk * a);
+        for &slot in slots {
+            let rng = self
+                .episode_noise
+                .entry(slot)
+                .or_insert_with(|| StdRng::seed_from_u64(0));
+            noise.extend((0..chunk * a).map(|_| standard_normal(rng)));
+        }
+        let noise = Tensor::from_slice(&noise).view([slots.len() as i64, chunk as i64, a as i64]);
+        let chunks = self
+            .policy
+            .predict_action_chunk_from(&o, &noise)?
+            .to_device(Device::Cpu)
+            .to_kind(tch::Kind::Float);
         let flat: Vec<f32> = Vec::<f32>::try_from(chunks.contiguous().view([-1]))?;
         Ok(flat
             .chunks(chunk * a)
@@ -383,12 +403,15 @@ impl<E: TextEncoder> ChunkPolicy for PolicyModel<E> {
         Ok(())
     }
 
-    fn reset(&mut self) {
-        self.reset_slot(0);
+    fn reset(&mut self, seed: u64) {
+        self.reset_slot(0, seed);
     }
 
-    fn reset_slot(&mut self, slot: usize) {
+    /// Clears the slot's skill latents and seeds its noise stream from the episode's seed.
+    fn reset_slot(&mut self, slot: usize, seed: u64) {
         self.episode_skill.remove(&slot);
+        self.episode_noise
+            .insert(slot, StdRng::seed_from_u64(seed));
     }
 
     fn finish(&mut self) -> std::result::Result<(), String> {
@@ -418,7 +441,9 @@ impl<E: TextEncoder> ChunkPolicy for PolicyModel<E> {
         observations: &[&EnvObservation],
     ) -> std::result::Result<Vec<Vec<Vec<f32>>>, String> {
         if self.skills.is_none() {
-            return self.act_batch(task, observations).map_err(|e| e.to_string());
+            return self
+                .act_batch(task, slots, observations)
+                .map_err(|e| e.to_string());
         }
         // TS-Stellar: each episode acts under the skill mixture of its own latents, one prior
         // at a time.
@@ -426,7 +451,10 @@ impl<E: TextEncoder> ChunkPolicy for PolicyModel<E> {
         for (&slot, obs) in slots.iter().zip(observations) {
             self.infer_skill_prior_in(slot, task, obs)
                 .map_err(|e| e.to_string())?;
-            chunks.push(PolicyModel::act(self, task, obs).map_err(|e| e.to_string())?);
+            let mut one = self
+                .act_batch(task, &[slot], &[obs])
+                .map_err(|e| e.to_string())?;
+            chunks.push(one.pop().ok_or("the policy returned no chunk")?);
         }
         Ok(chunks)
     }
