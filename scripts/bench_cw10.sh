@@ -6,6 +6,8 @@
 #
 #   scripts/bench_cw10.sh [OUT=runs/cw10] [VARIANTS=er,wo_ks,t_stellar,ts_stellar,multitask] [SEEDS=0,1] [JOBS=2]
 #
+# Resumable: rerun the same command after an interruption; finished runs are kept, interrupted
+# ones resume from their last checkpoint.
 # Logs: OUT/<variant>_seed<s>/log.txt; summary: OUT/summary.md and OUT/plots/ (metrics.png,
 # every run's heatmap and curves).
 set -euo pipefail
@@ -36,8 +38,16 @@ done
 started=$(date +%s)
 printf '%s\n' "${jobs_list[@]}" | xargs -P "$JOBS" -L 1 bash -c '
   v=$0; s=$1; dir="'"$OUT"'/${v}_seed${s}"; mkdir -p "$dir"
+  # Resumable: a finished (variant, seed) is not run again; an interrupted one continues
+  # from its last checkpoint.
+  if [ -f "$dir/R_${v}_seed${s}.csv" ]; then echo "$v seed $s: done before, kept"; exit 0; fi
+  resume=""
+  if [ -d "$dir/checkpoints" ]; then
+    # The multitask bound has no task boundary to resume at: it starts again.
+    if [ "$v" = multitask ]; then rm -rf "$dir"; mkdir -p "$dir"; else resume="--resume"; fi
+  fi
   t0=$(date +%s)
-  if "'"$STELLAR"'" run --preset cw10-cpu --dataset "'"$DATA"'" --variants "$v" --seeds "$s" --out "$dir" > "$dir/log.txt" 2>&1; then
+  if "'"$STELLAR"'" run --preset cw10-cpu --dataset "'"$DATA"'" --variants "$v" --seeds "$s" --out "$dir" $resume >> "$dir/log.txt" 2>&1; then
     echo "$v seed $s: done in $(( $(date +%s) - t0 )) s"
   else
     echo "$v seed $s: FAILED (see $dir/log.txt)"; tail -5 "$dir/log.txt"
