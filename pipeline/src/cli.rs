@@ -28,6 +28,10 @@ pub enum Command {
     Serve(commands::serve::ServeArgs),
     /// A simulated fleet: N robot clients record Meta-World scripted experts as ROS 2 MCAP and upload them to `stellar serve`.
     FleetSim(commands::fleet_sim::FleetSimArgs),
+    /// Run a trained policy closed loop on a robot (the G1 over its bridge, or Meta-World) through the safety layer.
+    Deploy(commands::deploy::DeployArgs),
+    /// A kinematic AgiBot G1 behind a UDP socket, for `stellar deploy --robot g1`.
+    SimG1(commands::sim_g1::SimG1Args),
     /// Export Meta-World scripted-expert demonstrations as a LeRobot v3.0 dataset (CW10 order by default).
     Export(commands::export::ExportArgs),
     /// Fit the knowledge space (DPMM or HDP, memoized VB with moves) to latents from a CSV or .npy file.
@@ -47,6 +51,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Close(args) => commands::close::run(&args),
         Command::Serve(args) => commands::serve::run(&args),
         Command::FleetSim(args) => commands::fleet_sim::run(&args),
+        Command::Deploy(args) => commands::deploy::run(&args),
+        Command::SimG1(args) => commands::sim_g1::run(&args),
         Command::Export(args) => commands::export::run(&args),
         Command::Knowledge(args) => commands::knowledge::run(&args),
         Command::Metrics(args) => commands::metrics::run(&args),

@@ -144,8 +144,11 @@ pub trait ChunkPolicy {
     fn finish(&mut self) -> std::result::Result<(), String> {
         Ok(())
     }
-    /// Called at the start of each episode.
-    fn reset(&mut self) {}
+    /// Called at the start of each episode with its seed (a rollout's evaluation seed; an
+    /// offline episode's index). A policy that samples re-seeds its random stream from it,
+    /// so an episode's actions depend only on the policy and the seed: `stellar deploy`
+    /// replays `stellar run`'s evaluation of a checkpoint exactly.
+    fn reset(&mut self, _seed: u64) {}
     /// The next chunk of actions (each of the environment's action width) for `task`.
     fn act(
         &mut self,
@@ -193,7 +196,7 @@ pub fn rollout(
     let start = env
         .reset(&ResetRequest::seeded(name.clone(), seed))
         .map_err(env_err)?;
-    policy.reset();
+    policy.reset(seed);
     let mut observation = start.observation;
     let mut steps = 0;
     while steps < max_steps {

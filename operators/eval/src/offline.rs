@@ -80,7 +80,7 @@ impl Scorer for OfflineScorer {
         let mut samples = Vec::with_capacity(episodes.len());
         for episode in episodes.iter().filter(|e| !e.is_empty()) {
             let (mut sum, mut count) = (0.0, 0usize);
-            policy.reset();
+            policy.reset(crate::EVAL_SEED_OFFSET + episode.index as u64);
             let mut t = 0;
             while t < episode.len() {
                 let frame = &episode.frames[t];

@@ -317,7 +317,7 @@ impl<E: TextEncoder> PolicyModel<E> {
     }
 }
 
-/// Rollouts in evaluation mode; TS-Stellar's skill prior at every step is the mixture inferred
+/// Rollouts in evaluation mode, each seeded by its episode's seed; TS-Stellar's skill prior at every step is the mixture inferred
 /// from the episode's skill latents so far ([`PolicyModel::infer_skill_prior`]), never looked
 /// up by task index; afterwards training resumes under the trained task's mixture.
 impl<E: TextEncoder> ChunkPolicy for PolicyModel<E> {
@@ -328,8 +328,13 @@ impl<E: TextEncoder> ChunkPolicy for PolicyModel<E> {
         Ok(())
     }
 
-    fn reset(&mut self) {
+    /// Clears the episode's skill latents and seeds torch's generator from the episode's
+    /// seed: the diffusion head's noise of an episode depends on the policy and the seed only
+    /// (not on what drew from the generator before), so a deployment of a checkpoint replays
+    /// its run's evaluation exactly.
+    fn reset(&mut self, seed: u64) {
         self.episode_skill.clear();
+        tch::manual_seed(seed as i64);
     }
 
     fn finish(&mut self) -> std::result::Result<(), String> {

@@ -126,7 +126,7 @@ fn the_skill_prior_is_inferred_from_the_episode_not_the_task_index() {
         let mut t = task(0);
         t.index = index;
         model.prepare(&t).unwrap();
-        model.reset();
+        model.reset(0);
         let mut seen: Vec<Array2<f64>> = Vec::new();
         let mut run = Vec::new();
         for step in 0..3 {

@@ -16,6 +16,21 @@ pub const KNOWLEDGE: &str = "knowledge";
 /// The success matrix as a tensor (stages x tasks).
 pub const SUCCESS_MATRIX: &str = "eval/success_matrix";
 
+/// A deployment's command of one joint: `deploy/command/<joint>`.
+pub fn deploy_command(joint: &str) -> String {
+    format!("deploy/command/{}", part(joint))
+}
+
+/// A deployment's robot state, one entry: `deploy/state/<name>`.
+pub fn deploy_state(name: &str) -> String {
+    format!("deploy/state/{}", part(name))
+}
+
+/// The knowledge component a deployed policy is in.
+pub const DEPLOY_COMPONENT: &str = "deploy/knowledge_component";
+/// What a deployment's safety layer and watchdog did (text log).
+pub const DEPLOY_EVENTS: &str = "deploy/events";
+
 /// Mean routing weights per expert of one task: `experts/usage/<task>`.
 pub fn expert_usage(task: &str) -> String {
     format!("experts/usage/{}", part(task))

@@ -8,12 +8,16 @@
 //! `actions/<task>/{predicted,demonstrated}` (line strips); `eval/success_matrix` (tensor) and
 //! `eval/success/<task>`. To an `.rrd` file or live to a viewer over gRPC ([`SinkTarget`]).
 //!
+//! A deployment (`stellar deploy`) logs on the `tick` timeline: `deploy/command/<joint>`,
+//! `deploy/state/<name>`, `deploy/knowledge_component` and `deploy/events` ([`deploy`]).
+//!
 //! [`cli`] drives the real `rerun` tool (verify, read back, headless receiver) for tests.
 //!
 //! It takes plain data (slices, [`KnowledgeSnapshot`](stellar_knowledge::KnowledgeSnapshot),
 //! [`SuccessMatrix`](stellar_report::SuccessMatrix)): no torch, no timely.
 
 pub mod cli;
+pub mod deploy;
 pub mod ellipsoid;
 pub mod entity;
 pub mod error;

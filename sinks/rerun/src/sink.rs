@@ -37,7 +37,7 @@ pub struct At {
 
 /// A recording of one continual run, to an `.rrd` file or a live viewer.
 pub struct RerunSink {
-    rec: RecordingStream,
+    pub(crate) rec: RecordingStream,
     target: SinkTarget,
 }
 
@@ -92,7 +92,7 @@ impl RerunSink {
             .set_time_sequence(TASK_TIMELINE, i64::try_from(at.task).unwrap_or(i64::MAX));
     }
 
-    fn log<A: rerun::AsComponents + ?Sized>(&self, path: &str, data: &A) -> Result<()> {
+    pub(crate) fn log<A: rerun::AsComponents + ?Sized>(&self, path: &str, data: &A) -> Result<()> {
         self.rec.log(path, data).map_err(|source| Error::Log {
             source: Box::new(source),
             entity: path.to_string(),

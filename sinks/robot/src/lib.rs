@@ -11,21 +11,45 @@
 //!   (CDR) to an MCAP deploy log a ROS 2 bridge can replay; a live bridge implements the same
 //!   trait.
 //!
+//! - [`Deployment`]: the closed loop of `stellar deploy`: a [`ChunkSource`] (the policy) on a
+//!   [`Robot`] at the control rate, under the safety layer, the acceleration limit and the
+//!   [`Watchdog`] of a [`SafetyConfig`], on an injected [`Clock`]; every command, state and
+//!   [`DeployEvent`] in the MCAP deploy log.
+//! - The robot link ([`wire`]): ROS 2 messages (CDR) in datagrams; [`UdpRobot`] speaks it to a
+//!   bridge, [`SimG1`] is a kinematic G1 behind it ([`LocalSimG1`] in-process, or UDP).
+//!
 //! The deploy log reads back as an episode with `stellar-mcap` (the command topics as
 //! actions), which is how fleet recordings enter continual training.
 
+mod clock;
+mod deploy;
 mod embodiment;
 mod error;
 mod mcap_log;
+mod robot;
 mod safety;
+mod safety_config;
+mod sim_g1;
 mod sink;
 mod transport;
+mod udp;
+mod watchdog;
+pub mod wire;
 
 // The CDR codec is the workspace's one, in stellar-ros2; these names stay for existing callers.
+pub use clock::{Clock, SteppedClock, SystemClock};
+pub use deploy::{
+    ChunkSource, DeployEvent, DeployObserver, Deployment, EpisodeOutcome, Recorded, Tick,
+};
 pub use embodiment::{Embodiment, Joint, JointGroup};
 pub use error::{Error, Result};
-pub use mcap_log::McapLog;
+pub use mcap_log::{EVENT_TOPIC, McapLog};
+pub use robot::{Robot, RobotObservation};
 pub use safety::{SafeCommand, SafetyLayer};
+pub use safety_config::SafetyConfig;
+pub use sim_g1::{LocalSimG1, SimG1};
 pub use sink::{ChunkReport, RobotSink};
 pub use stellar_ros2::{JOINT_STATE_DEFINITION, JOINT_STATE_SCHEMA, encode_joint_state};
 pub use transport::{CommandTransport, JointCommand, MemoryTransport};
+pub use udp::UdpRobot;
+pub use watchdog::{Freshness, Watchdog};

@@ -1,5 +1,7 @@
-//! The deploy log: joint commands as ROS 2 `sensor_msgs/msg/JointState` messages (CDR) in an
-//! MCAP file, one channel per topic, replayable by the robot's ROS 2 bridge.
+//! The deploy log: joint commands (and the robot's state) as ROS 2
+//! `sensor_msgs/msg/JointState` messages (CDR) in an MCAP file, one channel per topic,
+//! replayable by the robot's ROS 2 bridge; what the safety layer did as `std_msgs/msg/String`
+//! events on [`EVENT_TOPIC`].
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -8,8 +10,8 @@ use std::path::{Path, PathBuf};
 
 use mcap::records::{MessageHeader, Metadata};
 use stellar_ros2::{
-    JOINT_STATE_DEFINITION, JOINT_STATE_SCHEMA, MESSAGE_ENCODING, SCHEMA_ENCODING,
-    encode_joint_state,
+    JOINT_STATE_DEFINITION, JOINT_STATE_SCHEMA, MESSAGE_ENCODING, Message, SCHEMA_ENCODING,
+    STRING_DEFINITION, STRING_SCHEMA, StringMsg, encode_joint_state,
 };
 
 use crate::error::{Error, Result};
@@ -17,6 +19,8 @@ use crate::transport::{CommandTransport, JointCommand};
 
 /// MCAP profile of ROS 2 recordings.
 const PROFILE: &str = "ros2";
+/// Topic of the deployment's events (one JSON object per `std_msgs/msg/String`).
+pub const EVENT_TOPIC: &str = "/stellar/deploy/events";
 
 /// An MCAP file of joint commands.
 pub struct McapLog {
@@ -24,6 +28,7 @@ pub struct McapLog {
     writer: Option<mcap::Writer<BufWriter<File>>>,
     schema_id: u16,
     channels: BTreeMap<String, u16>,
+    event_channel: Option<u16>,
     sequence: u32,
     frame_id: String,
 }
@@ -66,6 +71,7 @@ impl McapLog {
             writer: Some(writer),
             schema_id,
             channels: BTreeMap::new(),
+            event_channel: None,
             sequence: 0,
             frame_id: String::new(),
         })
@@ -92,6 +98,46 @@ impl McapLog {
                 metadata: entries,
             })
             .map_err(|source| Error::Mcap { path, source })
+    }
+
+    /// Writes one event (a line of text, e.g. JSON) on [`EVENT_TOPIC`] at `stamp_ns`.
+    pub fn write_event(&mut self, stamp_ns: u64, text: &str) -> Result<()> {
+        let path = self.path.clone();
+        let mcap_err = |source| Error::Mcap {
+            path: path.clone(),
+            source,
+        };
+        let channel_id = match self.event_channel {
+            Some(id) => id,
+            None => {
+                let writer = self.writer_mut()?;
+                let schema = writer
+                    .add_schema(STRING_SCHEMA, SCHEMA_ENCODING, STRING_DEFINITION.as_bytes())
+                    .map_err(mcap_err)?;
+                let id = writer
+                    .add_channel(schema, EVENT_TOPIC, MESSAGE_ENCODING, &BTreeMap::new())
+                    .map_err(mcap_err)?;
+                self.event_channel = Some(id);
+                id
+            }
+        };
+        let data = StringMsg {
+            data: text.to_string(),
+        }
+        .encode();
+        let sequence = self.sequence;
+        self.sequence = self.sequence.wrapping_add(1);
+        self.writer_mut()?
+            .write_to_known_channel(
+                &MessageHeader {
+                    channel_id,
+                    sequence,
+                    log_time: stamp_ns,
+                    publish_time: stamp_ns,
+                },
+                &data,
+            )
+            .map_err(mcap_err)
     }
 
     fn writer_mut(&mut self) -> Result<&mut mcap::Writer<BufWriter<File>>> {

@@ -2,7 +2,8 @@
 
 use crate::embodiment::Embodiment;
 use crate::error::{Error, Result};
-use crate::safety::SafetyLayer;
+use crate::safety::{SafeCommand, SafetyLayer};
+use crate::safety_config::SafetyConfig;
 use crate::transport::{CommandTransport, JointCommand};
 
 /// What one chunk did.
@@ -14,6 +15,17 @@ pub struct ChunkReport {
     pub clamped: usize,
     /// Joint-steps cut by the velocity limit.
     pub rate_limited: usize,
+    /// Joint-steps cut by the acceleration limit.
+    pub accel_limited: usize,
+}
+
+impl ChunkReport {
+    fn add(&mut self, safe: &SafeCommand) {
+        self.steps += 1;
+        self.clamped += safe.clamped.len();
+        self.rate_limited += safe.rate_limited.len();
+        self.accel_limited += safe.accel_limited.len();
+    }
 }
 
 /// One command topic and the slice of the joint vector it carries.
@@ -37,6 +49,8 @@ pub struct RobotSink<T: CommandTransport> {
     step: u64,
     start_ns: u64,
     period_ns: u64,
+    /// Stamp of the last command sent.
+    last_stamp: Option<u64>,
 }
 
 impl<T: CommandTransport> RobotSink<T> {
@@ -79,12 +93,20 @@ impl<T: CommandTransport> RobotSink<T> {
             step: 0,
             start_ns: 0,
             period_ns,
+            last_stamp: None,
         })
     }
 
     /// Stamps commands from `start_ns` on (e.g. the deployment's wall-clock start).
     pub fn with_start_time(mut self, start_ns: u64) -> Self {
         self.start_ns = start_ns;
+        self
+    }
+
+    /// Enforces `config`'s acceleration limit too (see [`SafetyLayer::with_config`]); the
+    /// layer starts again from the home positions at rest.
+    pub fn with_safety(mut self, config: &SafetyConfig) -> Self {
+        self.safety = SafetyLayer::with_config(&self.embodiment, config);
         self
     }
 
@@ -108,6 +130,16 @@ impl<T: CommandTransport> RobotSink<T> {
         self.safety.estop_reason().is_some()
     }
 
+    /// Why the e-stop is engaged, if it is.
+    pub fn estop_reason(&self) -> Option<&str> {
+        self.safety.estop_reason()
+    }
+
+    /// The width of an action row (the embodiment's action layout).
+    pub fn action_width(&self) -> usize {
+        self.action_to_joint.len()
+    }
+
     /// Engages the e-stop: nothing is sent until [`RobotSink::reset`].
     pub fn estop(&mut self, reason: &str) {
         self.safety.engage_estop(reason);
@@ -124,50 +156,98 @@ impl<T: CommandTransport> RobotSink<T> {
     /// Joints the action layout does not cover hold their last command.
     pub fn send_chunk(&mut self, chunk: &[Vec<f32>]) -> Result<ChunkReport> {
         self.safety.check_armed()?;
-        let width = self.action_to_joint.len();
         for (row, action) in chunk.iter().enumerate() {
-            let step = self.step + row as u64;
-            if action.len() != width {
-                return Err(Error::ActionWidth {
-                    step,
-                    row,
-                    expected: width,
-                    actual: action.len(),
-                });
-            }
-            if let Some(i) = action.iter().position(|v| !v.is_finite()) {
-                let err = Error::NonFinite {
-                    step,
-                    row,
-                    joint: self.embodiment.action_layout[i].clone(),
-                    value: f64::from(action[i]),
-                };
-                self.safety.engage_estop(err.to_string());
-                return Err(err);
-            }
+            self.check_row(self.step + row as u64, row, action)?;
         }
         let mut report = ChunkReport::default();
         for (row, action) in chunk.iter().enumerate() {
-            let mut target = self.safety.last().to_vec();
-            for (&joint, &value) in self.action_to_joint.iter().zip(action) {
-                target[joint] = f64::from(value);
-            }
-            let safe = self.safety.apply(self.step, row, &target)?;
             let stamp_ns = self.start_ns + self.step * self.period_ns;
-            for g in &self.groups {
-                self.transport.send(&JointCommand {
-                    topic: g.topic.clone(),
-                    stamp_ns,
-                    names: g.names.clone(),
-                    positions: safe.positions[g.range.clone()].to_vec(),
-                })?;
-            }
-            report.steps += 1;
-            report.clamped += safe.clamped.len();
-            report.rate_limited += safe.rate_limited.len();
-            self.step += 1;
+            let safe = self.send_checked(row, action, stamp_ns)?;
+            report.add(&safe);
         }
         Ok(report)
+    }
+
+    /// Sends one action row stamped `stamp_ns` (a deployment's clock) through the safety
+    /// layer: refused while e-stopped, for a wrong width, or (engaging the e-stop) for a
+    /// non-finite value; returns what was sent.
+    pub fn send_step_at(&mut self, action: &[f32], stamp_ns: u64) -> Result<SafeCommand> {
+        self.safety.check_armed()?;
+        self.check_row(self.step, 0, action)?;
+        self.send_checked(0, action, stamp_ns)
+    }
+
+    /// Sends the hold command stamped `stamp_ns`: the last safe position again, the joints
+    /// at rest ([`SafetyLayer::hold`]). Refused while e-stopped.
+    pub fn send_hold_at(&mut self, stamp_ns: u64) -> Result<SafeCommand> {
+        let safe = self.safety.hold()?;
+        self.send_positions(&safe.positions, stamp_ns)?;
+        self.step += 1;
+        Ok(safe)
+    }
+
+    /// Width and finite values of one row; a non-finite value engages the e-stop.
+    fn check_row(&mut self, step: u64, row: usize, action: &[f32]) -> Result<()> {
+        let width = self.action_to_joint.len();
+        if action.len() != width {
+            return Err(Error::ActionWidth {
+                step,
+                row,
+                expected: width,
+                actual: action.len(),
+            });
+        }
+        if let Some(i) = action.iter().position(|v| !v.is_finite()) {
+            let err = Error::NonFinite {
+                step,
+                row,
+                joint: self.embodiment.action_layout[i].clone(),
+                value: f64::from(action[i]),
+            };
+            self.safety.engage_estop(err.to_string());
+            return Err(err);
+        }
+        Ok(())
+    }
+
+    /// A checked row through the safety layer to the transport.
+    fn send_checked(&mut self, row: usize, action: &[f32], stamp_ns: u64) -> Result<SafeCommand> {
+        let mut target = self.safety.last().to_vec();
+        for (&joint, &value) in self.action_to_joint.iter().zip(action) {
+            target[joint] = f64::from(value);
+        }
+        // A command sooner than a period after the last may move only that part as far.
+        let fraction = match self.last_stamp {
+            Some(last) if stamp_ns > last => {
+                ((stamp_ns - last) as f64 / self.period_ns as f64).min(1.0)
+            }
+            _ => 1.0,
+        };
+        let safe = self
+            .safety
+            .apply_within(self.step, row, &target, fraction)?;
+        self.send_positions(&safe.positions, stamp_ns)?;
+        self.step += 1;
+        Ok(safe)
+    }
+
+    /// One command per group topic.
+    fn send_positions(&mut self, positions: &[f64], stamp_ns: u64) -> Result<()> {
+        self.last_stamp = Some(stamp_ns);
+        for g in &self.groups {
+            self.transport.send(&JointCommand {
+                topic: g.topic.clone(),
+                stamp_ns,
+                names: g.names.clone(),
+                positions: positions[g.range.clone()].to_vec(),
+            })?;
+        }
+        Ok(())
+    }
+
+    /// The transport, e.g. to read the robot behind it.
+    pub fn transport(&self) -> &T {
+        &self.transport
     }
 
     /// The transport, e.g. to write metadata into an MCAP log before commands.

@@ -3,7 +3,8 @@
 //! velocity limit, NaN rejection and the e-stop, checked against hand-computed commands.
 
 use stellar_robot::{
-    ChunkReport, Embodiment, Error, Joint, JointGroup, MemoryTransport, RobotSink, SafetyLayer,
+    ChunkReport, Embodiment, Error, Joint, JointGroup, MemoryTransport, RobotSink, SafetyConfig,
+    SafetyLayer,
 };
 
 /// Joint `a` in [-1, 1] at 2 /s, joint `b` in [0, 0.5] at 10 /s, 10 Hz: per-step maxima 0.2
@@ -112,7 +113,8 @@ fn estop_refuses_until_reset_and_reset_reanchors_the_velocity_limit() {
         ChunkReport {
             steps: 1,
             clamped: 0,
-            rate_limited: 1
+            rate_limited: 1,
+            accel_limited: 0,
         }
     );
     // Actions arrive as f32: b is commanded exactly f64::from(0.2f32).
@@ -152,4 +154,47 @@ fn joints_outside_the_action_layout_hold_their_command() {
     assert_eq!(positions, vec![vec![0.3, p4], vec![0.3, p1]]);
     // 10 Hz: the second step is stamped 100 ms after the first.
     assert_eq!(t.commands[1].stamp_ns - t.commands[0].stamp_ns, 100_000_000);
+}
+
+#[test]
+fn acceleration_limit_ramps_the_step_up_and_never_passes_a_position_limit() {
+    // a: 2 /s at 10 Hz, ramp 0.5 s: 4 /s^2, so each step may change by 0.04 more than the last.
+    let cfg = SafetyConfig {
+        velocity_ramp_s: 0.5,
+        ..SafetyConfig::default()
+    };
+    let mut s = SafetyLayer::with_config(&two_joints(), &cfg);
+    let mut got = Vec::new();
+    for step in 0..7 {
+        let c = s.apply(step, 0, &[1.0, 0.0]).unwrap();
+        got.push(c.positions[0]);
+        // Ramping up: cut by the acceleration limit until the velocity limit binds.
+        if step < 4 {
+            assert_eq!(c.accel_limited, vec![0], "step {step}");
+        }
+    }
+    assert!(
+        close(&got, &[0.04, 0.12, 0.24, 0.40, 0.60, 0.80, 1.0]),
+        "{got:?}"
+    );
+    // At 0.2 per step it cannot stop in one: the step it would carry past 1.0 stops there.
+    let c = s.apply(7, 0, &[1.0, 0.0]).unwrap();
+    assert_eq!(c.positions[0], 1.0);
+    assert_eq!(c.accel_limited, vec![0]);
+    // Holding puts the joints at rest: the next step ramps up from 0 again.
+    s.hold().unwrap();
+    let c = s.apply(8, 0, &[0.0, 0.0]).unwrap();
+    assert!(close(&c.positions, &[0.96, 0.0]), "{:?}", c.positions);
+}
+
+#[test]
+fn without_a_ramp_the_layer_has_no_acceleration_limit() {
+    let cfg = SafetyConfig {
+        velocity_ramp_s: 0.0,
+        ..SafetyConfig::default()
+    };
+    let mut s = SafetyLayer::with_config(&two_joints(), &cfg);
+    let c = s.apply(0, 0, &[1.0, 0.5]).unwrap();
+    assert!(close(&c.positions, &[0.2, 0.5]));
+    assert!(c.accel_limited.is_empty());
 }
