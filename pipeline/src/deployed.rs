@@ -71,8 +71,12 @@ impl DeployedCheckpoint {
         let manifest_path = dir.join(MANIFEST);
         let text = std::fs::read_to_string(&manifest_path)
             .map_err(|e| anyhow::anyhow!("{}: {e}", manifest_path.display()))?;
-        let manifest: Manifest = serde_json::from_str(&text)
-            .map_err(|e| anyhow::anyhow!("{}: not a checkpoint manifest: {e}", manifest_path.display()))?;
+        let manifest: Manifest = serde_json::from_str(&text).map_err(|e| {
+            anyhow::anyhow!(
+                "{}: not a checkpoint manifest: {e}",
+                manifest_path.display()
+            )
+        })?;
         if manifest.in_task.is_some() {
             anyhow::bail!(
                 "{}: a checkpoint inside a task (field `in_task`); deploy a task checkpoint \
@@ -125,10 +129,7 @@ impl DeployedCheckpoint {
                     .join(", ")
             );
         }
-        let text = MiniLm::from_dir(
-            &stellar_policy::text::minilm_model_dir()?,
-            tch::Device::Cpu,
-        )?;
+        let text = MiniLm::from_dir(&stellar_policy::text::minilm_model_dir()?, tch::Device::Cpu)?;
         let mut model = PolicyModel::new(policy_cfg.clone(), text)?;
         model.replace_policy(parts.policy)?;
         let mut index = None;
@@ -213,8 +214,7 @@ impl<'a> PolicyChunks<'a> {
         let row: Vec<f64> = z.row(0).to_vec();
         let mut p = vec![0.0; index.k()];
         index.responsibilities_into(&row, &mut p)?;
-        Ok(p
-            .iter()
+        Ok(p.iter()
             .enumerate()
             .max_by(|a, b| a.1.total_cmp(b.1))
             .map(|(k, _)| k))

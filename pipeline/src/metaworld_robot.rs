@@ -153,7 +153,11 @@ impl Robot for MetaWorldRobot {
                 stellar_robot::Error::Transport(format!("Meta-World reset of {task}: {e}"))
             })?;
         self.pending = None;
-        Ok(Some(self.observation(start.observation.state, false, false)))
+        Ok(Some(self.observation(
+            start.observation.state,
+            false,
+            false,
+        )))
     }
 
     fn poll(&mut self) -> stellar_robot::Result<Option<RobotObservation>> {

@@ -86,24 +86,42 @@ fn deploying_a_checkpoint_to_metaworld_replays_its_runs_evaluation() {
     )
     .unwrap();
     // The run's evaluation of its last checkpoint, rollout by rollout (1 = success).
-    let samples = manifest["samples"].as_array().unwrap().last().unwrap().clone();
+    let samples = manifest["samples"]
+        .as_array()
+        .unwrap()
+        .last()
+        .unwrap()
+        .clone();
     let run_row: Vec<Vec<f64>> = samples
         .as_array()
         .unwrap()
         .iter()
-        .map(|c| c.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect())
+        .map(|c| {
+            c.as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect()
+        })
         .collect();
     assert_eq!(run_row.len(), TASKS.len());
 
     let out = dir.path().join("deploy");
     let text = ok(
         stellar()
-            .args(["deploy", "--checkpoint", &s(&checkpoints), "--robot", "metaworld"])
+            .args([
+                "deploy",
+                "--checkpoint",
+                &s(&checkpoints),
+                "--robot",
+                "metaworld",
+            ])
             .args(["--out", &s(&out)])
             .output()
             .unwrap(),
         "stellar deploy --robot metaworld",
     );
+    println!("{text}");
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     let tasks = summary["tasks"].as_array().unwrap();
@@ -116,14 +134,21 @@ fn deploying_a_checkpoint_to_metaworld_replays_its_runs_evaluation() {
             .iter()
             .map(|v| if v.as_bool().unwrap() { 1.0 } else { 0.0 })
             .collect();
-        assert_eq!(&deployed, cells, "task {}: deploy vs the run's rollouts\n{text}", t["task"]);
+        assert_eq!(
+            &deployed, cells,
+            "task {}: deploy vs the run's rollouts\n{text}",
+            t["task"]
+        );
         assert_eq!(t["success_rate"], t["run_success_rate"], "{text}");
         assert_eq!(t["refused"], 0);
         wins += deployed.iter().filter(|&&v| v == 1.0).count();
         losses += deployed.iter().filter(|&&v| v == 0.0).count();
     }
     // Not a vacuous match: some rollouts succeed, some fail.
-    assert!(wins > 0 && losses > 0, "{wins} successes, {losses} failures\n{text}");
+    assert!(
+        wins > 0 && losses > 0,
+        "{wins} successes, {losses} failures\n{text}"
+    );
 
     // The deploy log: every action sent on /metaworld/action, the observations on
     // /joint_states, read back with the workspace's reader.
@@ -142,7 +167,11 @@ fn deploying_a_checkpoint_to_metaworld_replays_its_runs_evaluation() {
     assert_eq!(rec.action_names, ["dx", "dy", "dz", "gripper"]);
     assert_eq!(rec.state_names.len(), 39);
     let steps: u64 = tasks.iter().map(|t| t["steps"].as_u64().unwrap()).sum();
-    assert!(rec.frames.len() as u64 >= steps, "{} frames, {steps} steps", rec.frames.len());
+    assert!(
+        rec.frames.len() as u64 >= steps,
+        "{} frames, {steps} steps",
+        rec.frames.len()
+    );
     assert!(
         rec.frames
             .iter()
@@ -153,7 +182,12 @@ fn deploying_a_checkpoint_to_metaworld_replays_its_runs_evaluation() {
     // The same checkpoint on the G1: refused, naming both widths.
     let refused = stellar()
         .args(["deploy", "--checkpoint", &s(&checkpoints), "--robot", "g1"])
-        .args(["--task", "Close the drawer.", "--out", &s(&dir.path().join("g1"))])
+        .args([
+            "--task",
+            "Close the drawer.",
+            "--out",
+            &s(&dir.path().join("g1")),
+        ])
         .output()
         .unwrap();
     assert!(!refused.status.success());
@@ -182,7 +216,13 @@ fn a_bad_safety_file_is_an_error_naming_the_file_and_the_field() {
     );
     // A folder that is no checkpoint: named, with what to give instead.
     let out = stellar()
-        .args(["deploy", "--checkpoint", &s(dir.path()), "--robot", "metaworld"])
+        .args([
+            "deploy",
+            "--checkpoint",
+            &s(dir.path()),
+            "--robot",
+            "metaworld",
+        ])
         .args(["--out", &s(&dir.path().join("o"))])
         .output()
         .unwrap();

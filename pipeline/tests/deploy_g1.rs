@@ -115,13 +115,21 @@ fn record_dataset(dir: &Path) -> PathBuf {
             .map(|j| 0.3 + 0.2 * ((i * 16 + j) as f32).sin())
             .collect();
         let mut script = Scripted { target, tick: 0 };
-        let out = d.run_episode(&mut script, i as u64, TICKS, &mut ()).unwrap();
-        assert_eq!((out.steps, out.refused, out.holds), (TICKS, 0, 0), "{out:?}");
+        let out = d
+            .run_episode(&mut script, i as u64, TICKS, &mut ())
+            .unwrap();
+        assert_eq!(
+            (out.steps, out.refused, out.holds),
+            (TICKS, 0, 0),
+            "{out:?}"
+        );
         assert!(d.robot().sim().violations().is_empty());
         d.finish().unwrap();
         let rec = read_recording(&path, &layout(&g1)).unwrap();
         assert!(rec.frames.len() >= TICKS);
-        writer.add_episode(&rec.into_episode(i, task.clone())).unwrap();
+        writer
+            .add_episode(&rec.into_episode(i, task.clone()))
+            .unwrap();
     }
     writer.finish().unwrap();
     root
@@ -146,7 +154,14 @@ fn train(dir: &Path, dataset: &Path) -> PathBuf {
     ok(
         stellar()
             .args(["run", "--dataset", &s(dataset), "--config", &s(&config)])
-            .args(["--variants", "t_stellar", "--seeds", "0", "--eval", "offline"])
+            .args([
+                "--variants",
+                "t_stellar",
+                "--seeds",
+                "0",
+                "--eval",
+                "offline",
+            ])
             .args(["--out", &s(&out), "--rerun", "none"])
             .output()
             .unwrap(),
@@ -187,7 +202,8 @@ fn stop(mut child: Child) {
 }
 
 #[test]
-fn a_policy_learned_from_g1_demonstrations_drives_the_simulated_g1_within_its_limits_and_stops_when_it_stalls() {
+fn a_policy_learned_from_g1_demonstrations_drives_the_simulated_g1_within_its_limits_and_stops_when_it_stalls()
+ {
     let dir = tempfile::tempdir().unwrap();
     let dataset = record_dataset(dir.path());
     let checkpoint = train(dir.path(), &dataset);
@@ -201,12 +217,20 @@ fn a_policy_learned_from_g1_demonstrations_drives_the_simulated_g1_within_its_li
     let text = ok(
         stellar()
             .args(["deploy", "--checkpoint", &s(&checkpoint), "--robot", "g1"])
-            .args(["--connect", &addr, "--task", INSTRUCTION, "--max-steps", "40"])
+            .args([
+                "--connect",
+                &addr,
+                "--task",
+                INSTRUCTION,
+                "--max-steps",
+                "40",
+            ])
             .args(["--safety", &s(&safety), "--out", &s(&out)])
             .output()
             .unwrap(),
         "stellar deploy --robot g1",
     );
+    println!("{text}");
     std::thread::sleep(std::time::Duration::from_millis(300));
     stop(sim);
     let summary: serde_json::Value =
@@ -219,22 +243,49 @@ fn a_policy_learned_from_g1_demonstrations_drives_the_simulated_g1_within_its_li
     // What the robot received: within its limits, and exactly what the deploy log holds.
     let rec: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&record).unwrap()).unwrap();
-    assert!(rec["violations"].as_array().unwrap().is_empty(), "{rec}");
+    assert!(
+        rec["violations"].as_array().unwrap().is_empty(),
+        "{}",
+        rec["violations"]
+    );
     let g1 = Embodiment::agibot_g1();
     let commands = rec["commands"].as_array().unwrap();
     assert_eq!(commands.len(), 40 * g1.groups.len());
     let log = read_recording(&out.join("deploy.mcap"), &layout(&g1)).unwrap();
     assert_eq!(log.instruction, INSTRUCTION);
-    let last: Vec<f64> = commands[commands.len() - g1.groups.len()..]
-        .iter()
-        .flat_map(|c| c["positions"].as_array().unwrap().clone())
-        .map(|v| v.as_f64().unwrap())
+    assert_eq!(log.action_names.len(), 16);
+    // Message by message (the workspace's CDR codec), the log's commands are the robot's.
+    let bytes = std::fs::read(out.join("deploy.mcap")).unwrap();
+    let topics = g1.command_topics();
+    let logged: Vec<(String, i64, Vec<f64>)> = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| topics.contains(&m.channel.topic))
+        .map(|m| {
+            let js = stellar_ros2::decode_joint_state(&m.data).unwrap();
+            (m.channel.topic.clone(), js.stamp_ns, js.position)
+        })
         .collect();
-    let final_action: Vec<f32> = log.frames.last().unwrap().action.clone();
-    assert_eq!(
-        final_action,
-        last.iter().map(|&v| v as f32).collect::<Vec<_>>()
-    );
+    let received: Vec<(String, i64, Vec<f64>)> = commands
+        .iter()
+        .map(|c| {
+            (
+                c["topic"].as_str().unwrap().to_string(),
+                c["stamp_ns"].as_i64().unwrap(),
+                c["positions"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.as_f64().unwrap())
+                    .collect(),
+            )
+        })
+        .collect();
+    assert_eq!(logged, received);
+    let last: Vec<f64> = received[received.len() - g1.groups.len()..]
+        .iter()
+        .flat_map(|(_, _, p)| p.clone())
+        .collect();
     // The policy moved the arms off home (it learned the demonstrations' direction).
     assert!(last.iter().take(14).any(|v| v.abs() > 0.01), "{last:?}");
     assert!(out.join("deploy.rrd").is_file());
@@ -248,12 +299,20 @@ fn a_policy_learned_from_g1_demonstrations_drives_the_simulated_g1_within_its_li
     let text = ok(
         stellar()
             .args(["deploy", "--checkpoint", &s(&checkpoint), "--robot", "g1"])
-            .args(["--connect", &addr, "--task", INSTRUCTION, "--max-steps", "1000"])
+            .args([
+                "--connect",
+                &addr,
+                "--task",
+                INSTRUCTION,
+                "--max-steps",
+                "1000",
+            ])
             .args(["--safety", &s(&safety), "--out", &s(&out)])
             .output()
             .unwrap(),
         "stellar deploy --robot g1 (stalling)",
     );
+    println!("{text}");
     stop(sim);
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
@@ -266,5 +325,9 @@ fn a_policy_learned_from_g1_demonstrations_drives_the_simulated_g1_within_its_li
     assert!(t["steps"].as_u64().unwrap() >= 15, "{text}");
     let rec: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&record).unwrap()).unwrap();
-    assert!(rec["violations"].as_array().unwrap().is_empty(), "{rec}");
+    assert!(
+        rec["violations"].as_array().unwrap().is_empty(),
+        "{}",
+        rec["violations"]
+    );
 }

@@ -92,10 +92,11 @@ pub struct TaskSummary {
     pub task: String,
     /// Episodes run.
     pub episodes: usize,
-    /// Each episode's success, in seed order (Meta-World).
+    /// Each episode's success, in seed order (Meta-World; empty for the G1, which has no
+    /// success signal).
     pub successes: Vec<bool>,
     /// Success rate over them (Meta-World).
-    pub success_rate: f64,
+    pub success_rate: Option<f64>,
     /// The run's evaluation of the checkpoint on this task (its last row of R), when known.
     pub run_success_rate: Option<f64>,
     /// Policy actions sent.
@@ -174,18 +175,18 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
 }
 
 fn print_summary(s: &DeploySummary) {
-    println!("| task | episodes | success (deploy) | success (run's R) | holds | refused | stopped |");
+    println!(
+        "| task | episodes | success (deploy) | success (run's R) | holds | refused | stopped |"
+    );
     println!("|---|---|---|---|---|---|---|");
     for t in &s.tasks {
-        let run = t
-            .run_success_rate
-            .map_or("-".to_string(), |r| format!("{:.1}", 100.0 * r));
+        let percent = |r: Option<f64>| r.map_or("-".to_string(), |r| format!("{:.1}", 100.0 * r));
         println!(
-            "| {} | {} | {:.1} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} |",
             t.task,
             t.episodes,
-            100.0 * t.success_rate,
-            run,
+            percent(t.success_rate),
+            percent(t.run_success_rate),
             t.holds,
             t.refused,
             t.stopped.len()
@@ -193,7 +194,12 @@ fn print_summary(s: &DeploySummary) {
     }
 }
 
-fn summarise(task: String, outcomes: &[EpisodeOutcome], run: Option<f64>) -> TaskSummary {
+fn summarise(
+    task: String,
+    outcomes: &[EpisodeOutcome],
+    simulated: bool,
+    run: Option<f64>,
+) -> TaskSummary {
     let wins = outcomes.iter().filter(|o| o.success).count();
     let mut limited = [0; 3];
     for o in outcomes {
@@ -204,8 +210,12 @@ fn summarise(task: String, outcomes: &[EpisodeOutcome], run: Option<f64>) -> Tas
     TaskSummary {
         task,
         episodes: outcomes.len(),
-        successes: outcomes.iter().map(|o| o.success).collect(),
-        success_rate: wins as f64 / outcomes.len().max(1) as f64,
+        successes: if simulated {
+            outcomes.iter().map(|o| o.success).collect()
+        } else {
+            Vec::new()
+        },
+        success_rate: simulated.then(|| wins as f64 / outcomes.len().max(1) as f64),
         run_success_rate: run,
         steps: outcomes.iter().map(|o| o.steps).sum(),
         holds: outcomes.iter().map(|o| o.holds).sum(),
@@ -261,9 +271,14 @@ fn deploy_metaworld(
             })
             .collect()
     };
-    let episodes = args.episodes.unwrap_or(checkpoint.config.eval.episodes_per_task);
+    let episodes = args
+        .episodes
+        .unwrap_or(checkpoint.config.eval.episodes_per_task);
     let max_steps = args.max_steps.unwrap_or(checkpoint.config.eval.max_steps);
-    let row: Vec<f64> = checkpoint.last_row().map(<[f64]>::to_vec).unwrap_or_default();
+    let row: Vec<f64> = checkpoint
+        .last_row()
+        .map(<[f64]>::to_vec)
+        .unwrap_or_default();
     let robot = MetaWorldRobot::new(env);
     let state_names = stellar_robot::Robot::state_names(&robot);
     let mut view = DeployView::new(sink, state_names);
@@ -278,7 +293,10 @@ fn deploy_metaworld(
         "deploy",
         BTreeMap::from([
             ("robot".to_string(), "metaworld".to_string()),
-            ("checkpoint".to_string(), checkpoint.dir.display().to_string()),
+            (
+                "checkpoint".to_string(),
+                checkpoint.dir.display().to_string(),
+            ),
         ]),
     )?;
     let mut summaries = Vec::new();
@@ -297,7 +315,7 @@ fn deploy_metaworld(
             }
         }
         drop(policy);
-        summaries.push(summarise(name, &outcomes, row.get(j).copied()));
+        summaries.push(summarise(name, &outcomes, true, row.get(j).copied()));
     }
     let (robot, _) = deployment.finish()?;
     robot.close()?;
@@ -359,5 +377,5 @@ fn deploy_g1(
     drop(policy);
     deployment.finish()?;
     view.close();
-    Ok(summarise(instruction, &[outcome], None))
+    Ok(summarise(instruction, &[outcome], false, None))
 }

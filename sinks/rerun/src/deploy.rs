@@ -35,7 +35,10 @@ impl RerunSink {
             .set_time_sequence(TICK_TIMELINE, i64::try_from(frame.tick).unwrap_or(i64::MAX));
         if let Some(command) = frame.command {
             for (name, value) in frame.joints.iter().zip(command) {
-                self.log(&entity::deploy_command(name), &rerun::Scalars::single(*value))?;
+                self.log(
+                    &entity::deploy_command(name),
+                    &rerun::Scalars::single(*value),
+                )?;
             }
         }
         if let Some(state) = frame.state {

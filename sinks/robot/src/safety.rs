@@ -147,9 +147,9 @@ impl SafetyLayer {
     /// Passes one target (embodiment joint order) through the layer: refused while e-stopped;
     /// a non-finite target is refused and engages the e-stop (a policy emitting NaN is not
     /// safe to keep running); otherwise clamped to the limits, then each joint's change from
-    /// the last command is cut to its per-step maximum, and the change of that step from the
-    /// last step's to the acceleration limit's; a step the acceleration limit would carry past
-    /// a position limit stops at the limit. The result becomes the last command. `step` and
+    /// the last step's is cut to the acceleration limit's, then each joint's change from the
+    /// last command to its per-step maximum (the velocity limit wins where the two disagree);
+    /// a step the acceleration limit would carry past a position limit stops at the limit. The result becomes the last command. `step` and
     /// `row` only label errors.
     pub fn apply(&mut self, step: u64, row: usize, target: &[f64]) -> Result<SafeCommand> {
         self.apply_within(step, row, target, 1.0)
@@ -203,12 +203,6 @@ impl SafetyLayer {
             }
             let mut delta = clamped - self.last[i];
             let mut cut = false;
-            let max_step = self.max_step[i] * fraction;
-            if delta.abs() > max_step {
-                out.rate_limited.push(i);
-                delta = max_step.copysign(delta);
-                cut = true;
-            }
             let (lo, hi) = (
                 self.last_delta[i] - self.max_step_change[i],
                 self.last_delta[i] + self.max_step_change[i],
@@ -216,6 +210,14 @@ impl SafetyLayer {
             if delta < lo || delta > hi {
                 out.accel_limited.push(i);
                 delta = delta.clamp(lo, hi);
+                cut = true;
+            }
+            // The velocity limit comes last: it holds even where it brakes harder than the
+            // acceleration limit allows (a tick that comes early).
+            let max_step = self.max_step[i] * fraction;
+            if delta.abs() > max_step {
+                out.rate_limited.push(i);
+                delta = max_step.copysign(delta);
                 cut = true;
             }
             // An uncut target is sent exactly as clamped (no rounding through the delta).

@@ -193,7 +193,10 @@ impl SimG1 {
                 Err(e)
                     if matches!(
                         e.kind(),
-                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                        std::io::ErrorKind::WouldBlock
+                            | std::io::ErrorKind::TimedOut
+                            // A signal (the SIGTERM that stops it): look at `stop`.
+                            | std::io::ErrorKind::Interrupted
                     ) =>
                 {
                     continue;

@@ -108,7 +108,9 @@ impl Robot for UdpRobot {
                 Err(e)
                     if matches!(
                         e.kind(),
-                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::ConnectionRefused
+                        std::io::ErrorKind::WouldBlock
+                            | std::io::ErrorKind::ConnectionRefused
+                            | std::io::ErrorKind::Interrupted
                     ) =>
                 {
                     return Ok(newest);

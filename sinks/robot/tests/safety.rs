@@ -198,3 +198,26 @@ fn without_a_ramp_the_layer_has_no_acceleration_limit() {
     assert!(close(&c.positions, &[0.2, 0.5]));
     assert!(c.accel_limited.is_empty());
 }
+
+#[test]
+fn a_tick_that_comes_early_moves_only_that_part_of_a_period_as_far() {
+    // a: 0.2 per 100 ms period. Stamps 0, 100 ms, then 110 ms: the third step may move 0.02.
+    let cfg = SafetyConfig {
+        velocity_ramp_s: 0.1,
+        ..SafetyConfig::default()
+    };
+    let mut sink = RobotSink::new(two_joints(), MemoryTransport::default())
+        .unwrap()
+        .with_safety(&cfg);
+    let ms = 1_000_000;
+    sink.send_step_at(&[1.0, 0.0], 0).unwrap();
+    sink.send_step_at(&[1.0, 0.0], 100 * ms).unwrap();
+    let before = sink.last_command()[0];
+    let c = sink.send_step_at(&[1.0, 0.0], 110 * ms).unwrap();
+    assert!(
+        (c.positions[0] - before - 0.02).abs() < 1e-12,
+        "{before} -> {:?}",
+        c.positions
+    );
+    assert_eq!(c.rate_limited, vec![0]);
+}
