@@ -177,7 +177,25 @@ fn deploying_a_checkpoint_to_metaworld_replays_its_runs_evaluation() {
             .iter()
             .all(|f| f.action.iter().all(|a| (-1.0..=1.0).contains(a)))
     );
-    assert!(out.join("deploy.rrd").is_file());
+    // The Rerun view, checked with the real `rerun` CLI: commands, state, the knowledge
+    // component the policy is in, and the events.
+    let rerun = stellar_rerun::cli::RerunCli::from_venv(dir.path().join("rerun-config")).unwrap();
+    let rrd = out.join("deploy.rrd");
+    rerun.verify(&rrd).unwrap();
+    let found = rerun.entities(&rrd).unwrap();
+    for entity in [
+        "/deploy/command/dx",
+        "/deploy/command/gripper",
+        "/deploy/state/obs_0",
+        "/deploy/knowledge_component",
+        "/deploy/events",
+    ] {
+        assert!(
+            found.contains_key(entity),
+            "{entity} missing: {:?}",
+            found.keys()
+        );
+    }
 
     // The same checkpoint on the G1: refused, naming both widths.
     let refused = stellar()

@@ -1,7 +1,8 @@
 //! `stellar deploy --robot g1` end to end on real processes: the kinematic G1 records scripted
 //! motions as its demonstrations (through the deployment loop, as MCAP deploy logs read back
 //! with the workspace's reader into a LeRobot dataset); `stellar run` learns them (16-d state
-//! and action, offline evaluation); `stellar sim-g1` serves the G1 over UDP and `stellar
+//! and action, offline evaluation: the held-out action error beats the mean action's);
+//! `stellar sim-g1` serves the G1 over UDP and `stellar
 //! deploy` drives it with the learned policy through the safety layer: every command the
 //! robot received is in the deploy log and within the G1's limits; a G1 whose state stream
 //! stalls is held, then stopped, by the watchdog (one test: the training is shared).
@@ -83,14 +84,15 @@ fn layout(g1: &Embodiment) -> RecordingLayout {
 }
 
 /// The G1's demonstrations: each a deploy log of the kinematic G1 driven by a scripted motion,
-/// read back as an episode and written to a LeRobot dataset.
-fn record_dataset(dir: &Path) -> PathBuf {
+/// read back as an episode and written to a LeRobot dataset; returns it and the episodes.
+fn record_dataset(dir: &Path) -> (PathBuf, Vec<stellar_data::Episode>) {
     let g1 = Embodiment::agibot_g1();
     let names = g1.action_layout.clone();
     let root = dir.join("g1data");
     let mut cfg = WriterConfig::new(30, names.clone(), names, Vec::new());
     cfg.robot_type = Some("agibot-g1".into());
     let mut writer = LeRobotWriter::create(&root, cfg).unwrap();
+    let mut episodes = Vec::new();
     let task = Task {
         index: 0,
         instruction: INSTRUCTION.into(),
@@ -127,12 +129,46 @@ fn record_dataset(dir: &Path) -> PathBuf {
         d.finish().unwrap();
         let rec = read_recording(&path, &layout(&g1)).unwrap();
         assert!(rec.frames.len() >= TICKS);
-        writer
-            .add_episode(&rec.into_episode(i, task.clone()))
-            .unwrap();
+        let episode = rec.into_episode(i, task.clone());
+        writer.add_episode(&episode).unwrap();
+        episodes.push(episode);
     }
     writer.finish().unwrap();
-    root
+    (root, episodes)
+}
+
+/// The offline error of always predicting the training episodes' mean action, on the
+/// held-out (last) episode: the baseline a learned policy must beat.
+fn mean_action_error(episodes: &[stellar_data::Episode]) -> f64 {
+    let (train, held) = episodes.split_at(episodes.len() - 1);
+    let frames: Vec<&Vec<f32>> = train
+        .iter()
+        .flat_map(|e| &e.frames)
+        .map(|f| &f.action)
+        .collect();
+    let dims = frames[0].len();
+    let mean: Vec<f64> = (0..dims)
+        .map(|j| frames.iter().map(|a| f64::from(a[j])).sum::<f64>() / frames.len() as f64)
+        .collect();
+    let values: Vec<f64> = held[0]
+        .frames
+        .iter()
+        .flat_map(|f| {
+            f.action
+                .iter()
+                .zip(&mean)
+                .map(|(a, m)| (f64::from(*a) - m).powi(2))
+        })
+        .collect();
+    values.iter().sum::<f64>() / values.len() as f64
+}
+
+/// The run's offline action error on its one task.
+fn learned_error(run: &Path) -> f64 {
+    let csv = std::fs::read_to_string(run.join("R_t_stellar_seed0.csv")).unwrap();
+    assert!(csv.starts_with("# measure: action_error"), "{csv}");
+    let row = csv.lines().find(|l| l.starts_with("1,")).unwrap();
+    row.split(',').nth(1).unwrap().parse().unwrap()
 }
 
 fn train(dir: &Path, dataset: &Path) -> PathBuf {
@@ -142,9 +178,9 @@ fn train(dir: &Path, dataset: &Path) -> PathBuf {
         r#"
         preset = "cw10-cpu"
         [train]
-        steps_per_task = 60
-        n_dp = 20
-        n_max = 60
+        steps_per_task = 400
+        n_dp = 100
+        n_max = 400
         k_know = 64
         torch_threads = 1
         "#,
@@ -205,8 +241,18 @@ fn stop(mut child: Child) {
 fn a_policy_learned_from_g1_demonstrations_drives_the_simulated_g1_within_its_limits_and_stops_when_it_stalls()
  {
     let dir = tempfile::tempdir().unwrap();
-    let dataset = record_dataset(dir.path());
+    let (dataset, episodes) = record_dataset(dir.path());
     let checkpoint = train(dir.path(), &dataset);
+    // The 16-d policy learned something: its held-out action error beats the mean action's.
+    let (learned, baseline) = (
+        learned_error(&dir.path().join("run")),
+        mean_action_error(&episodes),
+    );
+    println!("offline action error: learned {learned:.5}, mean-action baseline {baseline:.5}");
+    assert!(
+        learned < baseline,
+        "learned {learned}, mean action {baseline}"
+    );
     // A generous watchdog: a debug build's policy may take a while per chunk.
     let safety = dir.path().join("safety.toml");
     std::fs::write(&safety, "hold_after_ms = 2000\nstop_after_ms = 4000\n").unwrap();
