@@ -1,15 +1,33 @@
-//! `stellar deploy` on real processes: a briefly trained state-only T-Stellar checkpoint
-//! (`stellar export` + `stellar run`) deployed to the Meta-World server through the robot
-//! sink's loop succeeds on exactly the evaluation rollouts `stellar run` scored as successes
-//! (its last row of R, rollout by rollout); the deploy log reads back with the workspace's
-//! MCAP reader; the same checkpoint is refused by the G1 (wrong dimensions), and a bad
-//! `--safety` file is an error naming the file and the field.
+//! `stellar deploy` on real processes.
+//!
+//! - Meta-World: a briefly trained state-only T-Stellar checkpoint (`stellar export` +
+//!   `stellar run`) deployed to the Meta-World server through the robot sink's loop succeeds
+//!   on exactly the evaluation rollouts `stellar run` scored as successes (its last row of R,
+//!   rollout by rollout); the deploy log reads back with the workspace's MCAP reader, the
+//!   Rerun view with the `rerun` CLI; the same checkpoint is refused by the G1 (wrong
+//!   dimensions).
+//! - The G1: the kinematic G1 records scripted motions as its demonstrations (through the
+//!   deployment loop, as MCAP deploy logs read back into a LeRobot dataset); `stellar run`
+//!   learns them (16-d state and action, offline evaluation: the held-out action error beats
+//!   the mean action's); `stellar sim-g1` serves the G1 over UDP and `stellar deploy` drives
+//!   it with the learned policy through the safety layer: every command the robot received is
+//!   in the deploy log and within the G1's limits; a G1 whose state stream stalls is held,
+//!   then stopped, by the watchdog.
+//! - A bad `--safety` file is an error naming the file and the field.
 #![allow(clippy::unwrap_used)]
 
+use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Child, Command, Output, Stdio};
 
+use stellar_data::Task;
+use stellar_lerobot::{LeRobotWriter, WriterConfig};
 use stellar_mcap::{InstructionSource, RecordingLayout, read_recording};
+use stellar_robot::{
+    ChunkSource, Deployment, Embodiment, LocalSimG1, McapLog, RobotObservation, SafetyConfig,
+    SimG1, SteppedClock, wire,
+};
 
 /// Tasks a briefly trained state-only policy solves sometimes (`pipeline/tests/stream.rs`).
 const TASKS: [&str; 2] = ["drawer-close-v3", "reach-v3"];
@@ -249,5 +267,330 @@ fn a_bad_safety_file_is_an_error_naming_the_file_and_the_field() {
     assert!(
         err.contains(&s(dir.path())) && err.contains("not a checkpoint"),
         "{err}"
+    );
+}
+
+// The G1.
+
+const INSTRUCTION: &str = "Wave.";
+const EPISODES: usize = 4;
+/// Ticks of one demonstration: a smooth move over `MOVE` ticks, then a hold.
+const TICKS: usize = 60;
+const MOVE: usize = 45;
+
+/// A scripted motion: from home to episode `i`'s pose along a raised cosine, then held.
+struct Scripted {
+    target: Vec<f32>,
+    tick: usize,
+}
+
+impl ChunkSource for Scripted {
+    fn reset(&mut self, _seed: u64) -> Result<(), String> {
+        self.tick = 0;
+        Ok(())
+    }
+
+    fn next_chunk(&mut self, _o: &RobotObservation) -> Result<Vec<Vec<f32>>, String> {
+        let row = |k: usize| -> Vec<f32> {
+            let w = 0.5 - 0.5 * (std::f32::consts::PI * k.min(MOVE) as f32 / MOVE as f32).cos();
+            self.target.iter().map(|t| t * w).collect()
+        };
+        let chunk = (self.tick..self.tick + 10).map(row).collect();
+        self.tick += 10;
+        Ok(chunk)
+    }
+}
+
+fn layout(g1: &Embodiment) -> RecordingLayout {
+    RecordingLayout {
+        state_topics: vec![wire::STATE_TOPIC.to_string()],
+        action_topics: g1.command_topics(),
+        instruction: InstructionSource::Metadata {
+            name: "task".into(),
+            key: "instruction".into(),
+        },
+        rate_hz: g1.control_rate_hz,
+        cameras: Vec::new(),
+    }
+}
+
+/// The G1's demonstrations: each a deploy log of the kinematic G1 driven by a scripted motion,
+/// read back as an episode and written to a LeRobot dataset; returns it and the episodes.
+fn record_dataset(dir: &Path) -> (PathBuf, Vec<stellar_data::Episode>) {
+    let g1 = Embodiment::agibot_g1();
+    let names = g1.action_layout.clone();
+    let root = dir.join("g1data");
+    let mut cfg = WriterConfig::new(30, names.clone(), names, Vec::new());
+    cfg.robot_type = Some("agibot-g1".into());
+    let mut writer = LeRobotWriter::create(&root, cfg).unwrap();
+    let mut episodes = Vec::new();
+    let task = Task {
+        index: 0,
+        instruction: INSTRUCTION.into(),
+        name: None,
+    };
+    for i in 0..EPISODES {
+        let path = dir.join(format!("demo{i}.mcap"));
+        let mut d = Deployment::new(
+            g1.clone(),
+            SafetyConfig::default(),
+            LocalSimG1::new(SimG1::new(g1.clone()).unwrap()),
+            Some(McapLog::create(&path).unwrap()),
+            SteppedClock::new(),
+        )
+        .unwrap();
+        d.write_metadata(
+            "task",
+            BTreeMap::from([("instruction".to_string(), INSTRUCTION.to_string())]),
+        )
+        .unwrap();
+        let target: Vec<f32> = (0..16)
+            .map(|j| 0.3 + 0.2 * ((i * 16 + j) as f32).sin())
+            .collect();
+        let mut script = Scripted { target, tick: 0 };
+        let out = d
+            .run_episode(&mut script, i as u64, TICKS, &mut ())
+            .unwrap();
+        assert_eq!(
+            (out.steps, out.refused, out.holds),
+            (TICKS, 0, 0),
+            "{out:?}"
+        );
+        assert!(d.robot().sim().violations().is_empty());
+        d.finish().unwrap();
+        let rec = read_recording(&path, &layout(&g1)).unwrap();
+        assert!(rec.frames.len() >= TICKS);
+        let episode = rec.into_episode(i, task.clone());
+        writer.add_episode(&episode).unwrap();
+        episodes.push(episode);
+    }
+    writer.finish().unwrap();
+    (root, episodes)
+}
+
+/// The offline error of always predicting the training episodes' mean action, on the
+/// held-out (last) episode: the baseline a learned policy must beat.
+fn mean_action_error(episodes: &[stellar_data::Episode]) -> f64 {
+    let (train, held) = episodes.split_at(episodes.len() - 1);
+    let frames: Vec<&Vec<f32>> = train
+        .iter()
+        .flat_map(|e| &e.frames)
+        .map(|f| &f.action)
+        .collect();
+    let dims = frames[0].len();
+    let mean: Vec<f64> = (0..dims)
+        .map(|j| frames.iter().map(|a| f64::from(a[j])).sum::<f64>() / frames.len() as f64)
+        .collect();
+    let values: Vec<f64> = held[0]
+        .frames
+        .iter()
+        .flat_map(|f| {
+            f.action
+                .iter()
+                .zip(&mean)
+                .map(|(a, m)| (f64::from(*a) - m).powi(2))
+        })
+        .collect();
+    values.iter().sum::<f64>() / values.len() as f64
+}
+
+/// The run's offline action error on its one task.
+fn learned_error(run: &Path) -> f64 {
+    let csv = std::fs::read_to_string(run.join("R_t_stellar_seed0.csv")).unwrap();
+    assert!(csv.starts_with("# measure: action_error"), "{csv}");
+    let row = csv.lines().find(|l| l.starts_with("1,")).unwrap();
+    row.split(',').nth(1).unwrap().parse().unwrap()
+}
+
+fn train(dir: &Path, dataset: &Path) -> PathBuf {
+    let config = dir.join("g1.toml");
+    std::fs::write(
+        &config,
+        r#"
+        preset = "cw10-cpu"
+        [train]
+        steps_per_task = 400
+        n_dp = 100
+        n_max = 400
+        k_know = 64
+        torch_threads = 1
+        "#,
+    )
+    .unwrap();
+    let out = dir.join("run");
+    ok(
+        stellar()
+            .args(["run", "--dataset", &s(dataset), "--config", &s(&config)])
+            .args([
+                "--variants",
+                "t_stellar",
+                "--seeds",
+                "0",
+                "--eval",
+                "offline",
+            ])
+            .args(["--out", &s(&out), "--rerun", "none"])
+            .output()
+            .unwrap(),
+        "stellar run (G1 demonstrations)",
+    );
+    out.join("checkpoints/t_stellar_seed0")
+}
+
+/// Starts `stellar sim-g1` on a free port; returns the process and its address.
+fn sim_g1(args: &[&str]) -> (Child, String) {
+    let mut child = stellar()
+        .args(["sim-g1", "--bind", "127.0.0.1:0"])
+        .args(args)
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdout = BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    stdout.read_line(&mut line).unwrap();
+    // Keep reading, so its last lines do not meet a closed pipe.
+    std::thread::spawn(move || std::io::copy(&mut stdout, &mut std::io::sink()));
+    let addr = line
+        .trim()
+        .strip_prefix("sim-g1: listening on ")
+        .unwrap_or_else(|| panic!("sim-g1 said {line:?}"))
+        .to_string();
+    (child, addr)
+}
+
+/// SIGTERM (so it writes its record), then waits.
+fn stop(mut child: Child) {
+    let status = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    assert!(child.wait().unwrap().success());
+}
+
+/// `stellar deploy --robot g1` of `checkpoint` to the G1 at `addr` for at most `steps`
+/// actions; returns its output and `summary.json`'s task record.
+fn deploy_g1(
+    checkpoint: &Path,
+    addr: &str,
+    steps: usize,
+    safety: &Path,
+    out: &Path,
+) -> (String, serde_json::Value) {
+    let text = ok(
+        stellar()
+            .args(["deploy", "--checkpoint", &s(checkpoint), "--robot", "g1"])
+            .args(["--connect", addr, "--task", INSTRUCTION])
+            .args(["--max-steps", &steps.to_string()])
+            .args(["--safety", &s(safety), "--out", &s(out)])
+            .output()
+            .unwrap(),
+        "stellar deploy --robot g1",
+    );
+    println!("{text}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    (text, summary["tasks"][0].clone())
+}
+
+#[test]
+fn a_policy_learned_on_the_g1_drives_it_within_its_limits_and_is_stopped_when_it_stalls() {
+    let dir = tempfile::tempdir().unwrap();
+    let (dataset, episodes) = record_dataset(dir.path());
+    let checkpoint = train(dir.path(), &dataset);
+    // The 16-d policy learned something: its held-out action error beats the mean action's.
+    let (learned, baseline) = (
+        learned_error(&dir.path().join("run")),
+        mean_action_error(&episodes),
+    );
+    println!("offline action error: learned {learned:.5}, mean-action baseline {baseline:.5}");
+    assert!(
+        learned < baseline,
+        "learned {learned}, mean action {baseline}"
+    );
+    // A generous watchdog: a debug build's policy may take a while per chunk.
+    let safety = dir.path().join("safety.toml");
+    std::fs::write(&safety, "hold_after_ms = 2000\nstop_after_ms = 4000\n").unwrap();
+
+    let record = dir.path().join("sim.json");
+    let (sim, addr) = sim_g1(&["--record", &s(&record)]);
+    let out = dir.path().join("deploy");
+    let (text, t) = deploy_g1(&checkpoint, &addr, 40, &safety, &out);
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    stop(sim);
+    assert_eq!(t["steps"], 40, "{text}");
+    assert_eq!(t["refused"], 0, "{text}");
+    assert!(t["stopped"].as_array().unwrap().is_empty(), "{text}");
+
+    // What the robot received: within its limits, and exactly what the deploy log holds.
+    let rec: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&record).unwrap()).unwrap();
+    assert!(
+        rec["violations"].as_array().unwrap().is_empty(),
+        "{}",
+        rec["violations"]
+    );
+    let g1 = Embodiment::agibot_g1();
+    let commands = rec["commands"].as_array().unwrap();
+    assert_eq!(commands.len(), 40 * g1.groups.len());
+    let log = read_recording(&out.join("deploy.mcap"), &layout(&g1)).unwrap();
+    assert_eq!(log.instruction, INSTRUCTION);
+    assert_eq!(log.action_names.len(), 16);
+    // Message by message (the workspace's CDR codec), the log's commands are the robot's.
+    let bytes = std::fs::read(out.join("deploy.mcap")).unwrap();
+    let topics = g1.command_topics();
+    let logged: Vec<(String, i64, Vec<f64>)> = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| topics.contains(&m.channel.topic))
+        .map(|m| {
+            let js = stellar_ros2::decode_joint_state(&m.data).unwrap();
+            (m.channel.topic.clone(), js.stamp_ns, js.position)
+        })
+        .collect();
+    let received: Vec<(String, i64, Vec<f64>)> = commands
+        .iter()
+        .map(|c| {
+            (
+                c["topic"].as_str().unwrap().to_string(),
+                c["stamp_ns"].as_i64().unwrap(),
+                c["positions"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.as_f64().unwrap())
+                    .collect(),
+            )
+        })
+        .collect();
+    assert_eq!(logged, received);
+    let last: Vec<f64> = received[received.len() - g1.groups.len()..]
+        .iter()
+        .flat_map(|(_, _, p)| p.clone())
+        .collect();
+    // The policy moved the arms off home (it learned the demonstrations' direction).
+    assert!(last.iter().take(14).any(|v| v.abs() > 0.01), "{last:?}");
+    assert!(out.join("deploy.rrd").is_file());
+
+    // A G1 whose state stream stalls after 15 ticks: held, then stopped, by the watchdog.
+    let safety = dir.path().join("stall.toml");
+    std::fs::write(&safety, "hold_after_ms = 1000\nstop_after_ms = 2000\n").unwrap();
+    let record = dir.path().join("stalled.json");
+    let (sim, addr) = sim_g1(&["--stall-after", "15", "--record", &s(&record)]);
+    let out = dir.path().join("deploy-stalled");
+    let (text, t) = deploy_g1(&checkpoint, &addr, 1000, &safety, &out);
+    stop(sim);
+    let stopped = t["stopped"][0].as_str().unwrap_or_default();
+    assert!(stopped.contains("watchdog"), "{text}");
+    // About a second of holds at 30 Hz (hold_after to stop_after), after the policy's steps.
+    let holds = t["holds"].as_u64().unwrap();
+    assert!((25..=35).contains(&holds), "{holds} holds\n{text}");
+    assert!(t["steps"].as_u64().unwrap() >= 15, "{text}");
+    let rec: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&record).unwrap()).unwrap();
+    assert!(
+        rec["violations"].as_array().unwrap().is_empty(),
+        "{}",
+        rec["violations"]
     );
 }

@@ -285,7 +285,7 @@ impl<R: Robot, C: Clock> Deployment<R, C> {
             watchdog.observed(now);
             self.record_state(now, o)?;
         }
-        policy.reset(seed).map_err(Error::Transport)?;
+        policy.reset(seed).map_err(Error::Policy)?;
         self.event(
             now,
             &DeployEvent::Start {
@@ -341,7 +341,7 @@ impl<R: Robot, C: Clock> Deployment<R, C> {
                                 out.holds += 1;
                                 sent = Some(c);
                             }
-                            Err(e) => self.refuse(tick, &e, &mut events, &mut out)?,
+                            Err(e) => self.refuse(tick, e, &mut events, &mut out)?,
                         }
                     }
                     Freshness::Fresh => {
@@ -369,7 +369,7 @@ impl<R: Robot, C: Clock> Deployment<R, C> {
                                     self.note_limits(tick, &c, &mut events, &mut out);
                                     sent = Some(c);
                                 }
-                                Err(e) => self.refuse(tick, &e, &mut events, &mut out)?,
+                                Err(e) => self.refuse(tick, e, &mut events, &mut out)?,
                             }
                         }
                     }
@@ -404,24 +404,23 @@ impl<R: Robot, C: Clock> Deployment<R, C> {
         Ok((t.robot, path))
     }
 
+    /// Records a refused command (non-finite, wrong width, e-stopped) and stops the episode;
+    /// any other error (the link, the log) is returned.
     fn refuse(
         &mut self,
         tick: u64,
-        err: &Error,
+        err: Error,
         events: &mut Vec<DeployEvent>,
         out: &mut EpisodeOutcome,
     ) -> Result<()> {
-        match err {
+        match &err {
             Error::NonFinite { .. } | Error::EStopped { .. } => {
                 out.stopped = Some(format!("e-stop: {err}"));
             }
             Error::ActionWidth { .. } => {
                 out.stopped = Some(format!("refused: {err}"));
             }
-            // The link or the log failed: not a refusal.
-            _ => {
-                return Err(Error::Transport(err.to_string()));
-            }
+            _ => return Err(err),
         }
         out.refused += 1;
         events.push(DeployEvent::Refused {

@@ -85,6 +85,9 @@ pub enum Error {
     /// The transport cannot take more commands (finished, disconnected, ...).
     #[error("transport: {0}")]
     Transport(String),
+    /// The policy a deployment drives failed outside a tick (its reset).
+    #[error("policy: {0}")]
+    Policy(String),
 }
 
 /// Result alias of the robot sink.

@@ -125,6 +125,13 @@ impl McapLog {
             data: text.to_string(),
         }
         .encode();
+        self.write_message(channel_id, stamp_ns, &data)
+    }
+
+    /// One message on a known channel, stamped `stamp_ns` (log and publish time), with the
+    /// log's next sequence number.
+    fn write_message(&mut self, channel_id: u16, stamp_ns: u64, data: &[u8]) -> Result<()> {
+        let path = self.path.clone();
         let sequence = self.sequence;
         self.sequence = self.sequence.wrapping_add(1);
         self.writer_mut()?
@@ -135,9 +142,9 @@ impl McapLog {
                     log_time: stamp_ns,
                     publish_time: stamp_ns,
                 },
-                &data,
+                data,
             )
-            .map_err(mcap_err)
+            .map_err(|source| Error::Mcap { path, source })
     }
 
     fn writer_mut(&mut self) -> Result<&mut mcap::Writer<BufWriter<File>>> {
@@ -179,19 +186,7 @@ impl CommandTransport for McapLog {
                 id
             }
         };
-        let sequence = self.sequence;
-        self.sequence = self.sequence.wrapping_add(1);
-        self.writer_mut()?
-            .write_to_known_channel(
-                &MessageHeader {
-                    channel_id,
-                    sequence,
-                    log_time: command.stamp_ns,
-                    publish_time: command.stamp_ns,
-                },
-                &data,
-            )
-            .map_err(mcap_err)
+        self.write_message(channel_id, command.stamp_ns, &data)
     }
 
     fn finish(&mut self) -> Result<()> {
