@@ -4,13 +4,14 @@
 //!   and which joint each action dimension drives; TOML-loadable, with the G1 built in
 //!   ([`Embodiment::agibot_g1`], sources in its doc comment).
 //! - [`SafetyLayer`]: rejects NaN / infinite actions (naming the step and joint, and engaging
-//!   the e-stop), clamps to position limits, limits each step's change against the last
-//!   command, and refuses everything while the e-stop is engaged until reset.
+//!   the e-stop), clamps to position limits, limits each step's change of step (acceleration,
+//!   with a [`SafetyConfig`]) and its change against the last command (velocity, scaled down
+//!   for a tick that comes early), and refuses everything while the e-stop is engaged until
+//!   reset.
 //! - [`RobotSink`]: maps chunks to joint commands through the safety layer and hands them to a
 //!   [`CommandTransport`]: [`McapLog`] writes ROS 2 `sensor_msgs/msg/JointState` messages
 //!   (CDR) to an MCAP deploy log a ROS 2 bridge can replay; a live bridge implements the same
 //!   trait.
-//!
 //! - [`Deployment`]: the closed loop of `stellar deploy`: a [`ChunkSource`] (the policy) on a
 //!   [`Robot`] at the control rate, under the safety layer, the acceleration limit and the
 //!   [`Watchdog`] of a [`SafetyConfig`], on an injected [`Clock`]; every command, state and

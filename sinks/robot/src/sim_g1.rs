@@ -77,7 +77,8 @@ impl SimG1 {
         self.stall_after.is_some_and(|n| self.ticks >= n)
     }
 
-    /// Every command received, in order.
+    /// Every command received, in order (kept for the whole run: a simulator for tests and
+    /// demos, not a long-lived service).
     pub fn received(&self) -> &[JointCommand] {
         &self.received
     }
