@@ -7,7 +7,8 @@
 //!   Rerun view with the `rerun` CLI; the same checkpoint is refused by the G1 (wrong
 //!   dimensions).
 //! - The G1: the kinematic G1 records scripted motions as its demonstrations (through the
-//!   deployment loop, as MCAP deploy logs read back into a LeRobot dataset); `stellar run`
+//!   deployment loop, as MCAP deploy logs) and uploads them to `stellar serve`, which appends
+//!   them to a LeRobot dataset; `stellar run`
 //!   learns them (16-d state and action, offline evaluation: the held-out action error beats
 //!   the mean action's); `stellar sim-g1` serves the G1 over UDP and `stellar deploy` drives
 //!   it with the learned policy through the safety layer: every command the robot received is
@@ -22,7 +23,6 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 
 use stellar_data::Task;
-use stellar_lerobot::{LeRobotWriter, WriterConfig};
 use stellar_mcap::{InstructionSource, RecordingLayout, read_recording};
 use stellar_robot::{
     ChunkSource, Deployment, Embodiment, LocalSimG1, McapLog, RobotObservation, SafetyConfig,
@@ -314,21 +314,19 @@ fn layout(g1: &Embodiment) -> RecordingLayout {
     }
 }
 
-/// The G1's demonstrations: each a deploy log of the kinematic G1 driven by a scripted motion,
-/// read back as an episode and written to a LeRobot dataset; returns it and the episodes.
+/// The G1's demonstrations, as a fleet robot delivers them: each a deploy log of the
+/// kinematic G1 driven by a scripted motion (read back here as an episode, for the baseline),
+/// uploaded to `stellar serve --ingest-only`, which appends them to a LeRobot dataset; returns
+/// the dataset and the episodes in upload order.
 fn record_dataset(dir: &Path) -> (PathBuf, Vec<stellar_data::Episode>) {
     let g1 = Embodiment::agibot_g1();
-    let names = g1.action_layout.clone();
-    let root = dir.join("g1data");
-    let mut cfg = WriterConfig::new(30, names.clone(), names, Vec::new());
-    cfg.robot_type = Some("agibot-g1".into());
-    let mut writer = LeRobotWriter::create(&root, cfg).unwrap();
-    let mut episodes = Vec::new();
     let task = Task {
         index: 0,
         instruction: INSTRUCTION.into(),
         name: None,
     };
+    let mut episodes = Vec::new();
+    let mut files = Vec::new();
     for i in 0..EPISODES {
         let path = dir.join(format!("demo{i}.mcap"));
         let mut d = Deployment::new(
@@ -360,12 +358,78 @@ fn record_dataset(dir: &Path) -> (PathBuf, Vec<stellar_data::Episode>) {
         d.finish().unwrap();
         let rec = read_recording(&path, &layout(&g1)).unwrap();
         assert!(rec.frames.len() >= TICKS);
-        let episode = rec.into_episode(i, task.clone());
-        writer.add_episode(&episode).unwrap();
-        episodes.push(episode);
+        episodes.push(rec.into_episode(i, task.clone()));
+        files.push(path);
     }
-    writer.finish().unwrap();
+    let root = dir.join("g1data");
+    upload_to_fleet_service(dir, &root, &g1, &files);
     (root, episodes)
+}
+
+/// Uploads `files` to a `stellar serve --ingest-only` of `root` (one robot, its token stored
+/// hashed by coreutils' `sha256sum`) and waits until they are all in the dataset.
+fn upload_to_fleet_service(dir: &Path, root: &Path, g1: &Embodiment, files: &[PathBuf]) {
+    let token = "g1-token";
+    let hashed = Command::new("sh")
+        .args(["-c", &format!("printf %s {token} | sha256sum | cut -c1-64")])
+        .output()
+        .unwrap();
+    let hex = String::from_utf8(hashed.stdout).unwrap();
+    let tokens = dir.join("tokens.toml");
+    std::fs::write(
+        &tokens,
+        format!("[robots]\nsim-g1 = \"sha256:{}\"\n", hex.trim()),
+    )
+    .unwrap();
+    let mut child = stellar()
+        .args([
+            "serve",
+            "--ingest-only",
+            "--dataset",
+            &s(root),
+            "--tokens",
+            &s(&tokens),
+        ])
+        .args(["--bind", "127.0.0.1:0", "--fps", "30"])
+        .args(["--episodes-per-task", &EPISODES.to_string()])
+        .args(["--action-topic", &g1.command_topics().join(",")])
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdout = BufReader::new(child.stdout.take().unwrap());
+    let mut first = String::new();
+    stdout.read_line(&mut first).unwrap();
+    std::thread::spawn(move || std::io::copy(&mut stdout, &mut std::io::sink()));
+    let base = first
+        .split_whitespace()
+        .find(|w| w.contains("://"))
+        .unwrap_or_else(|| panic!("stellar serve said {first:?}"))
+        .to_string();
+    let robot = stellar::fleet::Uploader::new(&base, token, None).unwrap();
+    for f in files {
+        let up = robot.upload(&std::fs::read(f).unwrap()).unwrap();
+        assert!(!up.duplicate);
+    }
+    // Acknowledged is durable; appended is once the status counts it in the dataset.
+    let agent = ureq::Agent::new_with_defaults();
+    let started = std::time::Instant::now();
+    loop {
+        let mut resp = agent
+            .get(format!("{base}/v1/status"))
+            .header("Authorization", format!("Bearer {token}"))
+            .call()
+            .unwrap();
+        let status: serde_json::Value =
+            serde_json::from_str(&resp.body_mut().read_to_string().unwrap()).unwrap();
+        let t = &status["tasks"][0];
+        if t["episodes"] == EPISODES && t["pending"] == 0 {
+            assert_eq!(t["state"], "closed", "{status}");
+            break;
+        }
+        assert!(started.elapsed().as_secs() < 60, "not appended: {status}");
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    stop(child);
 }
 
 /// The offline error of always predicting the training episodes' mean action, on the
