@@ -119,7 +119,10 @@ fn values_that_cannot_run_are_refused_naming_the_key_and_the_file() {
         ("[eval]\nepisodes_per_task = 0\n", "eval.episodes_per_task"),
         ("[eval]\nmax_steps = 0\n", "eval.max_steps"),
         ("[eval]\nworkers = 0\n", "eval.workers"),
-        ("[eval]\nexecute = 11\n[model]\nchunk = 10\n", "eval.execute"),
+        (
+            "[eval]\nexecute = 11\n[model]\nchunk = 10\n",
+            "eval.execute",
+        ),
         (
             "[train]\nsteps_per_task = 100\nwarmup_steps = 100\n",
             "train.warmup_steps",

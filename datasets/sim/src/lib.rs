@@ -14,7 +14,7 @@ pub use client::{
 };
 pub use error::{Error, Result};
 pub use export::{
-    CW10, EXPORT_REPORT_PATH, VAL10, ExportConfig, ExportEvent, ExportReport, TaskExport, export_demos,
-    metaworld_action_names, metaworld_state_names,
+    CW10, EXPORT_REPORT_PATH, ExportConfig, ExportEvent, ExportReport, TaskExport, VAL10,
+    export_demos, metaworld_action_names, metaworld_state_names,
 };
 pub use tasks::metaworld_knows;

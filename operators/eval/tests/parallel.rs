@@ -73,13 +73,20 @@ fn lockstep_rollouts_equal_one_environment_episode_by_episode() -> Result<()> {
     let mut envs = vec![one, SimClient::spawn(&cfg)?, SimClient::spawn(&cfg)?];
     policy.batches.borrow_mut().clear();
     let parallel = parallel_rollouts(&mut envs, &mut policy, &task, 7, spec)?;
-    assert_eq!(parallel, sequential, "same seeds, same outcomes, in episode order");
+    assert_eq!(
+        parallel, sequential,
+        "same seeds, same outcomes, in episode order"
+    );
     assert!(
         sequential.iter().any(|r| r.success) && sequential.iter().any(|r| !r.success),
         "the test needs both outcomes: {sequential:?}"
     );
     let batches = policy.batches.borrow().clone();
-    assert_eq!(batches.iter().max(), Some(&3), "three slots answered at once: {batches:?}");
+    assert_eq!(
+        batches.iter().max(),
+        Some(&3),
+        "three slots answered at once: {batches:?}"
+    );
     // One environment through the lockstep path is the sequential path.
     let single = parallel_rollouts(&mut envs[..1], &mut policy, &task, 7, spec)?;
     assert_eq!(single, sequential);

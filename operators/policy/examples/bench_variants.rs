@@ -48,7 +48,9 @@ fn batch(cfg: &PolicyConfig) -> Batch {
 
 fn prior(d: usize) -> Result<KnowledgeSnapshotTensors> {
     let weights = vec![1.0 / COMPONENTS as f64; COMPONENTS];
-    let means: Vec<f64> = (0..COMPONENTS * d).map(|i| ((i * 7) % 5) as f64 - 2.0).collect();
+    let means: Vec<f64> = (0..COMPONENTS * d)
+        .map(|i| ((i * 7) % 5) as f64 - 2.0)
+        .collect();
     let variances = vec![0.5; COMPONENTS * d];
     Ok(KnowledgeSnapshotTensors::new(
         &weights,
@@ -168,7 +170,9 @@ fn main() -> Result<()> {
         }
     }
     let er = median(times[0].clone());
-    println!("training step, cw10-cpu network, batch {BATCH}, 1 thread ({rounds} rounds x {steps} steps)");
+    println!(
+        "training step, cw10-cpu network, batch {BATCH}, 1 thread ({rounds} rounds x {steps} steps)"
+    );
     println!("| method | ms / step | x ER |");
     println!("|---|---|---|");
     for (b, t) in benches.iter().zip(&times) {

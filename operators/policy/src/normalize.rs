@@ -62,9 +62,7 @@ impl Affine {
             let rows = rows.to_kind(Kind::Double);
             let n_b = rows.size()[0] as f64;
             let mean_b = rows.mean_dim(0, false, Kind::Double);
-            let var_b = (&rows - &mean_b)
-                .square()
-                .mean_dim(0, false, Kind::Double);
+            let var_b = (&rows - &mean_b).square().mean_dim(0, false, Kind::Double);
             let n_a = self.count.double_value(&[0]);
             let mean_a = self.mean.to_kind(Kind::Double);
             let var_a = self.var.to_kind(Kind::Double);
@@ -115,7 +113,9 @@ impl Normalizers {
     ) -> Self {
         let p = p / "normalize";
         Normalizers {
-            state: cfg.state.then(|| Affine::new(&p / "state", proprio_dim, 1.0)),
+            state: cfg
+                .state
+                .then(|| Affine::new(&p / "state", proprio_dim, 1.0)),
             actions: cfg
                 .actions
                 .then(|| Affine::new(&p / "actions", action_dim, sigma_data)),

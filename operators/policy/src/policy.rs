@@ -7,9 +7,9 @@ use std::collections::{BTreeMap, VecDeque};
 use tch::{Device, Kind, Tensor, nn, nn::Module};
 
 use crate::config::{PolicyConfig, Variant};
+use crate::ema::{Ema, shadow_name};
 use crate::error::{Error, Result};
 use crate::knowledge_embed::KnowledgeEmbedding;
-use crate::ema::{Ema, shadow_name};
 use crate::loss::{LossDict, LossTerms, total_loss};
 use crate::normalize::Normalizers;
 use crate::prior::{KnowledgePrior, KnowledgeSnapshotTensors, check_prior};

@@ -1,6 +1,7 @@
 //! Normalisation from the data seen so far, and the weights' moving average: statistics
 //! against direct f64 computation, the Chan merge against a one-shot fit, the EMA against its
 //! recurrence, the evaluation-mode swap, and checkpoints that keep both weight sets by name.
+#![allow(clippy::unwrap_used)]
 mod common;
 
 use stellar_policy::normalize::MIN_STD;
@@ -80,15 +81,25 @@ fn statistics_merge_task_by_task_to_those_of_all_the_data() {
             state_scale[j]
         );
     }
-    assert_eq!(state_scale[pd - 1], 1.0, "a constant dimension is not scaled");
+    assert_eq!(
+        state_scale[pd - 1],
+        1.0,
+        "a constant dimension is not scaled"
+    );
     let sigma_data = cfg.edm.sigma_data;
     let action_shift = values(&var(&p, "normalize.actions.shift"));
     let action_scale = values(&var(&p, "normalize.actions.scale"));
     for j in 0..ad {
         assert!((action_shift[j] - ma[j]).abs() < 1e-5);
-        assert!((action_scale[j] - sa[j] / sigma_data).abs() < 1e-5, "action scale {j}");
+        assert!(
+            (action_scale[j] - sa[j] / sigma_data).abs() < 1e-5,
+            "action scale {j}"
+        );
     }
-    assert!(sd1.iter().zip(&ss).any(|(a, b)| (a - b).abs() > 1e-2), "stats moved");
+    assert!(
+        sd1.iter().zip(&ss).any(|(a, b)| (a - b).abs() > 1e-2),
+        "stats moved"
+    );
     // Sampled chunks come back in the data's units: the denoiser's output is mapped back.
     p.set_training(false);
     let obs = common::random_obs(&cfg, 2);
@@ -96,7 +107,10 @@ fn statistics_merge_task_by_task_to_those_of_all_the_data() {
     assert_eq!(chunk.size(), [2, cfg.chunk, cfg.data.action_dim]);
     // A wrong width is refused with the field's name.
     let err = p
-        .observe_normalization(&Tensor::zeros([3, 2], (Kind::Float, tch::Device::Cpu)), &tensor(&a1))
+        .observe_normalization(
+            &Tensor::zeros([3, 2], (Kind::Float, tch::Device::Cpu)),
+            &tensor(&a1),
+        )
         .unwrap_err()
         .to_string();
     assert!(err.contains("normalize.state"), "{err}");
@@ -151,16 +165,27 @@ fn moving_average_follows_its_recurrence_and_evaluation_uses_it() {
     checkpoint::save(&p, &path).unwrap();
     let q = checkpoint::load(&path, None).unwrap();
     assert!(!q.is_training());
-    assert_eq!(values(&var(&q, &name)), values(&var(&p, &name)), "loaded in eval mode");
+    assert_eq!(
+        values(&var(&q, &name)),
+        values(&var(&p, &name)),
+        "loaded in eval mode"
+    );
     let obs = common::random_obs(&cfg, 2);
     tch::manual_seed(5);
     let a = p.predict_action_chunk(&obs).unwrap();
     tch::manual_seed(5);
     let b = q.predict_action_chunk(&obs).unwrap();
-    assert!(a.equal(&b), "the reloaded policy acts with the same averaged weights");
+    assert!(
+        a.equal(&b),
+        "the reloaded policy acts with the same averaged weights"
+    );
     p.set_training(true);
     assert_eq!(values(&var(&p, &name)), trained);
     let mut q = q;
     q.set_training(true);
-    assert_eq!(values(&var(&q, &name)), trained, "the trained weights survive a round trip");
+    assert_eq!(
+        values(&var(&q, &name)),
+        trained,
+        "the trained weights survive a round trip"
+    );
 }

@@ -15,8 +15,8 @@ use stellar_data::{Observation as EnvObservation, Task};
 use stellar_eval::ChunkPolicy;
 use stellar_knowledge::{KnowledgeSnapshot, SkillKnowledge};
 use stellar_policy::{
-    CachedTextEncoder, KnowledgeSnapshotTensors, PolicyConfig, RoutingSensitivity,
-    StellarPolicy, TextEncoder,
+    CachedTextEncoder, KnowledgeSnapshotTensors, PolicyConfig, RoutingSensitivity, StellarPolicy,
+    TextEncoder,
 };
 use stellar_replay::ChunkSample;
 use tch::{Device, Tensor};
@@ -410,8 +410,7 @@ impl<E: TextEncoder> ChunkPolicy for PolicyModel<E> {
     /// Clears the slot's skill latents and seeds its noise stream from the episode's seed.
     fn reset_slot(&mut self, slot: usize, seed: u64) {
         self.episode_skill.remove(&slot);
-        self.episode_noise
-            .insert(slot, StdRng::seed_from_u64(seed));
+        self.episode_noise.insert(slot, StdRng::seed_from_u64(seed));
     }
 
     fn finish(&mut self) -> std::result::Result<(), String> {

@@ -117,6 +117,11 @@ mod tests {
             lr_min_ratio: 2.0,
             ..LrSchedule::default()
         };
-        assert!(s.validate(100).unwrap_err().to_string().contains("lr_min_ratio"));
+        assert!(
+            s.validate(100)
+                .unwrap_err()
+                .to_string()
+                .contains("lr_min_ratio")
+        );
     }
 }
