@@ -171,10 +171,14 @@ fn moving_average_follows_its_recurrence_and_evaluation_uses_it() {
         "loaded in eval mode"
     );
     let obs = common::random_obs(&cfg, 2);
-    tch::manual_seed(5);
-    let a = p.predict_action_chunk(&obs).unwrap();
-    tch::manual_seed(5);
-    let b = q.predict_action_chunk(&obs).unwrap();
+    // Explicit noise: the tests of this file run in parallel threads and torch's generator
+    // is global.
+    let noise = Tensor::randn(
+        [2, cfg.chunk, cfg.data.action_dim],
+        (Kind::Float, tch::Device::Cpu),
+    );
+    let a = p.predict_action_chunk_from(&obs, &noise).unwrap();
+    let b = q.predict_action_chunk_from(&obs, &noise).unwrap();
     assert!(
         a.equal(&b),
         "the reloaded policy acts with the same averaged weights"
