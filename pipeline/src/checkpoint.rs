@@ -179,11 +179,23 @@ fn hex(h: u64) -> String {
     format!("{h:016x}")
 }
 
+/// `dataset_info_hash` of an open stream's runs (the dataset grows while they run).
+const OPEN_STREAM: &str = "open stream";
+
 fn task_label(t: &Task) -> String {
     t.name.clone().unwrap_or_else(|| t.instruction.clone())
 }
 
 impl RunIdentity {
+    /// The identity of a run that follows `dataset` as an open stream (`--follow`): the
+    /// dataset grows and its task list is open, so neither is part of the identity; the
+    /// learned tasks are the dataset's first ones, in order, since a stream only appends.
+    pub fn stream(cfg: &StellarConfig, dataset: &Path) -> anyhow::Result<Self> {
+        let mut id = Self::new(cfg, dataset, &[])?;
+        id.dataset_info_hash = OPEN_STREAM.to_string();
+        Ok(id)
+    }
+
     /// The identity of a run of `cfg` (variant and seed set) on `dataset` learning `tasks`.
     pub fn new(cfg: &StellarConfig, dataset: &Path, tasks: &[Task]) -> anyhow::Result<Self> {
         let toml =
@@ -206,8 +218,32 @@ impl RunIdentity {
         })
     }
 
+    /// An error naming `manifest` and the first field where `stored` differs from `self`. An
+    /// open stream's checkpoint names the tasks it learned: they must be the first of `known`
+    /// (the dataset's tasks now), in order.
+    fn check(&self, stored: &Self, manifest: &Path, known: &[Task]) -> anyhow::Result<()> {
+        if self.dataset_info_hash == OPEN_STREAM {
+            let known: Vec<String> = known.iter().map(task_label).collect();
+            if !known.starts_with(&stored.tasks) {
+                anyhow::bail!(
+                    "{}: field `run.tasks` is `{}` but the dataset's tasks start `{}`: the \
+                     checkpoint learned another stream (remove it, or run without --resume)",
+                    manifest.display(),
+                    stored.tasks.join(","),
+                    known[..stored.tasks.len().min(known.len())].join(",")
+                );
+            }
+            let ours = Self {
+                tasks: stored.tasks.clone(),
+                ..self.clone()
+            };
+            return ours.check_fields(stored, manifest);
+        }
+        self.check_fields(stored, manifest)
+    }
+
     /// An error naming `manifest` and the first field where `stored` differs from `self`.
-    fn check(&self, stored: &Self, manifest: &Path) -> anyhow::Result<()> {
+    fn check_fields(&self, stored: &Self, manifest: &Path) -> anyhow::Result<()> {
         let fields: [(&str, String, String); 6] = [
             (
                 "config_hash",
@@ -571,7 +607,7 @@ impl Checkpointer {
                 manifest.format_version
             );
         }
-        self.run.check(&manifest.run, &path)?;
+        self.run.check(&manifest.run, &path, &self.tasks)?;
         if manifest.tasks_done != tasks_done || manifest.tasks_done > self.tasks.len() {
             anyhow::bail!(
                 "{}: field `tasks_done` is {} but the folder holds {tasks_done} of a {}-task run",

@@ -209,7 +209,11 @@ pub fn run_one(
         .validate(space.is_some())
         .map_err(|e| anyhow::anyhow!("{}: {e}", exp.config_origin))?;
     let label = format!("{} s{}", cfg.variant.label(), cfg.seed);
-    let identity = RunIdentity::new(cfg, &exp.dataset, tasks)?;
+    let identity = if exp.follow.is_some() {
+        RunIdentity::stream(cfg, &exp.dataset)?
+    } else {
+        RunIdentity::new(cfg, &exp.dataset, tasks)?
+    };
     let (mode, measure) = evaluation(
         cfg,
         if exp.follow.is_some() {
@@ -221,7 +225,12 @@ pub fn run_one(
     let checkpoints = Checkpointer::new(
         run_dir(&exp.out, cfg.variant.slug(), cfg.seed),
         identity,
-        tasks.to_vec(),
+        // An open stream's learned tasks are the dataset's first ones, all there by now.
+        if exp.follow.is_some() {
+            known_tasks.clone()
+        } else {
+            tasks.to_vec()
+        },
     )
     .with_measure(measure);
     let resume_from = match start {

@@ -316,9 +316,10 @@ fn layout(g1: &Embodiment) -> RecordingLayout {
 
 /// The G1's demonstrations, as a fleet robot delivers them: each a deploy log of the
 /// kinematic G1 driven by a scripted motion (read back here as an episode, for the baseline),
-/// uploaded to `stellar serve --ingest-only`, which appends them to a LeRobot dataset; returns
-/// the dataset and the episodes in upload order.
-fn record_dataset(dir: &Path) -> (PathBuf, Vec<stellar_data::Episode>) {
+/// uploaded to `stellar serve`, which appends them to a LeRobot dataset while its learner
+/// follows it and learns the task; returns the learned checkpoint folder and the episodes in
+/// upload order.
+fn learn_from_the_fleet(dir: &Path) -> (PathBuf, Vec<stellar_data::Episode>) {
     let g1 = Embodiment::agibot_g1();
     let task = Task {
         index: 0,
@@ -363,11 +364,13 @@ fn record_dataset(dir: &Path) -> (PathBuf, Vec<stellar_data::Episode>) {
     }
     let root = dir.join("g1data");
     upload_to_fleet_service(dir, &root, &g1, &files);
-    (root, episodes)
+    (dir.join("run/checkpoints/t_stellar_seed0"), episodes)
 }
 
-/// Uploads `files` to a `stellar serve --ingest-only` of `root` (one robot, its token stored
-/// hashed by coreutils' `sha256sum`) and waits until they are all in the dataset.
+/// Uploads `files` to a `stellar serve` of `root` (one robot, its token stored hashed by
+/// coreutils' `sha256sum`) whose learner follows the dataset (state-only 16-d G1, evaluated
+/// offline on held-out episodes); once the task is in, ends the stream and waits for the
+/// learner to finish (the service stops with it).
 fn upload_to_fleet_service(dir: &Path, root: &Path, g1: &Embodiment, files: &[PathBuf]) {
     let token = "g1-token";
     let hashed = Command::new("sh")
@@ -382,17 +385,13 @@ fn upload_to_fleet_service(dir: &Path, root: &Path, g1: &Embodiment, files: &[Pa
     )
     .unwrap();
     let mut child = stellar()
-        .args([
-            "serve",
-            "--ingest-only",
-            "--dataset",
-            &s(root),
-            "--tokens",
-            &s(&tokens),
-        ])
+        .args(["serve", "--dataset", &s(root), "--tokens", &s(&tokens)])
         .args(["--bind", "127.0.0.1:0", "--fps", "30"])
         .args(["--episodes-per-task", &EPISODES.to_string()])
         .args(["--action-topic", &g1.command_topics().join(",")])
+        .args(["--config", &s(&learner_config(dir))])
+        .args(["--variants", "t_stellar", "--seeds", "0"])
+        .args(["--out", &s(&dir.join("run")), "--rerun", "none"])
         .stdout(Stdio::piped())
         .spawn()
         .unwrap();
@@ -429,7 +428,25 @@ fn upload_to_fleet_service(dir: &Path, root: &Path, g1: &Embodiment, files: &[Pa
         assert!(started.elapsed().as_secs() < 60, "not appended: {status}");
         std::thread::sleep(std::time::Duration::from_millis(100));
     }
-    stop(child);
+    // No more tasks: the learner ends once it has learned this one, and the service with it.
+    let resp = agent
+        .post(format!("{base}/v1/tasks/close"))
+        .header("Authorization", format!("Bearer {token}"))
+        .send(r#"{"end": true}"#)
+        .unwrap();
+    assert_eq!(resp.status(), 200);
+    let started = std::time::Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            assert!(status.success(), "stellar serve (with its learner) failed");
+            break;
+        }
+        assert!(
+            started.elapsed().as_secs() < 900,
+            "the served learner did not finish"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
 }
 
 /// The offline error of always predicting the training episodes' mean action, on the
@@ -466,7 +483,8 @@ fn learned_error(run: &Path) -> f64 {
     row.split(',').nth(1).unwrap().parse().unwrap()
 }
 
-fn train(dir: &Path, dataset: &Path) -> PathBuf {
+/// The served learner's configuration: the G1 has no simulator here, so it is scored offline.
+fn learner_config(dir: &Path) -> PathBuf {
     let config = dir.join("g1.toml");
     std::fs::write(
         &config,
@@ -478,27 +496,12 @@ fn train(dir: &Path, dataset: &Path) -> PathBuf {
         n_max = 400
         k_know = 64
         torch_threads = 1
+        [eval]
+        mode = "offline"
         "#,
     )
     .unwrap();
-    let out = dir.join("run");
-    ok(
-        stellar()
-            .args(["run", "--dataset", &s(dataset), "--config", &s(&config)])
-            .args([
-                "--variants",
-                "t_stellar",
-                "--seeds",
-                "0",
-                "--eval",
-                "offline",
-            ])
-            .args(["--out", &s(&out), "--rerun", "none"])
-            .output()
-            .unwrap(),
-        "stellar run (G1 demonstrations)",
-    );
-    out.join("checkpoints/t_stellar_seed0")
+    config
 }
 
 /// Starts `stellar sim-g1` on a free port; returns the process and its address.
@@ -560,8 +563,7 @@ fn deploy_g1(
 #[test]
 fn a_policy_learned_on_the_g1_drives_it_within_its_limits_and_is_stopped_when_it_stalls() {
     let dir = tempfile::tempdir().unwrap();
-    let (dataset, episodes) = record_dataset(dir.path());
-    let checkpoint = train(dir.path(), &dataset);
+    let (checkpoint, episodes) = learn_from_the_fleet(dir.path());
     // The 16-d policy learned something: its held-out action error beats the mean action's.
     let (learned, baseline) = (
         learned_error(&dir.path().join("run")),

@@ -1,15 +1,17 @@
-//! A simulated fleet against the real service: `stellar fleet-sim` starts 4 robot clients
-//! (each with its own Meta-World server) that record scripted-expert episodes of 3 tasks as
-//! ROS 2 MCAP and upload them over HTTP, some twice; `stellar serve` is killed (SIGKILL) in the
-//! middle and restarted on the same address while the robots retry. The dataset ends with
-//! exactly the expected episodes, in task order, and every episode's decoded values equal the
-//! values its robot recorded beside the upload.
+//! A simulated fleet against the real service and its learner: `stellar fleet-sim` starts 4
+//! robot clients (each with its own Meta-World server) that record scripted-expert episodes of
+//! 3 tasks as ROS 2 MCAP and upload them over HTTP, some twice; `stellar serve` (ingestion and
+//! learner in one process) is killed (SIGKILL) in the middle and restarted on the same address
+//! while the robots retry, and its learner goes on from its last checkpoint. The dataset ends
+//! with exactly the expected episodes, in task order, every episode's decoded values equal the
+//! values its robot recorded beside the upload, and the learner has a row of R per task.
 #![allow(clippy::unwrap_used)]
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Write};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use stellar_lerobot::LeRobotDataset;
@@ -28,31 +30,69 @@ fn sha256sum(bytes: &[u8]) -> String {
     String::from_utf8(child.wait_with_output().unwrap().stdout).unwrap()[..64].to_string()
 }
 
-fn serve(d: &Path, port: u16) -> Child {
+/// A learner small enough for a test (the serve_learner test's setting).
+fn learner_config(d: &Path) -> std::path::PathBuf {
+    let path = d.join("learner.toml");
+    std::fs::write(
+        &path,
+        r#"
+        preset = "cw10-cpu"
+        [train]
+        steps_per_task = 120
+        n_dp = 40
+        n_max = 120
+        k_know = 128
+        torch_threads = 1
+        [eval]
+        episodes_per_task = 2
+        max_steps = 100
+        workers = 1
+        "#,
+    )
+    .unwrap();
+    path
+}
+
+/// `stellar serve` with its learner; what it prints is collected in `log`.
+fn serve(d: &Path, port: u16, log: &Arc<Mutex<String>>) -> Child {
     let mut child = Command::new(env!("CARGO_BIN_EXE_stellar"))
-        .args(["serve", "--ingest-only"])
-        .args(["--dataset", d.join("dataset").to_str().unwrap()])
+        .current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join(".."))
+        .args(["serve", "--dataset", d.join("dataset").to_str().unwrap()])
         .args(["--tokens", d.join("tokens.toml").to_str().unwrap()])
         .args(["--bind", &format!("127.0.0.1:{port}"), "--fps", "80"])
         .args(["--episodes-per-task", &EPISODES.to_string()])
+        .args(["--config", learner_config(d).to_str().unwrap()])
+        .args(["--variants", "t_stellar", "--seeds", "0", "--rerun", "none"])
+        .args(["--out", d.join("runs").to_str().unwrap()])
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap());
     let mut first = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut first)
-        .unwrap();
+    lines.read_line(&mut first).unwrap();
     assert!(first.contains("listening on"), "{first}");
+    let log = Arc::clone(log);
+    // Drained, so that the learner never blocks on a full pipe.
+    std::thread::spawn(move || {
+        for line in lines.lines().map_while(Result::ok) {
+            let mut l = log.lock().unwrap();
+            l.push_str(&line);
+            l.push('\n');
+        }
+    });
     child
 }
 
-fn status(port: u16) -> Option<serde_json::Value> {
-    let agent: ureq::Agent = ureq::Agent::config_builder()
+fn agent() -> ureq::Agent {
+    ureq::Agent::config_builder()
         .http_status_as_error(false)
         .build()
-        .into();
-    let mut resp = agent
+        .into()
+}
+
+fn status(port: u16) -> Option<serde_json::Value> {
+    let mut resp = agent()
         .get(format!("http://127.0.0.1:{port}/v1/status"))
         .header("Authorization", "Bearer token-1")
         .call()
@@ -80,7 +120,8 @@ fn four_robots_three_tasks_duplicates_and_a_server_restart() {
         .local_addr()
         .unwrap()
         .port();
-    let mut server = serve(d, port);
+    let first_log = Arc::new(Mutex::new(String::new()));
+    let mut server = serve(d, port, &first_log);
 
     let records = d.join("recorded");
     let mut fleet = Command::new(env!("CARGO_BIN_EXE_stellar"))
@@ -110,8 +151,11 @@ fn four_robots_three_tasks_duplicates_and_a_server_restart() {
     }
     server.kill().unwrap();
     server.wait().unwrap();
+    // Whether the learner had finished a task before the kill: then the restart resumes.
+    let checkpointed = d.join("runs/checkpoints/t_stellar_seed0/latest").is_file();
     std::thread::sleep(Duration::from_millis(1500));
-    let mut server = serve(d, port);
+    let second_log = Arc::new(Mutex::new(String::new()));
+    let mut server = serve(d, port, &second_log);
 
     let out = {
         let started = Instant::now();
@@ -138,27 +182,42 @@ fn four_robots_three_tasks_duplicates_and_a_server_restart() {
         "{log}"
     );
     assert!(log.contains("(duplicate)"), "{log}");
-
     let st = status(port).unwrap();
-    assert_eq!(
-        st["dataset_episodes"].as_u64().unwrap() + st["pending"].as_u64().unwrap(),
-        12,
-        "{st}"
-    );
     for i in 1..=ROBOTS {
         assert_eq!(st["robots"][format!("sim-{i}")]["episodes"], 3, "{st}");
     }
-    server.kill().unwrap();
-    server.wait().unwrap();
-    // Whatever was still pending is appended by the next start (recovery); then read it.
-    let mut server = serve(d, port);
+
+    // No more tasks: the learner ends once it has learned them, and the service with it.
+    let resp = agent()
+        .post(format!("http://127.0.0.1:{port}/v1/tasks/close"))
+        .header("Authorization", "Bearer token-1")
+        .send(r#"{"end": true}"#)
+        .unwrap();
+    assert_eq!(resp.status(), 200);
     let started = Instant::now();
-    while status(port).is_none_or(|s| s["pending"] != 0) {
-        assert!(started.elapsed() < Duration::from_secs(30));
-        std::thread::sleep(Duration::from_millis(100));
+    let ended = loop {
+        if let Some(status) = server.try_wait().unwrap() {
+            break status;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(900),
+            "the learner did not finish:\n{}",
+            second_log.lock().unwrap()
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    std::thread::sleep(Duration::from_millis(200));
+    let learner_log = second_log.lock().unwrap().clone();
+    assert!(ended.success(), "{learner_log}");
+    if checkpointed {
+        assert!(learner_log.contains("resuming from"), "{learner_log}");
     }
-    server.kill().unwrap();
-    server.wait().unwrap();
+    let r = std::fs::read_to_string(d.join("runs/R_t_stellar_seed0.csv")).unwrap();
+    assert_eq!(
+        r.lines().count(),
+        1 + TASKS.len(),
+        "a row of R per task:\n{r}"
+    );
 
     let root = d.join("dataset");
     let ds = LeRobotDataset::open(&root).unwrap();

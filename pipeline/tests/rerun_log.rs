@@ -152,6 +152,40 @@ fn a_run_log_records_steps_knowledge_inspections_and_evaluations() {
     assert_eq!(found["/eval/success_matrix"].rows, 2);
     assert_eq!(found["/eval/success/hammer-v3"].rows, 2);
     assert_eq!(found["/eval/success/push"].rows, 1);
+
+    // The blueprint the recording carries: every view of the layout, rooted where the run
+    // logs, each with something to show.
+    let views = rerun.blueprint_views(&file).unwrap();
+    let expected = [
+        ("Knowledge space", "3D", "/knowledge"),
+        ("Expert usage", "BarChart", "/experts/usage"),
+        ("Success matrix R", "Tensor", "/eval/success_matrix"),
+        ("Success per task", "TimeSeries", "/eval/success"),
+        (
+            "Knowledge components K",
+            "TimeSeries",
+            "/knowledge/num_components",
+        ),
+        ("Training loss", "TimeSeries", "/train/loss"),
+    ];
+    assert_eq!(views.len(), expected.len(), "{views:?}");
+    for (name, class, origin) in expected {
+        let view = views
+            .iter()
+            .find(|v| v.name == name)
+            .unwrap_or_else(|| panic!("no view `{name}` in {views:?}"));
+        assert_eq!((view.class.as_str(), view.origin.as_str()), (class, origin));
+        assert!(
+            found
+                .keys()
+                .any(|e| e == origin || e.starts_with(&format!("{origin}/"))),
+            "view `{name}` at {origin} has no entity"
+        );
+    }
+    assert_eq!(
+        stellar_rerun::blueprint::VIEWS.to_vec(),
+        expected.map(|(n, _, _)| n).to_vec()
+    );
 }
 
 #[test]

@@ -6,7 +6,7 @@
 //! the finished dataset (on 1 and on 2 workers), the followed run, and a 2-task run continued
 //! with the other 2 tasks (`stellar continue`) end with the same R (not all zeros), the same
 //! policy weights and replay buffer (tensor digests), and the same knowledge space, byte for
-//! byte.
+//! byte; so does a followed run killed after its second task and resumed (`--follow --resume`).
 #![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
@@ -182,6 +182,48 @@ fn a_followed_stream_and_a_continued_run_learn_what_a_batch_run_learns() {
         "batch run -w 2",
     );
 
+    // A followed run killed (SIGKILL) after its second task, then `--follow --resume`: it
+    // goes on from the checkpoint, as `stellar serve` does after a restart.
+    let resumed = dir.path().join("resumed");
+    let mut killed = run(
+        &grow,
+        &cfg,
+        &resumed,
+        &["--follow", "--episodes-per-task", "3"],
+    )
+    .stdout(Stdio::null())
+    .stderr(Stdio::null())
+    .spawn()
+    .unwrap();
+    let latest = resumed.join("checkpoints/t_stellar_seed0/latest");
+    let started = Instant::now();
+    while std::fs::read_to_string(&latest).map_or(true, |l| l.trim() != "task_1") {
+        assert!(
+            killed.try_wait().unwrap().is_none(),
+            "ended before its second task"
+        );
+        assert!(
+            started.elapsed() < Duration::from_secs(600),
+            "no checkpoint after the second task"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    killed.kill().unwrap();
+    killed.wait().unwrap();
+    let log = ok(
+        run(
+            &grow,
+            &cfg,
+            &resumed,
+            &["--follow", "--episodes-per-task", "3", "--resume"],
+        )
+        .output()
+        .unwrap(),
+        "run --follow --resume",
+    );
+    assert!(log.contains("resuming from"), "{log}");
+    assert!(log.contains("2 of 4 tasks done"), "{log}");
+
     // Two tasks, then `continue` once the dataset holds all four.
     let half = dir.path().join("half");
     export(&half, &TASKS[..2], false);
@@ -244,6 +286,11 @@ fn a_followed_stream_and_a_continued_run_learn_what_a_batch_run_learns() {
     );
     assert_eq!(learned(&batch2), reference, "-w 2");
     assert_eq!(learned(&followed), reference, "run --follow");
+    assert_eq!(
+        learned(&resumed),
+        reference,
+        "run --follow, killed, --resume"
+    );
     assert_eq!(learned(&continued), reference, "run + continue");
 }
 

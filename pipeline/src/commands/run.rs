@@ -57,8 +57,9 @@ pub struct RunArgs {
     #[arg(long, default_value = "runs/latest")]
     pub out: PathBuf,
     /// Continue every (variant, seed) from its last complete checkpoint in `--out` instead of
-    /// starting over; the configuration, dataset and tasks must be the same.
-    #[arg(long, conflicts_with = "follow")]
+    /// starting over; the configuration, dataset and tasks must be the same (with --follow:
+    /// the configuration and dataset; the stream goes on after the tasks learned).
+    #[arg(long)]
     pub resume: bool,
     /// Keep the graph alive and learn tasks as they arrive in the dataset (an open stream):
     /// a task is complete after `--episodes-per-task` episodes or when `stellar close` lists

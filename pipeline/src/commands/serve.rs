@@ -188,7 +188,8 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         let stop = Arc::clone(&stop);
         std::thread::spawn(move || watch_learner(&dir, &hook, &stop))
     };
-    let learned = run_experiment_with(&cfg, &exp, &Start::Fresh);
+    // A restart goes on from the last checkpoint: the learned tasks are not learned again.
+    let learned = run_experiment_with(&cfg, &exp, &Start::Resume);
     // The learner is done (the stream ended, a signal, or an error): stop taking uploads.
     stop.store(true, Ordering::SeqCst);
     let served = server

@@ -117,6 +117,18 @@ impl RerunCli {
             .map_err(|line| cli_error(what, format!("unexpected line in its output: {line}")))
     }
 
+    /// The views of the blueprint sent with `file`'s recording (`rerun rrd print -vvv`), in
+    /// the order the file holds them.
+    pub fn blueprint_views(&self, file: &Path) -> Result<Vec<BlueprintView>> {
+        let out = self.run(&["rrd", "print", "-vvv"], file)?;
+        parse_views(&String::from_utf8_lossy(&out.stdout)).map_err(|line| {
+            cli_error(
+                format!("rerun rrd print -vvv {}", file.display()),
+                format!("unexpected view row: {line}"),
+            )
+        })
+    }
+
     /// The timelines (indexes) of `file` (`rerun rrd stats`).
     pub fn timelines(&self, file: &Path) -> Result<BTreeSet<String>> {
         let out = self.run(&["rrd", "stats"], file)?;
@@ -199,6 +211,62 @@ fn parse_print(text: &str) -> std::result::Result<Entities, String> {
         );
     }
     Ok(map)
+}
+
+/// One view of a recording's blueprint.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BlueprintView {
+    /// The view class (`3D`, `TimeSeries`, `BarChart`, `Tensor`, ...).
+    pub class: String,
+    /// The name the viewer shows.
+    pub name: String,
+    /// The entity the view is rooted at.
+    pub origin: String,
+}
+
+/// The cells of one `rrd print -vvv` table line (`│ │ a ┆ b ┆ c │ │`), trimmed, one-item lists
+/// unwrapped.
+fn table_cells(line: &str) -> Vec<&str> {
+    line.trim_matches(['│', ' '])
+        .split('┆')
+        .map(|c| c.trim().trim_start_matches('[').trim_end_matches(']'))
+        .collect()
+}
+
+/// The data rows of the `rrd print -vvv` tables whose header has the `ViewBlueprint` columns,
+/// read by column name.
+fn parse_views(text: &str) -> std::result::Result<Vec<BlueprintView>, String> {
+    let mut views = Vec::new();
+    let mut header: Vec<String> = Vec::new();
+    for line in text.lines() {
+        if line.starts_with("Chunk(") {
+            header.clear();
+            continue;
+        }
+        let cells = table_cells(line);
+        if cells.first() == Some(&"RowId") {
+            header = cells.iter().map(|c| (*c).to_string()).collect();
+            continue;
+        }
+        let is_view = header.iter().any(|h| h == "ViewBlueprint:display_name");
+        if !is_view || !cells.first().is_some_and(|c| c.starts_with("row_")) {
+            continue;
+        }
+        let cell = |name: &str| {
+            header
+                .iter()
+                .position(|h| h == name)
+                .and_then(|i| cells.get(i))
+                .map(|c| (*c).to_string())
+                .ok_or_else(|| line.to_string())
+        };
+        views.push(BlueprintView {
+            class: cell("ViewBlueprint:class_identifier")?,
+            name: cell("ViewBlueprint:display_name")?,
+            origin: cell("ViewBlueprint:space_origin")?,
+        });
+    }
+    Ok(views)
 }
 
 /// A port on loopback that was free a moment ago.

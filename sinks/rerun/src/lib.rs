@@ -16,6 +16,7 @@
 //! It takes plain data (slices, [`KnowledgeSnapshot`](stellar_knowledge::KnowledgeSnapshot),
 //! [`SuccessMatrix`](stellar_report::SuccessMatrix)): no torch, no timely.
 
+pub mod blueprint;
 pub mod cli;
 pub mod deploy;
 pub mod ellipsoid;

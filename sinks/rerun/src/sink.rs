@@ -57,7 +57,9 @@ impl RerunSink {
         let builder = RecordingStreamBuilder::new(APPLICATION_ID)
             .recording_name(name)
             // Logging is this sink's whole job: ignore a stray RERUN=off in the environment.
-            .enabled(true);
+            .enabled(true)
+            // The layout of a run (the viewer's own heuristics would split it by entity).
+            .with_blueprint(crate::blueprint::run_blueprint());
         let opened = match target {
             SinkTarget::File(path) => {
                 if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
