@@ -30,37 +30,52 @@ free_port() { "$PY" -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)
 WEB_PORT=$(free_port); GRPC_PORT=$(free_port)
 
 work=$(mktemp -d)
-trap 'kill "$viewer" 2>/dev/null || true; rm -rf "$work"' EXIT
+rm -f "$OUT/empty.png" "$OUT/viewer.png"
+trap 'kill "$viewer" "${browser:-}" 2>/dev/null || true; rm -rf "$work"' EXIT
 "$RERUN" --serve-web --bind 127.0.0.1 --web-viewer-port "$WEB_PORT" --port "$GRPC_PORT" > "$OUT/viewer.log" 2>&1 &
 viewer=$!
 for _ in $(seq 100); do curl -sf "http://127.0.0.1:$WEB_PORT/" >/dev/null && break; sleep 0.1; done
 
+ENC=$("$PY" -c 'import sys, urllib.parse; print(urllib.parse.quote(sys.argv[1], safe=""))' "rerun+http://127.0.0.1:$GRPC_PORT/proxy")
+VIEW="http://127.0.0.1:$WEB_PORT/?url=$ENC"
+# One browser on the live view from before the run to its end: the empty view first (the
+# control), the final one once the run has ended (it follows the data as it arrives).
+PLAYWRIGHT="$WEB/node_modules/playwright-core/index.mjs" \
+  node "$ROOT/scripts/web/screenshot.mjs" "$VIEW" "$OUT/empty.png" "$OUT/viewer.png:$work/run-ended" \
+  > "$OUT/browser.log" 2>&1 &
+browser=$!
+# The baseline (the viewer before any data) must be taken before the run starts.
+for _ in $(seq 600); do [ -f "$OUT/empty.png" ] && break; sleep 0.2; done
+[ -f "$OUT/empty.png" ] || { cat "$OUT/browser.log"; exit 1; }
+
 # Three tasks of the validation sequence, a few demonstrations, a short run: enough for the
 # knowledge space to hold several components.
-"$STELLAR" export --tasks reach-v3,drawer-close-v3,button-press-v3 --episodes-per-task 8 \
+"$STELLAR" export --tasks reach-v3,drawer-close-v3,button-press-v3 --episodes-per-task 20 \
   --no-images --out "$work/data" > "$OUT/export.log"
 cat > "$work/run.toml" <<'TOML'
 preset = "cw10-cpu"
 [train]
-steps_per_task = 150
-n_dp = 40
-n_max = 120
-k_know = 128
+steps_per_task = 300
 [eval]
 episodes_per_task = 2
 max_steps = 100
 workers = 1
 TOML
 URL="rerun+http://127.0.0.1:$GRPC_PORT/proxy"
-echo "rerun_web_check: training into the live viewer (http://127.0.0.1:$WEB_PORT/?url=$URL)"
+echo "rerun_web_check: training into the live viewer ($VIEW)"
 "$STELLAR" run --config "$work/run.toml" --dataset "$work/data" --variants t_stellar --seeds 0 \
   --out "$work/run" --rerun "$URL" > "$OUT/run.log" 2>&1
-K=$("$PY" -c 'import json,sys; d=sys.argv[1]; l=open(d+"/latest").read().strip(); print(json.load(open(d+"/"+l+"/knowledge.json"))["total"]["n"]["dim"][0])' \
-  "$work/run/checkpoints/t_stellar_seed0")
-echo "rerun_web_check: the run ended with K = $K knowledge components"
-
-ENC=$("$PY" -c 'import sys, urllib.parse; print(urllib.parse.quote(sys.argv[1], safe=""))' "$URL")
-PLAYWRIGHT="$WEB/node_modules/playwright-core/index.mjs" \
-  node "$ROOT/scripts/web/screenshot.mjs" "http://127.0.0.1:$WEB_PORT/?url=$ENC" "$OUT/viewer.png" 120 \
-  2> "$OUT/browser.log"
-"$PY" "$ROOT/scripts/web/palette_check.py" "$OUT/viewer.png" "$K"
+touch "$work/run-ended"
+# Components holding at least 5% of the latents (memoVB's counts N_k, heaviest first).
+COMPONENTS=$("$PY" -c '
+import json, sys
+d = sys.argv[1]; latest = open(d + "/latest").read().strip()
+n = json.load(open(d + "/" + latest + "/knowledge.json"))["total"]["n"]["data"]
+print(" ".join(str(k) for k, v in enumerate(n) if v >= 0.05 * sum(n)))' "$work/run/checkpoints/t_stellar_seed0")
+echo "rerun_web_check: the run ended with components $COMPONENTS holding 5% of the latents or more"
+if [ "$(echo $COMPONENTS | wc -w)" -lt 2 ]; then
+  echo "rerun_web_check: one colour cannot show components apart; train longer" >&2
+  exit 1
+fi
+wait "$browser" || { cat "$OUT/browser.log"; exit 1; }
+"$PY" "$ROOT/scripts/web/palette_check.py" "$OUT/viewer.png" "$OUT/empty.png" $COMPONENTS

@@ -20,7 +20,7 @@
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, Stdio};
 
 use stellar_data::Task;
 use stellar_mcap::{InstructionSource, RecordingLayout, read_recording};
@@ -29,28 +29,11 @@ use stellar_robot::{
     SimG1, SteppedClock, wire,
 };
 
+mod common;
+use common::{ok, s, stellar};
+
 /// Tasks a briefly trained state-only policy solves sometimes (`pipeline/tests/stream.rs`).
 const TASKS: [&str; 2] = ["drawer-close-v3", "reach-v3"];
-
-fn stellar() -> Command {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_stellar"));
-    cmd.current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join(".."));
-    cmd
-}
-
-fn s(p: &Path) -> String {
-    p.display().to_string()
-}
-
-fn ok(out: Output, what: &str) -> String {
-    let text = format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(out.status.success(), "{what} failed:\n{text}");
-    text
-}
 
 /// Exports the tasks and trains T-Stellar on them; returns the run's folder.
 fn trained_run(dir: &Path) -> PathBuf {

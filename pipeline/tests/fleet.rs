@@ -8,7 +8,7 @@
 #![allow(clippy::unwrap_used)]
 
 use std::collections::BTreeMap;
-use std::io::{BufRead, BufReader, Write};
+use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
@@ -16,41 +16,20 @@ use std::time::{Duration, Instant};
 
 use stellar_lerobot::LeRobotDataset;
 
+mod common;
+use common::sha256sum;
+
 const TASKS: [&str; 3] = ["reach-v3", "drawer-close-v3", "button-press-topdown-v3"];
 const ROBOTS: usize = 4;
 const EPISODES: usize = 4;
 
-fn sha256sum(bytes: &[u8]) -> String {
-    let mut child = Command::new("sha256sum")
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    child.stdin.take().unwrap().write_all(bytes).unwrap();
-    String::from_utf8(child.wait_with_output().unwrap().stdout).unwrap()[..64].to_string()
-}
-
-/// A learner small enough for a test (the serve_learner test's setting).
+/// A learner small enough for a test, evaluated on 2 rollouts per task.
 fn learner_config(d: &Path) -> std::path::PathBuf {
-    let path = d.join("learner.toml");
-    std::fs::write(
-        &path,
-        r#"
-        preset = "cw10-cpu"
-        [train]
-        steps_per_task = 120
-        n_dp = 40
-        n_max = 120
-        k_know = 128
-        torch_threads = 1
-        [eval]
-        episodes_per_task = 2
-        max_steps = 100
-        workers = 1
-        "#,
+    common::small_learner(
+        d,
+        "learner.toml",
+        "episodes_per_task = 2\nmax_steps = 100\nworkers = 1",
     )
-    .unwrap();
-    path
 }
 
 /// `stellar serve` with its learner; what it prints is collected in `log`.

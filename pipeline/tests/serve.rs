@@ -12,7 +12,7 @@
 #![allow(clippy::unwrap_used)]
 
 use std::collections::BTreeMap;
-use std::io::{BufRead, BufReader, Write};
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
@@ -20,6 +20,9 @@ use std::time::{Duration, Instant};
 
 use stellar_lerobot::LeRobotDataset;
 use stellar_robot::{CommandTransport, JointCommand, McapLog};
+
+mod common;
+use common::sha256sum;
 
 const STATE: [&str; 2] = ["j1", "j2"];
 const ACTION: [&str; 1] = ["cmd"];
@@ -107,18 +110,6 @@ fn unknown_schema() -> Vec<u8> {
         w.finish().unwrap();
     }
     out.into_inner()
-}
-
-/// `sha256sum` of `bytes` (coreutils: an implementation independent of the service's).
-fn sha256sum(bytes: &[u8]) -> String {
-    let mut child = Command::new("sha256sum")
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    child.stdin.take().unwrap().write_all(bytes).unwrap();
-    let out = child.wait_with_output().unwrap();
-    String::from_utf8(out.stdout).unwrap()[..64].to_string()
 }
 
 fn write_tokens(path: &Path, robots: &[(&str, &str)]) {

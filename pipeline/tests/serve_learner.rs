@@ -6,66 +6,22 @@
 //! row of R and K.
 #![allow(clippy::unwrap_used)]
 
-use std::io::{BufRead, BufReader, Write};
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use stellar_data::Episode;
 use stellar_lerobot::LeRobotDataset;
 
+mod common;
+use common::{ok, s, sha256sum, stellar};
+
 const TASKS: [&str; 2] = ["drawer-close-v3", "reach-v3"];
 const EPISODES: usize = 2;
 
-fn stellar() -> Command {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_stellar"));
-    cmd.current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join(".."));
-    cmd
-}
-
-fn s(p: &Path) -> String {
-    p.display().to_string()
-}
-
-fn ok(out: Output, what: &str) -> String {
-    let text = format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(out.status.success(), "{what} failed:\n{text}");
-    text
-}
-
 fn config(dir: &Path) -> PathBuf {
-    let path = dir.join("serve.toml");
-    std::fs::write(
-        &path,
-        r#"
-        preset = "cw10-cpu"
-        [train]
-        steps_per_task = 120
-        n_dp = 40
-        n_max = 120
-        k_know = 128
-        torch_threads = 1
-        [eval]
-        episodes_per_task = 3
-        max_steps = 100
-        "#,
-    )
-    .unwrap();
-    path
-}
-
-fn sha256sum(bytes: &[u8]) -> String {
-    let mut child = Command::new("sha256sum")
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    child.stdin.take().unwrap().write_all(bytes).unwrap();
-    String::from_utf8(child.wait_with_output().unwrap().stdout).unwrap()[..64].to_string()
+    common::small_learner(dir, "serve.toml", "episodes_per_task = 3\nmax_steps = 100")
 }
 
 fn status(agent: &ureq::Agent, base: &str) -> serde_json::Value {

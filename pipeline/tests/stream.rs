@@ -13,6 +13,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
+mod common;
+use common::{ok, s, stellar};
+
 /// Tasks a briefly trained state-only policy already solves sometimes, so R is not all zeros.
 const TASKS: [&str; 4] = [
     "drawer-close-v3",
@@ -23,44 +26,7 @@ const TASKS: [&str; 4] = [
 const EPISODES: usize = 3;
 
 fn config(dir: &Path) -> PathBuf {
-    let path = dir.join("stream.toml");
-    std::fs::write(
-        &path,
-        r#"
-        preset = "cw10-cpu"
-        [train]
-        steps_per_task = 120
-        n_dp = 40
-        n_max = 120
-        k_know = 128
-        torch_threads = 1
-        [eval]
-        episodes_per_task = 3
-        max_steps = 100
-        "#,
-    )
-    .unwrap();
-    path
-}
-
-fn stellar() -> Command {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_stellar"));
-    cmd.current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join(".."));
-    cmd
-}
-
-fn s(p: &Path) -> String {
-    p.display().to_string()
-}
-
-fn ok(out: Output, what: &str) -> String {
-    let text = format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(out.status.success(), "{what} failed:\n{text}");
-    text
+    common::small_learner(dir, "stream.toml", "episodes_per_task = 3\nmax_steps = 100")
 }
 
 fn export(dataset: &Path, tasks: &[&str], append: bool) {

@@ -1,10 +1,12 @@
 """Checks that a screenshot of the Rerun viewer shows the knowledge components' colours.
 
-    python palette_check.py SCREENSHOT.png K
+    python palette_check.py SCREENSHOT.png BASELINE.png K...
 
-The first K colours of Stellar's palette (sinks/rerun/src/palette.rs: Tableau 10, component k
-gets colour k mod 10) must each cover at least MIN_PIXELS pixels within TOLERANCE per channel:
-the points of component k are drawn in its colour. Prints every colour's count.
+For every component K given, its palette colour (sinks/rerun/src/palette.rs: Tableau 10,
+component k gets colour k mod 10) must cover at least MIN_PIXELS more pixels (within TOLERANCE
+per channel) in SCREENSHOT than in BASELINE, the same viewer before any data arrived: the
+viewer's own interface uses some of these colours (its orange warnings), the data adds the
+points and ellipsoids of each component. Prints the counts.
 """
 
 import sys
@@ -21,17 +23,23 @@ TOLERANCE = 14
 MIN_PIXELS = 20
 
 
-def main() -> int:
-    path, k = sys.argv[1], int(sys.argv[2])
+def count(path: str, colour) -> int:
     rgb = np.asarray(Image.open(path).convert("RGB")).astype(np.int16)
-    ok = True
-    for i in range(min(k, len(TABLEAU10))):
-        near = np.all(np.abs(rgb - np.array(TABLEAU10[i])) <= TOLERANCE, axis=-1)
-        n = int(near.sum())
-        good = n >= MIN_PIXELS
+    return int(np.all(np.abs(rgb - np.array(colour)) <= TOLERANCE, axis=-1).sum())
+
+
+def main() -> int:
+    shot, baseline, components = sys.argv[1], sys.argv[2], [int(k) for k in sys.argv[3:]]
+    ok = bool(components)
+    for k in components:
+        colour = TABLEAU10[k % len(TABLEAU10)]
+        n, n0 = count(shot, colour), count(baseline, colour)
+        good = n - n0 >= MIN_PIXELS
         ok &= good
-        print(f"component {i}: colour {TABLEAU10[i]}: {n} pixels {'ok' if good else 'MISSING'}")
-    print(f"{path}: {'every' if ok else 'NOT every'} component colour of K = {k} is on the view")
+        print(f"component {k}: colour {colour}: {n} pixels ({n0} before the data) "
+              f"{'ok' if good else 'MISSING'}")
+    verdict = "every" if ok else "NOT every"
+    print(f"{shot}: {verdict} colour of components {components} is on the view")
     return 0 if ok else 1
 
 

@@ -413,10 +413,13 @@ pub(crate) fn probe(h5: &H5, demo: &str, layout: &RobomimicLayout) -> Result<Dem
 
 /// Turns an HWC image by 180 degrees (`img[::-1, ::-1]`): the pixel order reversed.
 fn rotate_180(data: &[u8], channels: usize) -> Vec<u8> {
-    data.chunks_exact(channels)
-        .rev()
-        .flat_map(|px| px.iter().copied())
-        .collect()
+    // Sized once: collecting a flattened iterator grows the vector step by step (3.5x slower
+    // than h5py's read of the same file in examples/bench_readers.rs).
+    let mut out = Vec::with_capacity(data.len());
+    for px in data.chunks_exact(channels).rev() {
+        out.extend_from_slice(px);
+    }
+    out
 }
 
 /// Reads demonstration `demo` of `file` as episode `index` of `task`, checking every dataset

@@ -1,0 +1,59 @@
+//! What the pipeline's process-level tests share: the binary, its output, token hashes and a
+//! learner small enough for a test.
+// Each test binary uses its own part of this module.
+#![allow(dead_code, clippy::unwrap_used)]
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+
+/// The `stellar` binary, run from the workspace root (where it finds the simulator server).
+pub fn stellar() -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_stellar"));
+    cmd.current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join(".."));
+    cmd
+}
+
+/// A path as an argument.
+pub fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+/// Stdout and stderr of a command that must have succeeded (else both, in the panic).
+pub fn ok(out: Output, what: &str) -> String {
+    let text = format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "{what} failed:\n{text}");
+    text
+}
+
+/// SHA-256 of `bytes` in hex, by coreutils' `sha256sum` (an independent implementation of
+/// what the service stores for a token and computes for an upload's id).
+pub fn sha256sum(bytes: &[u8]) -> String {
+    let mut child = Command::new("sha256sum")
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child.stdin.take().unwrap().write_all(bytes).unwrap();
+    String::from_utf8(child.wait_with_output().unwrap().stdout).unwrap()[..64].to_string()
+}
+
+/// Writes `dir/<name>`: the `cw10-cpu` preset with 120 steps per task and a small knowledge
+/// budget (a T-Stellar that learns 3-4 Meta-World tasks in about a minute each here), then
+/// `eval` (an `[eval]` table's lines).
+pub fn small_learner(dir: &Path, name: &str, eval: &str) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::write(
+        &path,
+        format!(
+            "preset = \"cw10-cpu\"\n[train]\nsteps_per_task = 120\nn_dp = 40\nn_max = 120\n\
+             k_know = 128\ntorch_threads = 1\n[eval]\n{eval}\n"
+        ),
+    )
+    .unwrap();
+    path
+}
