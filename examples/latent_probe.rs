@@ -131,12 +131,30 @@ fn main() -> anyhow::Result<()> {
                 }
             }
         }
+        // The control: e_know swapped between two halves of the same task's samples (the
+        // same instruction; only the per-sample latents differ), near 0 if the routing
+        // follows the task rather than the sample.
+        let (mut same_know, mut same) = (0.0, 0.0_f64);
+        for samples in &few {
+            let (even, odd): (Vec<_>, Vec<_>) =
+                samples.iter().enumerate().partition(|(i, _)| i % 2 == 0);
+            let n = even.len().min(odd.len());
+            let even: Vec<&ChunkSample> = even.into_iter().map(|(_, s)| *s).take(n).collect();
+            let odd: Vec<&ChunkSample> = odd.into_iter().map(|(_, s)| *s).take(n).collect();
+            if n > 0
+                && let Some(r) = trainer.routing_sensitivity(&even, &odd)?
+            {
+                same_know += r.know;
+                same += 1.0;
+            }
+        }
         if pairs > 0.0 {
             println!(
-                "routing moves (mean TV over {pairs} task pairs) when e_know is swapped: {:.3}, when e_lang is swapped: {:.3}; between two noise levels: {:.3}",
+                "routing moves (mean TV over {pairs} task pairs) when e_know is swapped: {:.3}, when e_lang is swapped: {:.3}; between two noise levels: {:.3}; e_know swapped within a task: {:.3}",
                 by_know / pairs,
                 by_lang / pairs,
-                by_noise / pairs
+                by_noise / pairs,
+                same_know / same.max(1.0)
             );
         }
         let shown: Vec<String> = usages

@@ -271,6 +271,11 @@ pub struct MoeConfig {
     pub router_hidden_layers: i64,
     /// Width of those hidden layers.
     pub router_hidden: i64,
+    /// Layer-normalise e_know, e_lang and e_noise each before the router sees them, so that
+    /// no source dominates f_ro by scale (issue: the routers followed the noise level). Off:
+    /// the paper's plain concatenation (and nothing written to the configuration).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub router_input_norm: bool,
 }
 
 /// The projection from action tokens to actions.
@@ -423,6 +428,7 @@ impl NetworkConfig {
                 top_k: 2,
                 router_hidden_layers: 1,
                 router_hidden: 64,
+                router_input_norm: false,
             },
             action_head: ActionHeadConfig {
                 hidden_layers: 1,

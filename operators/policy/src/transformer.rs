@@ -115,6 +115,8 @@ pub struct DenoisingHead {
     action_dim: i64,
     /// Whether the routers see e_know (not in ER, nor in the `no_know` routing ablation).
     route_know: bool,
+    /// With `moe.router_input_norm`: one layer norm per routing source, in f_ro's order.
+    route_norms: Vec<nn::LayerNorm>,
 }
 
 impl DenoisingHead {
@@ -157,16 +159,40 @@ impl DenoisingHead {
             chunk: cfg.chunk,
             action_dim: cfg.data.action_dim,
             route_know,
+            route_norms: if cfg.moe.router_input_norm {
+                let sources: &[&str] = if route_know {
+                    &["know", "lang", "noise"]
+                } else {
+                    &["lang", "noise"]
+                };
+                sources
+                    .iter()
+                    .map(|s| {
+                        nn::layer_norm(p / format!("route_norm_{s}"), vec![w], Default::default())
+                    })
+                    .collect()
+            } else {
+                Vec::new()
+            },
         }
     }
 
     /// The routing features [e_know || e_lang || e_noise] (no e_know in the ER baseline and
     /// the `no_know` ablation).
     pub fn routing_features(&self, cond: &Conditioning, e_noise: &Tensor) -> Tensor {
-        match &cond.know {
-            Some(k) if self.route_know => Tensor::cat(&[k, &cond.lang, e_noise], -1),
-            _ => Tensor::cat(&[&cond.lang, e_noise], -1),
+        let sources: Vec<&Tensor> = match &cond.know {
+            Some(k) if self.route_know => vec![k, &cond.lang, e_noise],
+            _ => vec![&cond.lang, e_noise],
+        };
+        if self.route_norms.is_empty() {
+            return Tensor::cat(&sources, -1);
         }
+        let normed: Vec<Tensor> = sources
+            .iter()
+            .zip(&self.route_norms)
+            .map(|(x, ln)| ln.forward(x))
+            .collect();
+        Tensor::cat(&normed, -1)
     }
 
     /// Each block's router probabilities `[B, E]` at noise level `sigma`. The router sees only

@@ -274,3 +274,52 @@ fn no_know_routing_ignores_e_know() {
         .expect("T-Stellar has e_know");
     assert!(f.know > 0.0, "{f:?}");
 }
+
+#[test]
+fn router_input_norm_adds_one_layer_norm_per_source_and_is_off_by_default() {
+    tch::manual_seed(4);
+    let mut cfg = common::tiny_cfg(Variant::TStellar);
+    // Off: the paper's concatenation, and nothing in the configuration's text (so the hash of
+    // every configuration written before the option stays the same).
+    let text = toml::to_string(&cfg.moe).expect("toml");
+    assert!(!text.contains("router_input_norm"), "{text}");
+    let plain = StellarPolicy::new(cfg.clone()).expect("policy");
+    let names = |p: &StellarPolicy| -> Vec<String> {
+        p.var_store()
+            .variables()
+            .into_keys()
+            .filter(|n| n.contains("route_norm"))
+            .collect()
+    };
+    assert!(names(&plain).is_empty());
+
+    cfg.moe.router_input_norm = true;
+    let text = toml::to_string(&cfg.moe).expect("toml");
+    assert!(text.contains("router_input_norm = true"), "{text}");
+    let normed = StellarPolicy::new(cfg.clone()).expect("policy");
+    let mut found = names(&normed);
+    found.sort();
+    for source in ["know", "lang", "noise"] {
+        for param in ["weight", "bias"] {
+            assert!(
+                found
+                    .iter()
+                    .any(|n| n.ends_with(&format!("route_norm_{source}.{param}"))),
+                "route_norm_{source}.{param} missing from {found:?}"
+            );
+        }
+    }
+    // The routers still read every source: swapping e_know or e_lang moves the routing.
+    let (a, b) = (common::random_obs(&cfg, 3), common::random_obs(&cfg, 3));
+    let s = normed
+        .routing_sensitivity(&a, &b)
+        .expect("sensitivity")
+        .expect("T-Stellar has e_know");
+    assert!(s.know > 0.0 && s.lang > 0.0 && s.know.is_finite(), "{s:?}");
+
+    // ER has no e_know: two norms.
+    let mut er = common::tiny_cfg(Variant::Er);
+    er.moe.router_input_norm = true;
+    let er = StellarPolicy::new(er).expect("policy");
+    assert_eq!(names(&er).len(), 4, "{:?}", names(&er));
+}
