@@ -218,6 +218,65 @@ fn main() -> anyhow::Result<()> {
             );
         }
     }
+    expert_map(&mut trainer, &per_task, &all_tasks)
+}
+
+/// The paper's expert-activation picture after the last task: 64 samples of every task, each
+/// sample's routing (every block's router probabilities over the sampling noise levels) mapped
+/// to 2-D by t-SNE, coloured by task; written to `$PROBE_OUT` (default `runs/probe`) as
+/// `expert_tsne.png` and `expert_tsne.rrd` (entity `experts/map`).
+fn expert_map<E: stellar_policy::TextEncoder>(
+    trainer: &mut ContinualTrainer<E>,
+    per_task: &[Vec<ChunkSample>],
+    all_tasks: &[stellar_data::Task],
+) -> anyhow::Result<()> {
+    let out =
+        std::env::var_os("PROBE_OUT").map_or_else(|| PathBuf::from("runs/probe"), PathBuf::from);
+    std::fs::create_dir_all(&out)?;
+    let (mut activations, mut groups) = (Vec::new(), Vec::new());
+    for (t, samples) in per_task.iter().enumerate() {
+        let few: Vec<&ChunkSample> = samples
+            .iter()
+            .step_by((samples.len() / 64).max(1))
+            .take(64)
+            .collect();
+        for a in trainer.expert_activations(&few)? {
+            activations.push(a);
+            groups.push(t);
+        }
+    }
+    let (map, kl) = stellar_report::tsne(&activations, &stellar_report::TsneConfig::default())?;
+    let names: Vec<String> = all_tasks
+        .iter()
+        .take(per_task.len())
+        .map(stellar::rerun_log::task_name)
+        .collect();
+    let png = out.join("expert_tsne.png");
+    stellar_report::plot_embedding(
+        &map,
+        &groups,
+        &names,
+        "Expert activations after the last task (t-SNE)",
+        &png,
+    )?;
+    let rrd = out.join("expert_tsne.rrd");
+    let sink = stellar_rerun::RerunSink::open(
+        &stellar_rerun::SinkTarget::File(rrd.clone()),
+        "expert activations",
+    )?;
+    sink.log_tasks(&names)?;
+    let at = stellar_rerun::At {
+        step: 0,
+        task: per_task.len().saturating_sub(1),
+    };
+    sink.log_expert_map(at, &map, &groups)?;
+    sink.close()?;
+    println!(
+        "expert activations: t-SNE of {} samples (KL {kl:.3}): {} and {}",
+        activations.len(),
+        png.display(),
+        rrd.display()
+    );
     Ok(())
 }
 

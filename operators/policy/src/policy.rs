@@ -454,6 +454,29 @@ impl StellarPolicy {
         })
     }
 
+    /// Each sample's expert activations `[B, blocks * E]`: every block's router
+    /// probabilities averaged over the sampling noise levels, the blocks side by side (the
+    /// vectors of the paper's expert-activation t-SNE). Evaluation-mode conditioning, no
+    /// random numbers, no gradient.
+    pub fn expert_activations(&self, obs: &Observation) -> Result<Tensor> {
+        tch::no_grad(|| {
+            let (cond, _) = self.conditioning(obs, false)?;
+            let sigmas = self.head.sampling_sigmas();
+            let per_sigma: Vec<Vec<Tensor>> = sigmas
+                .iter()
+                .map(|&s| self.head.routing_probs(&cond, s))
+                .collect();
+            let blocks = per_sigma.first().map_or(0, Vec::len);
+            let per_block: Vec<Tensor> = (0..blocks)
+                .map(|b| {
+                    let at: Vec<&Tensor> = per_sigma.iter().map(|p| &p[b]).collect();
+                    Tensor::stack(&at, 0).mean_dim(0, false, Kind::Float)
+                })
+                .collect();
+            Ok(Tensor::cat(&per_block, 1).to_device(Device::Cpu))
+        })
+    }
+
     /// [`Policy::predict_action_chunk`] from given unit-variance initial noise
     /// `[B, chunk, A]`: deterministic, and leaves torch's global generator alone (inspection
     /// must not change what training and evaluation draw).

@@ -296,6 +296,23 @@ impl<E: TextEncoder> PolicyModel<E> {
         })
     }
 
+    /// Each sample's expert activations (every block's router probabilities, averaged over
+    /// the sampling noise levels, blocks side by side), in evaluation mode.
+    pub fn expert_activations(&mut self, samples: &[&ChunkSample]) -> Result<Vec<Vec<f64>>> {
+        if samples.is_empty() {
+            return Err(Error::Data("expert_activations: no samples".into()));
+        }
+        let was_training = self.policy.is_training();
+        self.policy.set_training(false);
+        let result = observation(samples, &self.cameras, &mut self.text, self.device)
+            .and_then(|o| Ok(self.policy.expert_activations(&o)?));
+        self.policy.set_training(was_training);
+        let t = result?.to_kind(tch::Kind::Double).contiguous();
+        let width = t.size().get(1).copied().unwrap_or(0).max(1) as usize;
+        let flat: Vec<f64> = Vec::<f64>::try_from(t.view([-1]))?;
+        Ok(flat.chunks(width).map(<[f64]>::to_vec).collect())
+    }
+
     /// How much the routers listen to e_know versus e_lang, on paired samples `a` and `b` (the
     /// same number; typically of two tasks): see [`StellarPolicy::routing_sensitivity`]. None
     /// for ER.

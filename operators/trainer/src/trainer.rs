@@ -255,6 +255,11 @@ impl<E: TextEncoder> ContinualTrainer<E> {
         self.model.inspect(samples, seed)
     }
 
+    /// Each sample's expert activations (see [`PolicyModel::expert_activations`]).
+    pub fn expert_activations(&mut self, samples: &[&ChunkSample]) -> Result<Vec<Vec<f64>>> {
+        self.model.expert_activations(samples)
+    }
+
     /// How much the routers listen to e_know versus e_lang (see
     /// [`PolicyModel::routing_sensitivity`]).
     pub fn routing_sensitivity(

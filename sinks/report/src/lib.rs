@@ -20,6 +20,7 @@ mod measure;
 mod metrics;
 mod plot;
 mod render;
+mod tsne;
 
 pub use crate::bootstrap::{
     Interval, MetricIntervals, RunSamples, bootstrap_metrics, paired_difference,
@@ -29,5 +30,8 @@ pub use crate::error::{Error, Result};
 pub use crate::matrix::SuccessMatrix;
 pub use crate::measure::Measure;
 pub use crate::metrics::{ClMetrics, MetricSummary};
-pub use crate::plot::{plot_metric_bars, plot_run, plot_success_curves, plot_success_heatmap};
+pub use crate::plot::{
+    plot_embedding, plot_metric_bars, plot_run, plot_success_curves, plot_success_heatmap,
+};
 pub use crate::render::{differences_markdown, matrix_markdown, metrics_csv, metrics_markdown};
+pub use crate::tsne::{TsneConfig, tsne};

@@ -349,3 +349,72 @@ pub fn plot_metric_bars(rows: &[(String, MetricSummary)], title: &str, path: &Pa
     root.present().map_err(|e| plot_error(path, e))?;
     Ok(())
 }
+
+/// A 2-D map of points (e.g. a t-SNE of expert activations) coloured by group, one legend
+/// entry per group name.
+pub fn plot_embedding(
+    points: &[[f64; 2]],
+    groups: &[usize],
+    names: &[String],
+    title: &str,
+    path: &Path,
+) -> Result<()> {
+    if points.len() != groups.len() || groups.iter().any(|&g| g >= names.len()) {
+        return Err(plot_error(
+            path,
+            format!(
+                "{} points, {} group labels, {} names",
+                points.len(),
+                groups.len(),
+                names.len()
+            ),
+        ));
+    }
+    register_font();
+    let span = |k: usize| {
+        let (lo, hi) = points
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+                (a.min(p[k]), b.max(p[k]))
+            });
+        let pad = ((hi - lo) * 0.05).max(1e-9);
+        (lo - pad)..(hi + pad)
+    };
+    let root = BitMapBackend::new(path, (720, 620)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(15)
+        .x_label_area_size(30)
+        .y_label_area_size(40)
+        .build_cartesian_2d(span(0), span(1))
+        .map_err(|e| plot_error(path, e))?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .draw()
+        .map_err(|e| plot_error(path, e))?;
+    for (g, name) in names.iter().enumerate() {
+        let colour = Palette99::pick(g).to_rgba();
+        let mine: Vec<(f64, f64)> = points
+            .iter()
+            .zip(groups)
+            .filter(|(_, k)| **k == g)
+            .map(|(p, _)| (p[0], p[1]))
+            .collect();
+        chart
+            .draw_series(mine.into_iter().map(|p| Circle::new(p, 3, colour.filled())))
+            .map_err(|e| plot_error(path, e))?
+            .label(short(name, 40))
+            .legend(move |(x, y)| Circle::new((x + 8, y), 4, colour.filled()));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+        .map_err(|e| plot_error(path, e))?;
+    root.present().map_err(|e| plot_error(path, e))?;
+    Ok(())
+}

@@ -31,6 +31,9 @@ pub const DEPLOY_COMPONENT: &str = "deploy/knowledge_component";
 /// What a deployment's safety layer and watchdog did (text log).
 pub const DEPLOY_EVENTS: &str = "deploy/events";
 
+/// The samples' expert activations mapped to 2-D (t-SNE), coloured and labelled by task.
+pub const EXPERT_MAP: &str = "experts/map";
+
 /// Mean routing weights per expert of one task: `experts/usage/<task>`.
 pub fn expert_usage(task: &str) -> String {
     format!("experts/usage/{}", part(task))

@@ -102,8 +102,8 @@ impl RerunSink {
         })
     }
 
-    /// The task names, as the annotation context of the knowledge view (class id = task
-    /// index): logged once, static.
+    /// The task names, as the annotation context of the knowledge view and the expert map
+    /// (class id = task index): logged once, static.
     pub fn log_tasks(&self, names: &[String]) -> Result<()> {
         if names.len() > usize::from(u16::MAX) {
             return Err(Error::input(
@@ -123,14 +123,18 @@ impl RerunSink {
                 ))
             })
             .collect();
-        let path = entity::KNOWLEDGE;
-        self.rec
-            .log_static(path, &rerun::AnnotationContext::new(classes))
-            .map_err(|source| Error::Log {
-                source: Box::new(source),
-                entity: path.to_string(),
-                target: self.target.to_string(),
-            })
+        let context = rerun::AnnotationContext::new(classes);
+        // The knowledge view and the expert map label their points by task.
+        for path in [entity::KNOWLEDGE, entity::EXPERT_MAP] {
+            self.rec
+                .log_static(path, &context)
+                .map_err(|source| Error::Log {
+                    source: Box::new(source),
+                    entity: path.to_string(),
+                    target: self.target.to_string(),
+                })?;
+        }
+        Ok(())
     }
 
     /// Training loss terms at one step, `train/loss/<name>` (e.g. `total`, `sm`, `kl`).
@@ -191,6 +195,23 @@ impl RerunSink {
             (0..e.len()).map(|k| format!("k{k} w={:.2}", frame.weights.get(k).unwrap_or(&0.0))),
         );
         self.log(entity::COMPONENTS, &ellipsoids)
+    }
+
+    /// The expert-activation map, `experts/map`: one 2-D point per sample (e.g. a t-SNE of
+    /// its routing), coloured by its task (class id = task, the names of [`Self::log_tasks`]).
+    pub fn log_expert_map(&self, at: At, points: &[[f64; 2]], tasks: &[usize]) -> Result<()> {
+        if points.len() != tasks.len() || points.iter().flatten().any(|v| !v.is_finite()) {
+            return Err(Error::input(
+                "expert map",
+                format!("{} points (finite), {} tasks", points.len(), tasks.len()),
+            ));
+        }
+        self.at(at);
+        let map = rerun::Points2D::new(points.iter().map(|p| [p[0] as f32, p[1] as f32]))
+            .with_colors(tasks.iter().map(|&t| color(palette::color(t))))
+            .with_class_ids(tasks.iter().map(|&t| u16::try_from(t).unwrap_or(u16::MAX)))
+            .with_radii([0.5_f32]);
+        self.log(entity::EXPERT_MAP, &map)
     }
 
     /// Mean routing weight per expert of one task, `experts/usage/<task>` (a bar chart).

@@ -59,3 +59,44 @@ fn bad_data_is_refused_with_the_entity_named() {
     assert!(err.to_string().contains("step 1"), "{err}");
     sink.close().unwrap();
 }
+
+#[test]
+fn the_expert_map_is_one_point_per_sample_coloured_by_task() {
+    let dir = tempfile::tempdir().unwrap();
+    let rerun = common::rerun_cli(&dir.path().join("config"));
+    let file = dir.path().join("map.rrd");
+    let sink = RerunSink::open(&SinkTarget::File(file.clone()), "map").unwrap();
+    sink.log_tasks(&["reach".into(), "push".into()]).unwrap();
+    let at = stellar_rerun::At { step: 0, task: 1 };
+    let points = [[0.0, 1.0], [2.0, 3.0], [4.0, 5.0]];
+    sink.log_expert_map(at, &points, &[0, 1, 1]).unwrap();
+    // Mismatched or non-finite input is refused, naming what.
+    let err = sink.log_expert_map(at, &points, &[0]).unwrap_err();
+    assert!(err.to_string().contains("expert map"), "{err}");
+    let err = sink
+        .log_expert_map(at, &[[f64::NAN, 0.0]], &[0])
+        .unwrap_err();
+    assert!(err.to_string().contains("expert map"), "{err}");
+    sink.close().unwrap();
+    rerun.verify(&file).unwrap();
+    let found = rerun.entities(&file).unwrap();
+    let map = &found["/experts/map"];
+    for column in [
+        "Points2D:positions",
+        "Points2D:colors",
+        "Points2D:class_ids",
+    ] {
+        assert!(
+            map.columns.contains(column),
+            "{column} missing: {:?}",
+            map.columns
+        );
+    }
+    assert!(
+        map.columns
+            .iter()
+            .any(|c| c.starts_with("AnnotationContext")),
+        "the task names label the map: {:?}",
+        map.columns
+    );
+}
