@@ -14,7 +14,7 @@ use stellar_report::{
     paired_difference, plot_metric_bars, plot_run, write_csv,
 };
 use stellar_rerun::SinkTarget;
-use stellar_sim::{SimClient, SimConfig, metaworld_knows};
+use stellar_sim::{SimBackend, SimClient};
 use stellar_trainer::{TaskLog, space_kind};
 
 use crate::checkpoint::{Checkpointer, RunIdentity, run_dir};
@@ -210,14 +210,12 @@ pub fn run_one(
         .map_err(|e| anyhow::anyhow!("{}: {e}", exp.config_origin))?;
     let label = format!("{} s{}", cfg.variant.label(), cfg.seed);
     let identity = RunIdentity::new(cfg, &exp.dataset, tasks)?;
-    let (mode, measure) = evaluation(
-        cfg,
-        if exp.follow.is_some() {
-            &known_tasks
-        } else {
-            tasks
-        },
-    );
+    let decided_on = if exp.follow.is_some() {
+        &known_tasks
+    } else {
+        tasks
+    };
+    let (mode, measure) = evaluation(cfg, decided_on);
     let checkpoints = Checkpointer::new(
         run_dir(&exp.out, cfg.variant.slug(), cfg.seed),
         identity,
@@ -280,7 +278,8 @@ pub fn run_one(
         .as_ref()
         .map(|r| r.stages.clone())
         .unwrap_or_default();
-    let mut sim = SimConfig::metaworld();
+    let backend = sim_backend(decided_on);
+    let mut sim = backend.config();
     sim.cameras = cameras;
     sim.image_size = image_size;
     let holdout = (mode == EvalMode::Offline).then_some(cfg.eval.holdout);
@@ -325,9 +324,18 @@ pub fn run_one(
         }
         EvalMode::None => Arc::new(|| None),
     };
+    let evaluated_in = if mode == EvalMode::Sim || mode == EvalMode::Auto {
+        format!(", in {}", backend.name())
+    } else {
+        String::new()
+    };
     say(
         bars,
-        format!("{label}: evaluation: {} ({})", mode.slug(), measure.label()),
+        format!(
+            "{label}: evaluation: {} ({}{evaluated_in})",
+            mode.slug(),
+            measure.label()
+        ),
     );
     let spec = Arc::new(RunSpec {
         chunk: cfg.model.chunk as usize,
@@ -484,15 +492,16 @@ pub fn run_one(
     }))
 }
 
-/// How a run of `cfg` on `tasks` is evaluated, `auto` resolved: closed loop in Meta-World when
-/// its backend knows every task (by environment name, or by the instruction it gives the task,
-/// which is what a LeRobot dataset carries: `datasets/sim/python/metaworld_tasks.json`), else
-/// offline on held-out episodes; and what R then measures. An open stream (`--follow`)
-/// decides on the tasks there at its start.
+/// How a run of `cfg` on `tasks` is evaluated, `auto` resolved: closed loop when a simulator
+/// backend knows every task ([`SimBackend::for_tasks`]: Meta-World by environment name or by
+/// the instruction it gives the task, which is what a LeRobot dataset carries,
+/// `datasets/sim/python/metaworld_tasks.json`; else LIBERO by task name or instruction,
+/// `datasets/sim/python/libero_tasks.json`), else offline on held-out episodes; and what R
+/// then measures. An open stream (`--follow`) decides on the tasks there at its start.
 pub fn evaluation(cfg: &StellarConfig, tasks: &[Task]) -> (EvalMode, Measure) {
     let mode = match cfg.eval.mode {
         EvalMode::Auto => {
-            if !tasks.is_empty() && tasks.iter().all(metaworld_knows) {
+            if SimBackend::for_tasks(tasks).is_some() {
                 EvalMode::Sim
             } else {
                 EvalMode::Offline
@@ -506,6 +515,13 @@ pub fn evaluation(cfg: &StellarConfig, tasks: &[Task]) -> (EvalMode, Measure) {
         EvalMode::None => Measure::NotEvaluated,
     };
     (mode, measure)
+}
+
+/// The simulator that evaluates a run on `tasks` closed loop: the backend that knows every
+/// task, else Meta-World (an open stream with no task yet, or `--eval sim` on tasks no backend
+/// knows, which then fails at the first reset naming the task).
+pub fn sim_backend(tasks: &[Task]) -> SimBackend {
+    SimBackend::for_tasks(tasks).unwrap_or(SimBackend::MetaWorld)
 }
 
 /// Opens the run's recording; a target that cannot be opened is reported and the run goes on

@@ -2,7 +2,9 @@
 """Stellar's environment server: one long-lived simulator process speaking the versioned
 protocol described in datasets/sim/PROTOCOL.md over its stdin/stdout.
 
-Usage: stellar_sim_server.py [--backend metaworld]
+Usage: stellar_sim_server.py [--backend metaworld|libero]
+
+The LIBERO backend runs in its own Python environment (scripts/libero-env.sh).
 
 stdout carries protocol frames only: at start-up the real stdout is kept for the protocol and
 file descriptor 1 is pointed at stderr, so prints from simulators land in the log instead of
@@ -207,7 +209,7 @@ class Server:
 def main():
     proto_out = _take_stdout()
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--backend", default="metaworld", choices=["metaworld"])
+    parser.add_argument("--backend", default="metaworld", choices=["metaworld", "libero"])
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -218,6 +220,10 @@ def main():
         from metaworld_backend import MetaWorldBackend
 
         backend = MetaWorldBackend()
+    else:
+        from libero_backend import LiberoBackend
+
+        backend = LiberoBackend()
     ch = Channel(sys.stdin.buffer, proto_out)
     return Server(backend, ch).serve()
 

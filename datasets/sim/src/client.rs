@@ -21,6 +21,9 @@ use crate::protocol::{Message, PROTOCOL_VERSION, read_message, write_message};
 pub const SERVER_ENV: &str = "STELLAR_SIM_SERVER";
 /// Environment variable naming the project's Python environment.
 pub const VENV_ENV: &str = "STELLAR_VENV";
+/// Environment variable naming the LIBERO backend's Python interpreter (default: the one
+/// `scripts/libero-env.sh` installs, `$STELLAR_CACHE/libero-venv/bin/python`).
+pub const LIBERO_PYTHON_ENV: &str = "STELLAR_LIBERO_PYTHON";
 /// Lines of server stderr kept for error messages.
 const STDERR_LINES: usize = 40;
 
@@ -31,7 +34,7 @@ pub struct SimConfig {
     pub python: PathBuf,
     /// Server script (`python/stellar_sim_server.py`).
     pub script: PathBuf,
-    /// Backend name (`metaworld`).
+    /// Backend name (`metaworld`, `libero`).
     pub backend: String,
     /// Cameras to render; empty for state only.
     pub cameras: Vec<String>,
@@ -57,6 +60,23 @@ impl SimConfig {
         }
     }
 
+    /// LIBERO with its two cameras as LeRobot's LIBERO datasets name them (`image`, the
+    /// agentview, and `wrist_image`) at LIBERO's 128x128, run by the Python of its own
+    /// environment ([`default_libero_python`]).
+    pub fn libero() -> Self {
+        Self {
+            python: default_libero_python(),
+            script: default_script(),
+            backend: "libero".into(),
+            cameras: vec!["image".into(), "wrist_image".into()],
+            image_size: [128, 128],
+            // Importing robosuite and LIBERO takes a few seconds; a task's first reset
+            // builds its scene (about 10 s on 2 cores).
+            startup_timeout: Duration::from_secs(180),
+            request_timeout: Duration::from_secs(120),
+        }
+    }
+
     /// The same, without rendering.
     pub fn state_only(mut self) -> Self {
         self.cameras.clear();
@@ -70,6 +90,24 @@ pub fn default_python() -> PathBuf {
         .map(|v| PathBuf::from(v).join("bin").join("python"))
         .filter(|p| p.exists())
         .unwrap_or_else(|| PathBuf::from("python3"))
+}
+
+/// `$STELLAR_LIBERO_PYTHON`, else `libero-venv/bin/python` in the cache folder
+/// (`$STELLAR_CACHE`, else `$XDG_CACHE_HOME/stellar`, else `~/.cache/stellar`), where
+/// `scripts/libero-env.sh` installs it; LIBERO's pins clash with Meta-World's, so it has an
+/// environment of its own.
+pub fn default_libero_python() -> PathBuf {
+    if let Some(p) = std::env::var_os(LIBERO_PYTHON_ENV) {
+        return PathBuf::from(p);
+    }
+    let cache = std::env::var_os("STELLAR_CACHE")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("XDG_CACHE_HOME").map(|c| PathBuf::from(c).join("stellar")))
+        .or_else(|| {
+            std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache").join("stellar"))
+        })
+        .unwrap_or_else(|| PathBuf::from(".cache/stellar"));
+    cache.join("libero-venv").join("bin").join("python")
 }
 
 /// `$STELLAR_SIM_SERVER`, else the script shipped in this crate's `python/` folder, else
@@ -129,6 +167,14 @@ impl SimClient {
     pub fn spawn(cfg: &SimConfig) -> Result<Self> {
         if !cfg.script.is_file() {
             return Err(Error::ScriptMissing(cfg.script.clone()));
+        }
+        // A path (not a bare name looked up on the PATH) that is not there: say which
+        // environment to create instead of a bare "No such file".
+        if cfg.python.components().count() > 1 && !cfg.python.exists() {
+            return Err(Error::PythonMissing {
+                python: cfg.python.clone(),
+                backend: cfg.backend.clone(),
+            });
         }
         let mut cmd = Command::new(&cfg.python);
         cmd.arg(&cfg.script)

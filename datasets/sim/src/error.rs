@@ -16,6 +16,18 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
+    /// The backend's Python interpreter is missing (its environment was never created).
+    #[error(
+        "the Python of the {backend} environment server is missing: {}; create it with {}",
+        python.display(),
+        if backend == "libero" { "scripts/libero-env.sh (or set STELLAR_LIBERO_PYTHON)" } else { "scripts/bootstrap.sh (or set STELLAR_VENV)" }
+    )]
+    PythonMissing {
+        /// Interpreter.
+        python: PathBuf,
+        /// Backend name.
+        backend: String,
+    },
     /// The server script is missing.
     #[error("environment server script not found (set STELLAR_SIM_SERVER): {}", .0.display())]
     ScriptMissing(PathBuf),

@@ -1,5 +1,6 @@
 //! Closed-loop simulators for Stellar behind a small versioned protocol (see `PROTOCOL.md`):
-//! a long-lived Python server (`python/stellar_sim_server.py`, Meta-World first) and its Rust
+//! a long-lived Python server (`python/stellar_sim_server.py`: Meta-World, and LIBERO in an
+//! environment of its own; [`SimBackend`] picks the one that knows a dataset's tasks) and its Rust
 //! client [`SimClient`], which implements [`stellar_data::Environment`]; plus the scripted-expert
 //! demonstration export to LeRobot v3.0 ([`export_demos`]).
 
@@ -10,11 +11,15 @@ pub mod protocol;
 mod tasks;
 
 pub use client::{
-    ExpertRollout, SERVER_ENV, SimClient, SimConfig, VENV_ENV, default_python, default_script,
+    ExpertRollout, LIBERO_PYTHON_ENV, SERVER_ENV, SimClient, SimConfig, VENV_ENV,
+    default_libero_python, default_python, default_script,
 };
 pub use error::{Error, Result};
 pub use export::{
     CW10, EXPORT_REPORT_PATH, ExportConfig, ExportEvent, ExportReport, TaskExport, VAL10,
     export_demos, metaworld_action_names, metaworld_state_names,
 };
-pub use tasks::metaworld_knows;
+pub use tasks::{
+    LIBERO_SUITES, LiberoTask, SimBackend, libero_knows, libero_task, libero_tasks, metaworld_knows,
+    resolve_libero,
+};

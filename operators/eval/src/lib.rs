@@ -214,16 +214,23 @@ pub struct Rollout {
     pub steps: usize,
 }
 
-/// The name the environment knows `task` by: datasets may carry only the instruction.
+/// The name the environment knows `task` by: datasets may carry only the instruction. An
+/// instruction that several of the environment's tasks share (LIBERO has such, across scenes
+/// and suites), or none, goes to the environment as it is, and the backend resolves it or
+/// refuses it naming the candidates.
 pub(crate) fn env_task_name(env: &dyn Environment, task: &Task) -> String {
     task.name
         .clone()
         .or_else(|| {
-            env.spec()
+            let mut same = env
+                .spec()
                 .tasks
                 .iter()
-                .find(|t| t.instruction == task.instruction)
-                .and_then(|t| t.name.clone())
+                .filter(|t| t.instruction == task.instruction);
+            match (same.next(), same.next()) {
+                (Some(one), None) => one.name.clone(),
+                _ => None,
+            }
         })
         .unwrap_or_else(|| task.instruction.clone())
 }

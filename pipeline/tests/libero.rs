@@ -1,0 +1,151 @@
+//! `stellar run` on a LIBERO-layout dataset, evaluated closed loop in LIBERO: a tiny LeRobot
+//! dataset of seeded rollouts recorded with the LIBERO backend (LIBERO has no scripted expert,
+//! and its demonstrations cannot be downloaded here), laid out as LeRobot's LIBERO datasets are
+//! (`observation.state` 8-d, cameras `image` and `wrist_image`, tasks by instruction only);
+//! `--eval auto` must pick the LIBERO backend, whose environment (`scripts/libero-env.sh`)
+//! the run finds through `STELLAR_LIBERO_PYTHON`.
+#![allow(clippy::unwrap_used)]
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+use stellar_data::{Environment, Episode, Frame, ResetRequest};
+use stellar_lerobot::{CameraSpec, LeRobotWriter, WriterConfig};
+use stellar_report::{Measure, read_csv};
+use stellar_sim::{SimClient, SimConfig};
+
+const CONFIG: &str = r#"
+preset = "cpu-small"
+[train]
+steps_per_task = 6
+batch_size = 8
+n_dp = 3
+n_max = 6
+k_know = 32
+torch_threads = 1
+[eval]
+episodes_per_task = 1
+max_steps = 8
+"#;
+
+const TASKS: [&str; 2] = [
+    "open the middle drawer of the cabinet",
+    "put the bowl on the plate",
+];
+
+fn libero_python() -> PathBuf {
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts/libero-env.sh");
+    let out = Command::new("bash").arg(&script).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}: {}",
+        script.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    PathBuf::from(String::from_utf8_lossy(&out.stdout).trim())
+}
+
+/// `episodes` seeded rollouts of each task (a hand moving in a small seeded pattern), written
+/// as a LeRobot v3.0 dataset at 32x32.
+fn record(python: &Path, root: &Path, episodes: usize) {
+    let mut cfg = SimConfig::libero();
+    cfg.python = python.to_path_buf();
+    cfg.image_size = [32, 32];
+    let mut env = SimClient::spawn(&cfg).unwrap();
+    let names = |p: &str, n: usize| (0..n).map(|i| format!("{p}_{i}")).collect::<Vec<_>>();
+    let cameras = ["image", "wrist_image"]
+        .map(|c| CameraSpec {
+            name: c.into(),
+            height: 32,
+            width: 32,
+        })
+        .to_vec();
+    let mut wcfg = WriterConfig::new(20, names("state", 8), names("action", 7), cameras);
+    wcfg.robot_type = Some("panda".into());
+    let mut writer = LeRobotWriter::create(root, wcfg).unwrap();
+    for (k, task) in TASKS.iter().enumerate() {
+        for e in 0..episodes {
+            let seed = (10 * k + e) as u64;
+            let start = env.reset(&ResetRequest::seeded(*task, seed)).unwrap();
+            let mut obs = start.observation;
+            let mut frames = Vec::new();
+            for t in 0..12 {
+                let phase = (t as f32 + seed as f32) * 0.5;
+                let action = vec![0.3 * phase.sin(), 0.3 * phase.cos(), -0.2, 0.0, 0.0, 0.0, -1.0];
+                let next = env.step(&action).unwrap();
+                frames.push(Frame {
+                    frame_index: t,
+                    timestamp: t as f32 / 20.0,
+                    state: obs.state,
+                    action,
+                    images: obs.images,
+                });
+                obs = next.observation;
+            }
+            let mut metadata = BTreeMap::new();
+            metadata.insert("config".into(), start.config.clone());
+            // What LeRobot's LIBERO datasets hold: the instruction, no backend name.
+            let mut task = start.task.clone();
+            task.name = None;
+            writer
+                .add_episode(&Episode {
+                    index: 0,
+                    task,
+                    frames,
+                    success: Some(false),
+                    metadata,
+                })
+                .unwrap();
+        }
+    }
+    writer.finish().unwrap();
+    env.shutdown().unwrap();
+}
+
+#[test]
+fn stellar_run_on_a_libero_dataset_evaluates_closed_loop_in_libero() {
+    let python = libero_python();
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let t = Instant::now();
+    record(&python, &data, 2);
+    let recorded = t.elapsed();
+    let config = dir.path().join("tiny.toml");
+    std::fs::write(&config, CONFIG).unwrap();
+    let out = dir.path().join("out");
+    let t = Instant::now();
+    let o = Command::new(env!("CARGO_BIN_EXE_stellar"))
+        .current_dir(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".."))
+        .env("STELLAR_LIBERO_PYTHON", &python)
+        .args(["run", "--dataset"])
+        .arg(&data)
+        .arg("--config")
+        .arg(&config)
+        .args(["--variants", "er", "--seeds", "0", "--rerun", "none", "--eval", "auto"])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let log = format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    eprintln!(
+        "recorded 4 LIBERO episodes in {recorded:.1?}; stellar run (2 tasks, 1 rollout of 8 \
+         steps per seen task) in {:.1?}",
+        t.elapsed()
+    );
+    assert!(o.status.success(), "{log}");
+    assert!(log.contains("evaluation: sim") && log.contains("in libero"), "{log}");
+    let r = read_csv(&out.join("R_er_seed0.csv")).unwrap();
+    assert_eq!(r.measure(), Measure::SuccessRate);
+    assert_eq!(r.stages(), 2);
+    for (i, j) in [(0, 0), (1, 0), (1, 1)] {
+        let v = r.get(i, j).unwrap();
+        assert!((0.0..=1.0).contains(&v), "R[{i}][{j}] = {v}");
+    }
+    assert_eq!(r.tasks().len(), 2);
+}
