@@ -73,7 +73,15 @@ fn record(python: &Path, root: &Path, episodes: usize) {
             let mut frames = Vec::new();
             for t in 0..12 {
                 let phase = (t as f32 + seed as f32) * 0.5;
-                let action = vec![0.3 * phase.sin(), 0.3 * phase.cos(), -0.2, 0.0, 0.0, 0.0, -1.0];
+                let action = vec![
+                    0.3 * phase.sin(),
+                    0.3 * phase.cos(),
+                    -0.2,
+                    0.0,
+                    0.0,
+                    0.0,
+                    -1.0,
+                ];
                 let next = env.step(&action).unwrap();
                 frames.push(Frame {
                     frame_index: t,
@@ -123,7 +131,16 @@ fn stellar_run_on_a_libero_dataset_evaluates_closed_loop_in_libero() {
         .arg(&data)
         .arg("--config")
         .arg(&config)
-        .args(["--variants", "er", "--seeds", "0", "--rerun", "none", "--eval", "auto"])
+        .args([
+            "--variants",
+            "er",
+            "--seeds",
+            "0",
+            "--rerun",
+            "none",
+            "--eval",
+            "auto",
+        ])
         .arg("--out")
         .arg(&out)
         .output()
@@ -139,7 +156,10 @@ fn stellar_run_on_a_libero_dataset_evaluates_closed_loop_in_libero() {
         t.elapsed()
     );
     assert!(o.status.success(), "{log}");
-    assert!(log.contains("evaluation: sim") && log.contains("in libero"), "{log}");
+    assert!(
+        log.contains("evaluation: sim") && log.contains("in libero"),
+        "{log}"
+    );
     let r = read_csv(&out.join("R_er_seed0.csv")).unwrap();
     assert_eq!(r.measure(), Measure::SuccessRate);
     assert_eq!(r.stages(), 2);

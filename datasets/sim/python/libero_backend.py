@@ -158,6 +158,9 @@ class LiberoBackend(Backend):
             raise BackendError("bad_request", f"seed must be a non-negative integer, got {seed!r}")
         else:
             k = seed % n
+        # No frame is rendered until the episode's first: robosuite's reset and the settling
+        # steps would render frames nobody sees (most of a reset's time on a CPU).
+        self._camera_observables(env, False)
         env.reset()
         # Everything MuJoCo carries between steps (warm starts, controls) back to defaults, so
         # the episode does not depend on the one before it...
@@ -169,8 +172,6 @@ class LiberoBackend(Backend):
             robot.gripper.current_action = np.zeros(robot.gripper.dof)
             robot.controller.update(force=True)
             robot.controller.reset_goal()
-        # Settle without rendering (the frames are not seen), then render the first frame.
-        self._camera_observables(env, False)
         for _ in range(SETTLE_STEPS):
             env.step(NOOP)
         self._camera_observables(env, True)

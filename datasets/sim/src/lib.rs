@@ -20,6 +20,6 @@ pub use export::{
     export_demos, metaworld_action_names, metaworld_state_names,
 };
 pub use tasks::{
-    LIBERO_SUITES, LiberoTask, SimBackend, libero_knows, libero_task, libero_tasks, metaworld_knows,
-    resolve_libero,
+    LIBERO_SUITES, LiberoTask, SimBackend, libero_knows, libero_task, libero_tasks,
+    metaworld_knows, resolve_libero,
 };

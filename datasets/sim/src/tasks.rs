@@ -246,7 +246,12 @@ mod tests {
             "put both the alphabet soup and the tomato sauce in the basket",
             None,
         );
-        let named = task("anything", Some("libero_spatial/pick_up_the_black_bowl_between_the_plate_and_the_ramekin_and_place_it_on_the_plate"));
+        let named = task(
+            "anything",
+            Some(
+                "libero_spatial/pick_up_the_black_bowl_between_the_plate_and_the_ramekin_and_place_it_on_the_plate",
+            ),
+        );
         assert_eq!(
             SimBackend::for_tasks(std::slice::from_ref(&mw)),
             Some(SimBackend::MetaWorld)

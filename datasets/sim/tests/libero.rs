@@ -74,7 +74,10 @@ fn hello_lists_every_suite_with_lerobot_names() -> Result<()> {
         .iter()
         .map(|t| (t.name.as_str(), t.instruction.as_str()))
         .collect();
-    assert_eq!(names, table, "the server's tasks are python/libero_tasks.json's");
+    assert_eq!(
+        names, table,
+        "the server's tasks are python/libero_tasks.json's"
+    );
     assert_eq!(names.len(), 130);
     env.close_now()
 }
@@ -92,8 +95,7 @@ impl CloseNow for SimClient {
 }
 
 #[test]
-fn recorded_actions_replayed_from_the_same_init_state_reproduce_every_observation() -> Result<()>
-{
+fn recorded_actions_replayed_from_the_same_init_state_reproduce_every_observation() -> Result<()> {
     let mut env = SimClient::spawn(&common::libero(true, 128)?)?;
     // Evaluation seeds 10^9 + i play init state i.
     let t = Instant::now();
@@ -102,7 +104,11 @@ fn recorded_actions_replayed_from_the_same_init_state_reproduce_every_observatio
     assert_eq!(start.config["init_state"], json!(3));
     assert_eq!(start.observation.state.len(), 8);
     for cam in ["image", "wrist_image"] {
-        assert_eq!(start.observation.images[cam].shape(), [128, 128, 3], "{cam}");
+        assert_eq!(
+            start.observation.images[cam].shape(),
+            [128, 128, 3],
+            "{cam}"
+        );
     }
     // The recorded rollout: the observation before each action, and the last one.
     let acts = actions(40, 7);
@@ -121,10 +127,7 @@ fn recorded_actions_replayed_from_the_same_init_state_reproduce_every_observatio
         .take(3)
         .map(|(a, b)| (a - b).abs())
         .fold(0.0, f32::max);
-    assert!(
-        moved > 0.01,
-        "the actions moved the hand by {moved} m only"
-    );
+    assert!(moved > 0.01, "the actions moved the hand by {moved} m only");
     // Something else in between: another init state, other actions.
     let other = env.reset(&ResetRequest::seeded(SOUP, 11))?;
     assert_ne!(other.observation.state, start.observation.state);
@@ -162,16 +165,19 @@ fn recorded_actions_replayed_from_the_same_init_state_reproduce_every_observatio
 #[test]
 fn bad_requests_get_error_replies_naming_the_field_and_the_server_survives() -> Result<()> {
     let mut env = SimClient::spawn(&common::libero(false, 128)?)?;
-    let server_err = |r: std::result::Result<_, Error>, kind: &str, needle: &str| {
-        match r {
-            Err(Error::Server {
-                kind: k, message, ..
-            }) if k == kind && message.contains(needle) => Ok(()),
-            other => Err(anyhow::anyhow!("expected {kind} naming {needle:?}, got {other:?}")),
-        }
+    let server_err = |r: std::result::Result<_, Error>, kind: &str, needle: &str| match r {
+        Err(Error::Server {
+            kind: k, message, ..
+        }) if k == kind && message.contains(needle) => Ok(()),
+        other => Err(anyhow::anyhow!(
+            "expected {kind} naming {needle:?}, got {other:?}"
+        )),
     };
     server_err(
-        env.request("reset", json!({"task": "libero_10/no_such_task", "seed": 0})),
+        env.request(
+            "reset",
+            json!({"task": "libero_10/no_such_task", "seed": 0}),
+        ),
         "unknown_task",
         "libero_10/no_such_task",
     )?;
@@ -185,12 +191,15 @@ fn bad_requests_get_error_replies_naming_the_field_and_the_server_survives() -> 
         "KITCHEN_SCENE10_close_the_top_drawer_of_the_cabinet",
     )?;
     server_err(
-        env.request("step", json!({"actions": [[0.0; 7]]})),
+        env.request("step", json!({"actions": [vec![0.0; 7]]})),
         "no_episode",
         "before reset",
     )?;
     server_err(
-        env.request("configure", json!({"cameras": ["agentview"], "image_size": [64, 64]})),
+        env.request(
+            "configure",
+            json!({"cameras": ["agentview"], "image_size": [64, 64]}),
+        ),
         "bad_request",
         "agentview",
     )?;
@@ -207,15 +216,25 @@ fn bad_requests_get_error_replies_naming_the_field_and_the_server_survives() -> 
         "init_state",
     )?;
     server_err(
-        env.request("reset", json!({"task": "libero_goal/turn_on_the_stove", "seed": -1})),
+        env.request(
+            "reset",
+            json!({"task": "libero_goal/turn_on_the_stove", "seed": -1}),
+        ),
         "bad_request",
         "seed",
     )?;
     env.reset(&ResetRequest::seeded("libero_goal/turn_on_the_stove", 4))?;
-    server_err(env.request("step", json!({"actions": [[0.0, 1.0]]})), "bad_request", "7 finite")?;
+    server_err(
+        env.request("step", json!({"actions": [[0.0, 1.0]]})),
+        "bad_request",
+        "7 finite",
+    )?;
     // NaN travels as JSON null.
     server_err(
-        env.request("step", json!({"actions": [[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, f32::NAN]]})),
+        env.request(
+            "step",
+            json!({"actions": [[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, f32::NAN]]}),
+        ),
         "bad_request",
         "7 finite",
     )?;
@@ -225,9 +244,19 @@ fn bad_requests_get_error_replies_naming_the_field_and_the_server_survives() -> 
         "no scripted expert",
     )?;
     // The client refuses a wrong width itself, naming what it expected.
-    let short = env.step(&[0.0; 4]).err().context("a 4-wide action was taken")?;
+    let short = env
+        .step(&[0.0; 4])
+        .err()
+        .context("a 4-wide action was taken")?;
     assert!(
-        matches!(short, stellar_data::Error::Shape { expected: 7, actual: 4, .. }),
+        matches!(
+            short,
+            stellar_data::Error::Shape {
+                expected: 7,
+                actual: 4,
+                ..
+            }
+        ),
         "{short}"
     );
     // Still alive and answering, and the errors cost no episode step.
