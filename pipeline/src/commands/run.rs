@@ -74,10 +74,11 @@ pub struct RunArgs {
     /// several run).
     #[arg(long, value_name = "PATH_OR_URL")]
     pub rerun: Option<String>,
-    /// How each row of R is measured: `sim` (closed-loop success in Meta-World), `offline`
-    /// (action error on the last `eval.holdout` fraction of each task's episodes, held out of
-    /// training; lower is better), `none`, or `auto` (sim when Meta-World knows every task of
-    /// the dataset by name, else offline). Overrides `eval.mode` of the configuration.
+    /// How each row of R is measured: `sim` (closed-loop success in the simulator that knows
+    /// the tasks: Meta-World or LIBERO), `offline` (action error on the last `eval.holdout`
+    /// fraction of each task's episodes, held out of training; lower is better), `none`, or
+    /// `auto` (sim when Meta-World or LIBERO knows every task of the dataset, by name or
+    /// instruction, else offline). Overrides `eval.mode` of the configuration.
     #[arg(long, value_name = "MODE")]
     pub eval: Option<stellar_eval::EvalMode>,
 }
