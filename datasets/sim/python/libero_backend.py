@@ -16,7 +16,9 @@ open) let objects settle, as LeRobot's and OpenVLA's LIBERO evaluations do; they
 counted as episode steps. Resets are soft (no model rebuild: ~0.2 s instead of ~10 s) and
 exact: MuJoCo's data is cleared (mj_resetData) before the init state is set, and the gripper's
 and the controller's carried state are reset, so an episode replays bit for bit whatever ran
-before it (tests/libero.rs checks it).
+before it (tests/libero.rs checks it). LIBERO moves its fixtures at every reset (drawn from
+numpy's global generator, and not part of the init states); the draw is seeded with the init
+state index, so an init state fixes them too.
 """
 
 import numpy as np
@@ -161,6 +163,12 @@ class LiberoBackend(Backend):
         # No frame is rendered until the episode's first: robosuite's reset and the settling
         # steps would render frames nobody sees (most of a reset's time on a CPU).
         self._camera_observables(env, False)
+        # LIBERO places its fixtures (cabinets, stoves, racks) at every reset by moving their
+        # bodies in the model, from numpy's global generator; the init states hold joint
+        # positions only. Seeding the draw with the init state index makes the fixtures a
+        # function of the init state too (measured: otherwise up to 2 cm apart from one reset to
+        # the next, and images that differ).
+        np.random.seed(k)
         env.reset()
         # Everything MuJoCo carries between steps (warm starts, controls) back to defaults, so
         # the episode does not depend on the one before it...

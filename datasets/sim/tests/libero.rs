@@ -94,12 +94,26 @@ impl CloseNow for SimClient {
     }
 }
 
+/// A scene with fixtures (cabinet, stove, wine rack), which LIBERO moves at every reset.
+const DRAWER: &str = "libero_goal/open_the_middle_drawer_of_the_cabinet";
+
 #[test]
-fn recorded_actions_replayed_from_the_same_init_state_reproduce_every_observation() -> Result<()> {
+fn replay_from_an_init_state_reproduces_every_observation_living_room() -> Result<()> {
+    replay_is_exact(SOUP)
+}
+
+#[test]
+fn replay_from_an_init_state_reproduces_every_observation_with_fixtures() -> Result<()> {
+    replay_is_exact(DRAWER)
+}
+
+/// Records a rollout of seeded actions from a fixed init state, runs another episode, then
+/// replays the actions from the recorded config: every state and every pixel must match.
+fn replay_is_exact(task: &str) -> Result<()> {
     let mut env = SimClient::spawn(&common::libero(true, 128)?)?;
     // Evaluation seeds 10^9 + i play init state i.
     let t = Instant::now();
-    let start = env.reset(&ResetRequest::seeded(SOUP, 1_000_000_003))?;
+    let start = env.reset(&ResetRequest::seeded(task, 1_000_000_003))?;
     let first_reset = t.elapsed();
     assert_eq!(start.config["init_state"], json!(3));
     assert_eq!(start.observation.state.len(), 8);
@@ -129,14 +143,14 @@ fn recorded_actions_replayed_from_the_same_init_state_reproduce_every_observatio
         .fold(0.0, f32::max);
     assert!(moved > 0.01, "the actions moved the hand by {moved} m only");
     // Something else in between: another init state, other actions.
-    let other = env.reset(&ResetRequest::seeded(SOUP, 11))?;
-    assert_ne!(other.observation.state, start.observation.state);
+    let other = env.reset(&ResetRequest::seeded(task, 11))?;
+    assert_ne!(other.observation.images, start.observation.images);
     for a in actions(7, 99) {
         env.step(&a)?;
     }
     // Replay from the recorded config, in chunks of 8 as a chunked policy would.
     let t = Instant::now();
-    let again = env.reset(&ResetRequest::with_config(SOUP, start.config.clone()))?;
+    let again = env.reset(&ResetRequest::with_config(task, start.config.clone()))?;
     let reset_time = t.elapsed();
     let mut worst = distance(&again.observation, &recorded[0]);
     let mut replayed = vec![again.observation];
@@ -151,7 +165,7 @@ fn recorded_actions_replayed_from_the_same_init_state_reproduce_every_observatio
         worst = (worst.0.max(d.0), worst.1.max(d.1), worst.2.max(d.2));
     }
     eprintln!(
-        "LIBERO 128x128, 2 cameras: first reset {first_reset:.2?}, reset {reset_time:.2?}, \
+        "{task}, 128x128, 2 cameras: first reset {first_reset:.2?}, reset {reset_time:.2?}, \
          step {step_time:.3?}; replay: max |state diff| {}, max pixel diff {}, pixels differing {}",
         worst.0, worst.1, worst.2
     );
