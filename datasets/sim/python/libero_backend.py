@@ -32,8 +32,10 @@ SETTLE_STEPS = 10
 NOOP = [0.0] * 6 + [-1.0]
 # LIBERO's own evaluation limit (libero/lifelong: eval.max_steps = 600), the longest suite's.
 MAX_STEPS = 600
-# Environments kept alive at once (each holds a MuJoCo model and a renderer).
-KEEP_ENVS = 4
+# Scenes kept built at once: each holds a MuJoCo model with its textures and a renderer
+# (measured: a server is 1.7 GB with one scene and two cameras, +0.8 GB per further scene).
+# Evaluation visits a run's tasks in a cycle, so a larger cache would rarely be hit.
+KEEP_ENVS = 2
 ACTION_DIM = 7
 STATE_DIM = 8
 CONTROL_FREQ = 20
