@@ -26,6 +26,9 @@ PACKAGES=(
 # Debian's libhdf5, which stellar-hdf5 links, must be there before any build (and h5py's
 # writer environment for the HDF5 tests); idempotent, about a second when already done.
 "$(dirname "${BASH_SOURCE[0]}")/hdf5-env.sh" >/dev/null
+# FFmpeg's libraries (stellar-video links them) and the ffmpeg CLI the video tests encode
+# with, likewise before any build.
+"$(dirname "${BASH_SOURCE[0]}")/video-env.sh"
 
 if [[ -f "$STAMP" ]] && [[ "$(cat "$STAMP")" == "${PACKAGES[*]}" ]]; then
   exit 0

@@ -62,6 +62,16 @@ pub enum Error {
         /// What is wrong.
         message: String,
     },
+    /// A camera's video file is missing, corrupt or truncated, or lacks a frame the episode
+    /// needs (the inner error names the file and, for a timestamp, the time).
+    #[error("video feature `{feature}`: {source}")]
+    Video {
+        /// Video feature key.
+        feature: String,
+        /// The cause.
+        #[source]
+        source: stellar_video::Error,
+    },
     /// A data-model value was rejected (writer input validation).
     #[error(transparent)]
     Data(#[from] stellar_data::Error),

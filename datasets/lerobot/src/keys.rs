@@ -95,3 +95,13 @@ pub fn ep_video_chunk(key: &str) -> String {
 pub fn ep_video_file(key: &str) -> String {
     format!("videos/{key}/file_index")
 }
+
+/// Episode-table column of where an episode's frames start in its video file (seconds).
+pub fn ep_video_from(key: &str) -> String {
+    format!("videos/{key}/from_timestamp")
+}
+
+/// Episode-table column of where an episode's frames end in its video file (seconds).
+pub fn ep_video_to(key: &str) -> String {
+    format!("videos/{key}/to_timestamp")
+}

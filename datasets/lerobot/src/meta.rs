@@ -217,8 +217,8 @@ fn load_episodes_v3(root: &Path, video_keys: &[String]) -> Result<Vec<EpisodeMet
         wanted.extend([
             keys::ep_video_chunk(k),
             keys::ep_video_file(k),
-            format!("videos/{k}/from_timestamp"),
-            format!("videos/{k}/to_timestamp"),
+            keys::ep_video_from(k),
+            keys::ep_video_to(k),
         ]);
     }
     let mut out = Vec::new();
@@ -246,8 +246,8 @@ fn load_episodes_v3(root: &Path, video_keys: &[String]) -> Result<Vec<EpisodeMet
                 if b.column_by_name(&keys::ep_video_chunk(k)).is_none() {
                     continue;
                 }
-                let from_name = format!("videos/{k}/from_timestamp");
-                let to_name = format!("videos/{k}/to_timestamp");
+                let from_name = keys::ep_video_from(k);
+                let to_name = keys::ep_video_to(k);
                 videos.push((
                     k.clone(),
                     int(&keys::ep_video_chunk(k))?,

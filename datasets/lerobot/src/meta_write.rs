@@ -18,6 +18,7 @@ use serde_json::{Value, json};
 
 use crate::error::{Error, Result};
 use crate::keys;
+use crate::meta::VideoRef;
 use crate::stats::RunningStats;
 use crate::writer::WriterConfig;
 
@@ -32,6 +33,8 @@ pub(crate) struct EpisodeRow {
     pub(crate) success: Option<bool>,
     pub(crate) metadata: String,
     pub(crate) stats: BTreeMap<String, RunningStats>,
+    /// Where each camera's frames sit when cameras are videos, in `cfg.cameras` order.
+    pub(crate) videos: Vec<VideoRef>,
 }
 
 /// Maps an I/O error to one naming `path`.
@@ -88,7 +91,8 @@ fn hf_features(cfg: &WriterConfig) -> Value {
     let mut m = serde_json::Map::new();
     m.insert(keys::STATE.into(), list(cfg.state_names.len()));
     m.insert(keys::ACTION.into(), list(cfg.action_names.len()));
-    for c in &cfg.cameras {
+    // Video cameras live in the mp4 files, not in the data files.
+    for c in cfg.cameras.iter().filter(|_| cfg.video.is_none()) {
         m.insert(keys::image_key(&c.name), json!({"_type": "Image"}));
     }
     m.insert(
@@ -120,7 +124,7 @@ pub(crate) fn data_schema(cfg: &WriterConfig) -> SchemaRef {
             true,
         ),
     ];
-    for c in &cfg.cameras {
+    for c in cfg.cameras.iter().filter(|_| cfg.video.is_none()) {
         fields.push(Field::new(
             keys::image_key(&c.name),
             DataType::Struct(image_fields()),
@@ -150,10 +154,27 @@ pub(crate) fn info_json(cfg: &WriterConfig) -> Value {
     features.insert(keys::STATE.into(), vec_feature(&cfg.state_names));
     features.insert(keys::ACTION.into(), vec_feature(&cfg.action_names));
     for c in &cfg.cameras {
-        features.insert(
-            keys::image_key(&c.name),
-            json!({"dtype": "image", "shape": [c.height, c.width, 3], "names": ["height", "width", "channels"]}),
-        );
+        let names = ["height", "width", "channels"];
+        let feature = match &cfg.video {
+            None => json!({"dtype": "image", "shape": [c.height, c.width, 3], "names": names}),
+            // What LeRobot's `get_video_info` records for a file it encoded.
+            Some(v) => json!({
+                "dtype": "video",
+                "shape": [c.height, c.width, 3],
+                "names": names,
+                "info": {
+                    "video.height": c.height,
+                    "video.width": c.width,
+                    "video.codec": v.codec.name(),
+                    "video.pix_fmt": "yuv420p",
+                    "video.is_depth_map": false,
+                    "video.fps": cfg.fps,
+                    "video.channels": 3,
+                    "has_audio": false,
+                },
+            }),
+        };
+        features.insert(keys::image_key(&c.name), feature);
     }
     features.insert(
         keys::TIMESTAMP.into(),
@@ -182,7 +203,7 @@ pub(crate) fn info_json(cfg: &WriterConfig) -> Value {
         "fps": cfg.fps,
         "splits": {"train": "0:0"},
         "data_path": keys::DATA_PATH_V30,
-        "video_path": null,
+        "video_path": cfg.video.as_ref().map(|_| keys::VIDEO_PATH_V30),
         "features": features,
     })
 }
@@ -333,6 +354,41 @@ pub(crate) fn episodes_batch(
             )
             .map_err(arrow_err)?,
         ));
+    }
+    for (i, c) in cfg
+        .cameras
+        .iter()
+        .enumerate()
+        .filter(|_| cfg.video.is_some())
+    {
+        let key = keys::image_key(&c.name);
+        let at = |e: &EpisodeRow| e.videos.get(i).cloned();
+        for (name, f) in [
+            (
+                keys::ep_video_chunk(&key),
+                (&|v: VideoRef| v.chunk_index) as &dyn Fn(VideoRef) -> usize,
+            ),
+            (keys::ep_video_file(&key), &|v: VideoRef| v.file_index),
+        ] {
+            fields.push(Field::new(name, DataType::Int64, true));
+            cols.push(Arc::new(Int64Array::from(
+                rows.iter()
+                    .map(|e| at(e).map(|v| f(v) as i64))
+                    .collect::<Vec<_>>(),
+            )));
+        }
+        for (name, f) in [
+            (
+                keys::ep_video_from(&key),
+                (&|v: VideoRef| v.from_timestamp) as &dyn Fn(VideoRef) -> f64,
+            ),
+            (keys::ep_video_to(&key), &|v: VideoRef| v.to_timestamp),
+        ] {
+            fields.push(Field::new(name, DataType::Float64, true));
+            cols.push(Arc::new(Float64Array::from(
+                rows.iter().map(|e| at(e).map(f)).collect::<Vec<_>>(),
+            )));
+        }
     }
     fields.push(Field::new(keys::EP_META_CHUNK, DataType::Int64, true));
     cols.push(int(&|_| chunk));

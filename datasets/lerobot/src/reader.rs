@@ -14,9 +14,40 @@ use crate::info::{Info, TemplateValue, Version, fill_template};
 use crate::keys;
 use crate::meta::{EpisodeMeta, load_episodes, load_tasks};
 use crate::parquet_io::open_builder;
+use crate::video_frames::VideoCache;
 
-/// Whether a declared video file exists. Videos are never decoded by this reader (no video
-/// decoder in the build); frames carry no image for video features.
+/// How the reader treats video features.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum VideoMode {
+    /// Decode every video feature into the frames' images (an episode whose video is missing,
+    /// corrupt or lacks one of its frames fails to read, naming the file and the feature).
+    #[default]
+    Decode,
+    /// Leave video features out: frames carry images of `image` features only. For datasets
+    /// shipped without their videos, or to read the tabular data fast.
+    Skip,
+}
+
+/// Reader options ([`LeRobotDataset::open_with`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ReadOptions {
+    /// What to do with video features.
+    pub videos: VideoMode,
+    /// How far (seconds) a frame's `from_timestamp + timestamp` may lie from the presentation
+    /// time of the decoded frame it is given (LeRobot's `tolerance_s`, default 1e-4).
+    pub tolerance_s: f64,
+}
+
+impl Default for ReadOptions {
+    fn default() -> Self {
+        Self {
+            videos: VideoMode::Decode,
+            tolerance_s: 1e-4,
+        }
+    }
+}
+
+/// Whether a declared video file exists (listed at open; decoding happens per episode).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct VideoStatus {
     /// Video feature key.
@@ -40,14 +71,23 @@ pub struct LeRobotDataset {
     state: Option<FeatureSpec>,
     action: Option<FeatureSpec>,
     images: Vec<FeatureSpec>,
+    /// Video features that are decoded ([`VideoMode::Decode`]); empty under `Skip`.
+    video_features: Vec<FeatureSpec>,
     videos: Vec<VideoStatus>,
+    options: ReadOptions,
     /// First global frame index of each (chunk, file) data file, for row offsets.
     file_start: BTreeMap<(usize, usize), usize>,
 }
 
 impl LeRobotDataset {
-    /// Opens the dataset at `root`: info, tasks, episode table; checks declared videos.
+    /// Opens the dataset at `root` with the default options (videos decoded, LeRobot's
+    /// tolerance): info, tasks, episode table; lists declared videos.
     pub fn open(root: impl AsRef<Path>) -> Result<Self> {
+        Self::open_with(root, ReadOptions::default())
+    }
+
+    /// Opens the dataset at `root` with `options`.
+    pub fn open_with(root: impl AsRef<Path>, options: ReadOptions) -> Result<Self> {
         let root = root.as_ref().to_path_buf();
         let info = Info::load(&root)?;
         let version = info.version(&root)?;
@@ -76,6 +116,26 @@ impl LeRobotDataset {
             .filter(|f| f.dtype == DType::Image)
             .cloned()
             .collect();
+        let video_features: Vec<FeatureSpec> = match options.videos {
+            VideoMode::Decode => features
+                .iter()
+                .filter(|f| f.dtype == DType::Video)
+                .cloned()
+                .collect(),
+            VideoMode::Skip => Vec::new(),
+        };
+        for f in &video_features {
+            if !matches!(f.shape.as_slice(), [_, _, 3]) {
+                return Err(Error::field(
+                    root.join(keys::INFO_PATH),
+                    format!("features.{}", f.key),
+                    format!(
+                        "expected a [height, width, 3] video shape, found {:?}",
+                        f.shape
+                    ),
+                ));
+            }
+        }
         let mut file_start = BTreeMap::new();
         for e in &episodes {
             let s = file_start
@@ -100,7 +160,9 @@ impl LeRobotDataset {
             state,
             action,
             images,
+            video_features,
             videos: Vec::new(),
+            options,
             file_start,
         };
         ds.videos = ds.check_videos(&video_keys);
@@ -137,9 +199,15 @@ impl LeRobotDataset {
         &self.videos
     }
 
+    /// The options the dataset was opened with.
+    pub fn options(&self) -> ReadOptions {
+        self.options
+    }
+
     /// Human-readable notes on what is read and what is not (missing or undecoded videos,
     /// count mismatches). Empty when everything declared is read.
     pub fn warnings(&self) -> Vec<String> {
+        let skip = self.options.videos == VideoMode::Skip;
         let mut out = Vec::new();
         let mut by_key: BTreeMap<&str, (usize, usize, Option<&Path>)> = BTreeMap::new();
         for v in &self.videos {
@@ -152,13 +220,18 @@ impl LeRobotDataset {
         }
         for (key, (total, missing, first)) in by_key {
             match first {
-                Some(p) => out.push(format!(
-                    "video feature `{key}`: {missing} of {total} declared video files missing (first: {}); tabular data is read, frames carry no `{key}` images",
+                Some(p) if skip => out.push(format!(
+                    "video feature `{key}`: {missing} of {total} declared video files missing (first: {}); not decoded (VideoMode::Skip), frames carry no `{key}` images",
                     p.display()
                 )),
-                None => out.push(format!(
-                    "video feature `{key}`: {total} video files present but not decoded (no video decoder in this build); frames carry no `{key}` images"
+                Some(p) => out.push(format!(
+                    "video feature `{key}`: {missing} of {total} declared video files missing (first: {}); reading an episode that needs one fails (VideoMode::Skip reads the tabular data alone)",
+                    p.display()
                 )),
+                None if skip => out.push(format!(
+                    "video feature `{key}`: {total} video files present but not decoded (VideoMode::Skip); frames carry no `{key}` images"
+                )),
+                None => {}
             }
         }
         if self.info.total_episodes != self.episodes.len() {
@@ -178,39 +251,13 @@ impl LeRobotDataset {
     }
 
     fn check_videos(&self, video_keys: &[String]) -> Vec<VideoStatus> {
-        let Some(template) = self.info.video_path.as_deref() else {
-            return Vec::new();
-        };
         let mut seen = std::collections::BTreeSet::new();
         let mut out = Vec::new();
         for key in video_keys {
             for e in &self.episodes {
-                let rel = match self.version {
-                    Version::V3 => {
-                        let (c, f) = e
-                            .videos
-                            .get(key)
-                            .map_or((0, 0), |v| (v.chunk_index, v.file_index));
-                        fill_template(
-                            template,
-                            &[
-                                ("video_key", TemplateValue::Str(key)),
-                                ("chunk_index", TemplateValue::Int(c)),
-                                ("file_index", TemplateValue::Int(f)),
-                            ],
-                        )
-                    }
-                    Version::V2 => fill_template(
-                        template,
-                        &[
-                            ("video_key", TemplateValue::Str(key)),
-                            ("episode_chunk", TemplateValue::Int(e.data_chunk)),
-                            ("episode_index", TemplateValue::Int(e.episode_index)),
-                        ],
-                    ),
+                let Some(path) = self.video_file(key, e) else {
+                    continue;
                 };
-                let Some(rel) = rel else { continue };
-                let path = self.root.join(rel);
                 if seen.insert(path.clone()) {
                     out.push(VideoStatus {
                         key: key.clone(),
@@ -221,6 +268,37 @@ impl LeRobotDataset {
             }
         }
         out
+    }
+
+    /// The video file holding `ep`'s frames of video feature `key` (None without a
+    /// `video_path` template in `info.json`).
+    pub fn video_file(&self, key: &str, ep: &EpisodeMeta) -> Option<PathBuf> {
+        let template = self.info.video_path.as_deref()?;
+        let rel = match self.version {
+            Version::V3 => {
+                let (c, f) = ep
+                    .videos
+                    .get(key)
+                    .map_or((0, 0), |v| (v.chunk_index, v.file_index));
+                fill_template(
+                    template,
+                    &[
+                        ("video_key", TemplateValue::Str(key)),
+                        ("chunk_index", TemplateValue::Int(c)),
+                        ("file_index", TemplateValue::Int(f)),
+                    ],
+                )
+            }
+            Version::V2 => fill_template(
+                template,
+                &[
+                    ("video_key", TemplateValue::Str(key)),
+                    ("episode_chunk", TemplateValue::Int(ep.data_chunk)),
+                    ("episode_index", TemplateValue::Int(ep.episode_index)),
+                ],
+            ),
+        }?;
+        Some(self.root.join(rel))
     }
 
     /// The parquet file holding `ep`'s frames.
@@ -330,7 +408,7 @@ impl LeRobotDataset {
             )
         })?;
         let mut cursor = self.open_cursor(ep)?;
-        self.decode_episode(ep, &mut cursor)
+        self.decode_episode(ep, &mut cursor, &mut VideoCache::default())
     }
 
     /// Consumes the dataset into a lazy episode stream (an [`EpisodeSource`]). Consecutive
@@ -340,10 +418,16 @@ impl LeRobotDataset {
             ds: self,
             next: 0,
             cursor: None,
+            videos: VideoCache::default(),
         }
     }
 
-    fn decode_episode(&self, ep: &EpisodeMeta, cursor: &mut Cursor) -> Result<Episode> {
+    fn decode_episode(
+        &self,
+        ep: &EpisodeMeta,
+        cursor: &mut Cursor,
+        videos: &mut VideoCache,
+    ) -> Result<Episode> {
         let batches = cursor.take(ep.length)?;
         let path = cursor.path.clone();
         let path = path.as_path();
@@ -415,6 +499,28 @@ impl LeRobotDataset {
                         .filter_map(|(k, it)| it.next().map(|img| (k.clone(), img)))
                         .collect(),
                 });
+            }
+        }
+        for f in &self.video_features {
+            let file = self.video_file(&f.key, ep).ok_or_else(|| {
+                Error::field(
+                    self.root.join(keys::INFO_PATH),
+                    "video_path",
+                    format!("no video path template for video feature `{}`", f.key),
+                )
+            })?;
+            let window = ep.videos.get(&f.key);
+            let images = videos.frames(
+                &f.key,
+                &file,
+                &f.shape,
+                window.map(|v| (v.from_timestamp, v.to_timestamp)),
+                &frames,
+                self.options.tolerance_s,
+            )?;
+            let camera = keys::camera_name(&f.key);
+            for (frame, img) in frames.iter_mut().zip(images) {
+                frame.images.insert(camera.to_string(), img);
             }
         }
         let task = match task_index.and_then(|t| usize::try_from(t).ok()) {
@@ -493,6 +599,8 @@ pub struct EpisodeStream {
     ds: LeRobotDataset,
     next: usize,
     cursor: Option<Cursor>,
+    /// Open video files, kept while consecutive episodes share them.
+    videos: VideoCache,
 }
 
 impl EpisodeStream {
@@ -514,7 +622,7 @@ impl EpisodeStream {
             self.cursor = Some(self.ds.open_cursor(ep)?);
         }
         match self.cursor.as_mut() {
-            Some(c) => self.ds.decode_episode(ep, c),
+            Some(c) => self.ds.decode_episode(ep, c, &mut self.videos),
             None => Err(Error::format(&self.ds.root, "no open data file")),
         }
     }

@@ -5,8 +5,12 @@
 //! `meta/tasks.parquet` (task text as the pandas index), `meta/episodes/chunk-CCC/file-FFF.parquet`
 //! (one file per commit), `data/chunk-CCC/file-FFF.parquet` (one row group per episode, rolled
 //! over at `data_files_size_in_mb`; every commit starts a new file). Cameras are `image`
-//! features: PNG bytes in a `{bytes, path}` struct column, as Hugging Face `datasets.Image`
-//! stores them; no videos.
+//! features by default: PNG bytes in a `{bytes, path}` struct column, as Hugging Face
+//! `datasets.Image` stores them. With [`WriterConfig::video`] they are `video` features as
+//! LeRobot records them: one MP4 per camera beside each data file
+//! (`videos/<key>/chunk-CCC/file-FFF.mp4`, same indices, opened and closed with it), every
+//! episode of the data file concatenated in it, each episode's `from_timestamp` /
+//! `to_timestamp` in the episode table, and `info.json`'s `video_path` and `video.*` info.
 //!
 //! Episodes become visible only at a [`LeRobotWriter::commit`], all at once, through one atomic
 //! swap of `meta/` (protocol in `commit.rs`): at any moment Stellar's reader and LeRobot's
@@ -37,12 +41,14 @@ use crate::commit::{
 use crate::error::{Error, Result};
 use crate::info::{TemplateValue, fill_template};
 use crate::keys;
+use crate::meta::VideoRef;
 use crate::meta_write::{
     EpisodeRow, data_schema, element, empty_stats, image_fields, info_json, io, set_totals,
     stats_json, write_episodes, write_json, write_synced, write_tasks,
 };
 use crate::png_codec::encode_png;
 use crate::stats::RunningStats;
+use stellar_video::{EncoderSettings, VideoEncoder};
 
 /// One camera of the dataset.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -72,6 +78,10 @@ pub struct WriterConfig {
     pub data_file_size_mb: usize,
     /// Files per chunk folder (LeRobot: 1000). An append keeps the dataset's value.
     pub chunks_size: usize,
+    /// Store cameras as MP4 video with these settings (LeRobot's: AV1, CRF 30, GOP 2,
+    /// [`EncoderSettings::lerobot`]); `None` stores PNG images in the data files. Frame `i` of
+    /// an episode must then have timestamp `i / fps`, as LeRobot requires of video datasets.
+    pub video: Option<EncoderSettings>,
 }
 
 impl WriterConfig {
@@ -90,8 +100,24 @@ impl WriterConfig {
             cameras,
             data_file_size_mb: 100,
             chunks_size: 1000,
+            video: None,
         }
     }
+
+    /// The same config with cameras stored as video (`None`: as PNG images).
+    pub fn with_video(mut self, video: Option<EncoderSettings>) -> Self {
+        self.video = video;
+        self
+    }
+}
+
+/// One camera's video file being written beside the open data file.
+struct OpenVideo {
+    /// Camera feature key.
+    key: String,
+    encoder: VideoEncoder,
+    /// Final path (the encoder writes the temporary one).
+    final_path: PathBuf,
 }
 
 /// What a [`LeRobotWriter::commit`] or [`LeRobotWriter::finish`] left on disk.
@@ -145,6 +171,8 @@ pub struct LeRobotWriter {
     /// Extra files to publish in `meta/` with the next commit (relative path, contents).
     staged_meta: BTreeMap<String, Vec<u8>>,
     data: Option<ArrowWriter<File>>,
+    /// Video files of the open data file, one per camera in `cfg.cameras` order (video mode).
+    videos: Vec<OpenVideo>,
     /// Temporary and final path of the open data file.
     data_path: PathBuf,
     data_final: PathBuf,
@@ -207,6 +235,7 @@ impl LeRobotWriter {
             pending_files: Vec::new(),
             staged_meta: BTreeMap::new(),
             data: None,
+            videos: Vec::new(),
             data_path: PathBuf::new(),
             data_final: PathBuf::new(),
             chunk: 0,
@@ -262,6 +291,7 @@ impl LeRobotWriter {
             pending_files: Vec::new(),
             staged_meta: BTreeMap::new(),
             data: None,
+            videos: Vec::new(),
             data_path: PathBuf::new(),
             data_final: PathBuf::new(),
             chunk,
@@ -389,6 +419,37 @@ impl LeRobotWriter {
             }
             .into());
         }
+        if self.cfg.video.is_some() && !self.cfg.cameras.is_empty() {
+            // Checked up front: a video file cannot take back the frames of a half-added episode.
+            let dt = 1.0 / f64::from(self.cfg.fps);
+            for (i, f) in ep.frames.iter().enumerate() {
+                let have: Vec<(&str, [usize; 3])> = f
+                    .images
+                    .iter()
+                    .map(|(k, v)| (k.as_str(), v.shape()))
+                    .collect();
+                if have != want {
+                    return Err(DataError::Episode {
+                        episode: ep.index,
+                        message: format!(
+                            "frame {i}: cameras {have:?} differ from the dataset's {want:?}"
+                        ),
+                    }
+                    .into());
+                }
+                if (f64::from(f.timestamp) - i as f64 * dt).abs() > 1e-4 {
+                    return Err(DataError::Episode {
+                        episode: ep.index,
+                        message: format!(
+                            "frame {i}: timestamp {} s, a video dataset needs frame i at i / fps = {:.6} s",
+                            f.timestamp,
+                            i as f64 * dt
+                        ),
+                    }
+                    .into());
+                }
+            }
+        }
         Ok(())
     }
 
@@ -444,7 +505,8 @@ impl LeRobotWriter {
             .collect();
         columns.push(vec_col(states, self.cfg.state_names.len())?);
         columns.push(vec_col(actions, self.cfg.action_names.len())?);
-        for c in &self.cfg.cameras {
+        let videos = self.encode_videos(ep, &mut ep_stats)?;
+        for c in self.cfg.cameras.iter().filter(|_| self.cfg.video.is_none()) {
             let key = keys::image_key(&c.name);
             let mut pngs = Vec::with_capacity(n);
             for f in &ep.frames {
@@ -539,10 +601,92 @@ impl LeRobotWriter {
             success: ep.success,
             metadata,
             stats: ep_stats,
+            videos,
         });
         self.frames += n;
         stellar_data::crash_point("lerobot-after-episode");
         Ok(index)
+    }
+
+    /// Video mode: appends the episode's frames to each camera's open video file and returns
+    /// where they sit; image statistics are gathered on the way. No-op for image datasets.
+    fn encode_videos(
+        &mut self,
+        ep: &Episode,
+        ep_stats: &mut BTreeMap<String, RunningStats>,
+    ) -> Result<Vec<VideoRef>> {
+        if self.cfg.video.is_none() {
+            return Ok(Vec::new());
+        }
+        let fps = f64::from(self.cfg.fps);
+        let (chunk, file) = (self.chunk, self.file);
+        let mut refs = Vec::with_capacity(self.cfg.cameras.len());
+        for (c, v) in self.cfg.cameras.iter().zip(self.videos.iter_mut()) {
+            let key = keys::image_key(&c.name);
+            let images: Vec<&stellar_data::Image> = ep
+                .frames
+                .iter()
+                .filter_map(|f| f.images.get(&c.name))
+                .collect();
+            if let Some(s) = ep_stats.get_mut(&key) {
+                for img in &images {
+                    s.push_image(img.data(), 3);
+                }
+            }
+            let from = v.encoder.frames();
+            // A failed encode leaves frames of this episode in the file: unusable writer.
+            self.poisoned = true;
+            v.encoder
+                .push_all(images.iter().copied())
+                .map_err(|source| Error::Video {
+                    feature: key.clone(),
+                    source,
+                })?;
+            self.poisoned = false;
+            refs.push(VideoRef {
+                chunk_index: chunk,
+                file_index: file,
+                from_timestamp: from as f64 / fps,
+                to_timestamp: v.encoder.frames() as f64 / fps,
+            });
+        }
+        Ok(refs)
+    }
+
+    /// Video mode: opens one video file per camera beside data file (`chunk`, `file`).
+    fn open_video_files(&mut self) -> Result<()> {
+        let Some(settings) = self.cfg.video.clone() else {
+            return Ok(());
+        };
+        for c in &self.cfg.cameras {
+            let key = keys::image_key(&c.name);
+            let rel = fill_template(
+                keys::VIDEO_PATH_V30,
+                &[
+                    ("video_key", TemplateValue::Str(&key)),
+                    ("chunk_index", TemplateValue::Int(self.chunk)),
+                    ("file_index", TemplateValue::Int(self.file)),
+                ],
+            )
+            .ok_or_else(|| Error::format(&self.root, "bad video path template"))?;
+            let final_path = self.root.join(rel);
+            // Uncommitted, like data files: LeRobot only ever opens the names the table lists.
+            let path = PathBuf::from(format!("{}{TMP_SUFFIX}", final_path.display()));
+            if let Some(dir) = path.parent() {
+                std::fs::create_dir_all(dir).map_err(io("creating video folder", dir))?;
+            }
+            let encoder = VideoEncoder::create(&path, c.width, c.height, self.cfg.fps, &settings)
+                .map_err(|source| Error::Video {
+                feature: key.clone(),
+                source,
+            })?;
+            self.videos.push(OpenVideo {
+                key,
+                encoder,
+                final_path,
+            });
+        }
+        Ok(())
     }
 
     fn open_data_file(&mut self) -> Result<()> {
@@ -574,7 +718,12 @@ impl LeRobotWriter {
         self.data_path = path;
         self.data_final = final_path;
         self.data_files += 1;
-        Ok(())
+        let opened = self.open_video_files();
+        if opened.is_err() {
+            // The data file is open without its videos: this writer cannot go on.
+            self.poisoned = true;
+        }
+        opened
     }
 
     /// Finishes the open data file, syncs it and queues it for the next commit.
@@ -588,6 +737,17 @@ impl LeRobotWriter {
                 .map_err(io("syncing data file", &self.data_path))?;
             self.pending_files
                 .push((self.data_path.clone(), self.data_final.clone()));
+            for v in std::mem::take(&mut self.videos) {
+                let tmp = v.encoder.path().to_path_buf();
+                v.encoder.finish().map_err(|source| Error::Video {
+                    feature: v.key,
+                    source,
+                })?;
+                File::open(&tmp)
+                    .and_then(|f| f.sync_all())
+                    .map_err(io("syncing video file", &tmp))?;
+                self.pending_files.push((tmp, v.final_path));
+            }
             (self.chunk, self.file) =
                 next_index(Some((self.chunk, self.file)), self.cfg.chunks_size);
         }

@@ -4,7 +4,18 @@ use std::path::Path;
 use std::path::PathBuf;
 
 use anyhow::Result;
-use stellar_lerobot::LeRobotDataset;
+use stellar_lerobot::{LeRobotDataset, ReadOptions, VideoMode};
+
+/// Opens `root` without decoding videos: the shared sample ships without its mp4 files.
+fn open_tabular(root: impl AsRef<std::path::Path>) -> stellar_lerobot::Result<LeRobotDataset> {
+    LeRobotDataset::open_with(
+        root,
+        ReadOptions {
+            videos: VideoMode::Skip,
+            ..ReadOptions::default()
+        },
+    )
+}
 
 /// The real LeRobot v3.0 sample in the project's `shared/` folder beside the checkout
 /// (`$STELLAR_LEROBOT_SAMPLE` overrides). The manifest directory is read at run time: a shared
@@ -48,7 +59,7 @@ fn corrupt_data_parquet_names_the_file() -> Result<()> {
     let mid = bytes.len() / 2;
     bytes.truncate(mid);
     std::fs::write(&data, bytes)?;
-    let ds = LeRobotDataset::open(dir.path())?;
+    let ds = open_tabular(dir.path())?;
     let err = ds
         .read_episode(0)
         .err()
@@ -63,7 +74,7 @@ fn corrupt_data_parquet_names_the_file() -> Result<()> {
 fn missing_data_file_names_the_file() -> Result<()> {
     let dir = sample_copy()?;
     std::fs::remove_file(dir.path().join("data/chunk-000/file-000.parquet"))?;
-    let ds = LeRobotDataset::open(dir.path())?;
+    let ds = open_tabular(dir.path())?;
     let err = ds
         .read_episode(1)
         .err()
@@ -82,7 +93,7 @@ fn missing_info_names_the_file() {
     let err = dir
         .as_ref()
         .map(|d| {
-            LeRobotDataset::open(d.path())
+            open_tabular(d.path())
                 .err()
                 .map(|e| e.to_string())
                 .unwrap_or_default()
@@ -99,7 +110,7 @@ fn wrong_shape_in_info_names_the_field() -> Result<()> {
     let mut v: serde_json::Value = serde_json::from_str(&text)?;
     v["features"]["action"]["shape"] = serde_json::json!([7]);
     std::fs::write(&p, v.to_string())?;
-    let ds = LeRobotDataset::open(dir.path())?;
+    let ds = open_tabular(dir.path())?;
     let err = ds
         .read_episode(0)
         .err()
@@ -119,7 +130,7 @@ fn unsupported_version_names_the_field() -> Result<()> {
     let p = dir.path().join("meta/info.json");
     let text = std::fs::read_to_string(&p)?.replace("\"v3.0\"", "\"v1.6\"");
     std::fs::write(&p, text)?;
-    let err = LeRobotDataset::open(dir.path())
+    let err = open_tabular(dir.path())
         .err()
         .map(|e| e.to_string())
         .unwrap_or_default();
@@ -167,7 +178,7 @@ fn nan_action_in_parquet_names_file_field_and_row() -> Result<()> {
     let mut w = ArrowWriter::try_new(std::fs::File::create(&data)?, schema, None)?;
     w.write(&out)?;
     w.close()?;
-    let ds = LeRobotDataset::open(dir.path())?;
+    let ds = open_tabular(dir.path())?;
     assert!(ds.read_episode(0).is_ok());
     let err = ds
         .read_episode(1)

@@ -7,7 +7,18 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use serde_json::Value;
 use stellar_data::EpisodeSource;
-use stellar_lerobot::{LeRobotDataset, Version};
+use stellar_lerobot::{LeRobotDataset, ReadOptions, Version, VideoMode};
+
+/// Opens `root` without decoding videos: the shared sample ships without its mp4 files.
+fn open_tabular(root: impl AsRef<std::path::Path>) -> stellar_lerobot::Result<LeRobotDataset> {
+    LeRobotDataset::open_with(
+        root,
+        ReadOptions {
+            videos: VideoMode::Skip,
+            ..ReadOptions::default()
+        },
+    )
+}
 
 /// The real LeRobot v3.0 sample in the project's `shared/` folder beside the checkout
 /// (`$STELLAR_LEROBOT_SAMPLE` overrides). The manifest directory is read at run time: a shared
@@ -46,7 +57,7 @@ fn floats(v: &Value) -> Vec<f64> {
 #[test]
 fn metadata_counts_and_tasks_match_pyarrow() -> Result<()> {
     let exp = expected()?;
-    let ds = LeRobotDataset::open(sample())?;
+    let ds = open_tabular(sample())?;
     assert_eq!(ds.version(), Version::V3);
     let spec = ds.spec();
     assert_eq!(
@@ -82,7 +93,7 @@ fn metadata_counts_and_tasks_match_pyarrow() -> Result<()> {
 
 #[test]
 fn missing_videos_are_reported_and_tabular_data_still_read() -> Result<()> {
-    let ds = LeRobotDataset::open(sample())?;
+    let ds = open_tabular(sample())?;
     let status = ds.video_status();
     assert_eq!(status.len(), 2, "{status:?}");
     assert!(status.iter().all(|v| !v.exists));
@@ -98,13 +109,32 @@ fn missing_videos_are_reported_and_tabular_data_still_read() -> Result<()> {
     let ep = ds.read_episode(0)?;
     assert_eq!(ep.len(), 373);
     assert!(ep.frames[0].images.is_empty());
+    // Decoding (the default) opens the dataset, and reading an episode names the missing
+    // video's feature and file.
+    let ds = LeRobotDataset::open(sample())?;
+    assert!(
+        ds.warnings()
+            .join("\n")
+            .contains("reading an episode that needs one fails")
+    );
+    let err = ds
+        .read_episode(0)
+        .err()
+        .context("read without its videos")?;
+    let msg = err.to_string();
+    assert!(
+        msg.contains("video feature `observation.images.")
+            && msg.contains("missing")
+            && msg.contains("chunk-000/file-000.mp4"),
+        "{msg}"
+    );
     Ok(())
 }
 
 #[test]
 fn streamed_frames_match_pyarrow_values() -> Result<()> {
     let exp = expected()?;
-    let stream = LeRobotDataset::open(sample())?.stream();
+    let stream = open_tabular(sample())?.stream();
     assert_eq!(stream.spec().num_episodes, 4);
     let mut total = 0;
     for (ep, want) in stream.zip(exp["episodes"].as_array().context("episodes")?) {
@@ -152,9 +182,9 @@ fn streamed_frames_match_pyarrow_values() -> Result<()> {
 
 #[test]
 fn random_access_equals_streaming() -> Result<()> {
-    let ds = LeRobotDataset::open(sample())?;
+    let ds = open_tabular(sample())?;
     let third = ds.read_episode(2)?;
-    let streamed = LeRobotDataset::open(sample())?
+    let streamed = open_tabular(sample())?
         .stream()
         .nth(2)
         .context("episode 2")??;

@@ -11,7 +11,18 @@ use parquet::arrow::ArrowWriter;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use serde_json::json;
 use stellar_data::Episode;
-use stellar_lerobot::{LeRobotDataset, Version};
+use stellar_lerobot::{LeRobotDataset, ReadOptions, Version, VideoMode};
+
+/// Opens `root` without decoding videos: the shared sample ships without its mp4 files.
+fn open_tabular(root: impl AsRef<std::path::Path>) -> stellar_lerobot::Result<LeRobotDataset> {
+    LeRobotDataset::open_with(
+        root,
+        ReadOptions {
+            videos: VideoMode::Skip,
+            ..ReadOptions::default()
+        },
+    )
+}
 
 /// The real LeRobot v3.0 sample in the project's `shared/` folder beside the checkout
 /// (`$STELLAR_LEROBOT_SAMPLE` overrides). The manifest directory is read at run time: a shared
@@ -28,7 +39,7 @@ fn sample() -> PathBuf {
 }
 
 fn to_v21(dst: &Path) -> Result<()> {
-    let v3 = LeRobotDataset::open(sample())?;
+    let v3 = open_tabular(sample())?;
     let src = sample().join("data/chunk-000/file-000.parquet");
     let batches: Vec<RecordBatch> = ParquetRecordBatchReaderBuilder::try_new(File::open(&src)?)?
         .build()?
@@ -80,7 +91,7 @@ fn to_v21(dst: &Path) -> Result<()> {
 fn v21_layout_reads_the_same_episodes_as_v30() -> Result<()> {
     let dir = tempfile::tempdir()?;
     to_v21(dir.path())?;
-    let v21 = LeRobotDataset::open(dir.path())?;
+    let v21 = open_tabular(dir.path())?;
     assert_eq!(v21.version(), Version::V2);
     assert_eq!(v21.spec().num_episodes, 4);
     assert_eq!(v21.spec().num_frames, 1492);
@@ -94,7 +105,7 @@ fn v21_layout_reads_the_same_episodes_as_v30() -> Result<()> {
         v21.warnings()
     );
     let a: Vec<Episode> = v21.stream().collect::<stellar_data::Result<_>>()?;
-    let b: Vec<Episode> = LeRobotDataset::open(sample())?
+    let b: Vec<Episode> = open_tabular(sample())?
         .stream()
         .collect::<stellar_data::Result<_>>()?;
     assert_eq!(a.len(), 4);
@@ -111,7 +122,7 @@ fn v21_missing_episode_file_names_the_file() -> Result<()> {
     let dir = tempfile::tempdir()?;
     to_v21(dir.path())?;
     std::fs::remove_file(dir.path().join("data/chunk-000/episode_000002.parquet"))?;
-    let ds = LeRobotDataset::open(dir.path())?;
+    let ds = open_tabular(dir.path())?;
     assert!(ds.read_episode(1).is_ok());
     let err = ds
         .read_episode(2)

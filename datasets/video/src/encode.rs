@@ -266,6 +266,9 @@ impl VideoEncoder {
             match self.encoder.receive_packet(&mut packet) {
                 Ok(()) => {
                     packet.set_stream(0);
+                    // One frame long: without it the MP4 muxer's edit list ends at the last
+                    // packet's start, and with B-frames (x264) that cuts the last frame off.
+                    packet.set_duration(1);
                     packet.rescale_ts(self.enc_tb, self.stream_tb);
                     packet
                         .write_interleaved(&mut self.output)
