@@ -9,7 +9,8 @@ Usage: check_lerobot.py DATASET_ROOT  -> prints a JSON report on stdout.
 Reported: the loader's episode and frame counts, the task table, and per episode (from the
 episode metadata's index range, every frame fetched through `dataset[i]`): length, the task
 strings of its frames, whether frame_index / episode_index / index run as LeRobot expects, the
-first state, the last action and the first pixel of every camera; plus the action mean and
+first state, the last action and the first pixel of every camera in the episode's first and
+last frame (video cameras decoded by LeRobot's video backend); plus the action mean and
 count in `meta/stats.json` as the loader parsed them.
 """
 
@@ -48,6 +49,9 @@ def report(root, cache):
         first_pixel = {
             c: [round(float(frames[0][c][ch, 0, 0]) * 255) for ch in range(3)] for c in cams
         }
+        last_pixel = {
+            c: [round(float(frames[-1][c][ch, 0, 0]) * 255) for ch in range(3)] for c in cams
+        }
         episodes.append({
             "episode_index": int(row["episode_index"]),
             "length": len(frames),
@@ -56,6 +60,7 @@ def report(root, cache):
             "first_state": frames[0]["observation.state"].tolist(),
             "last_action": frames[-1]["action"].tolist(),
             "first_pixel": first_pixel,
+            "last_pixel": last_pixel,
         })
     stats = meta.stats or {}
     return {

@@ -1,7 +1,8 @@
 //! LeRobot's own loader (`lerobot==0.4.4`, in the environment `scripts/lerobot-env.sh`
 //! creates) reads what the writer wrote and appended, frame by frame, and reads the state a
-//! kill right before an append's commit point leaves as the dataset before the append.
-//! Without that environment the test fails, saying why.
+//! kill right before an append's commit point leaves as the dataset before the append; and it
+//! reads a dataset whose cameras the writer stored as AV1 video, the same frames Stellar's
+//! reader decodes. Without that environment the tests fail, saying why.
 
 mod common;
 
@@ -11,8 +12,9 @@ use std::process::Command;
 use anyhow::{Context, Result, bail};
 use common::*;
 use serde_json::Value;
-use stellar_data::{CRASH_ENV, Episode};
-use stellar_lerobot::LeRobotWriter;
+use stellar_data::{CRASH_ENV, Episode, Frame, Task};
+use stellar_lerobot::{CameraSpec, EncoderSettings, LeRobotDataset, LeRobotWriter, WriterConfig};
+use stellar_video::pattern::pattern;
 
 fn manifest_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -176,5 +178,107 @@ fn lerobot_test_child_appends_when_asked() -> Result<()> {
         w.add_episode(e)?;
     }
     w.finish()?;
+    Ok(())
+}
+
+/// The pixel (0, 0) of `img` as LeRobot's check reports it.
+fn corner(img: &stellar_data::Image) -> [i64; 3] {
+    let d = img.data();
+    [d[0], d[1], d[2]].map(i64::from)
+}
+
+fn pixel(v: &Value) -> [i64; 3] {
+    let f = floats(v);
+    [0, 1, 2].map(|i| f.get(i).map_or(i64::MIN / 2, |x| *x as i64))
+}
+
+#[test]
+fn lerobot_loads_a_dataset_whose_cameras_stellar_stored_as_av1() -> Result<()> {
+    let py = lerobot_python()?;
+    let dir = tempfile::tempdir()?;
+    let root = dir.path().join("ds");
+    let cfg = WriterConfig::new(
+        10,
+        vec!["s0".into(), "s1".into()],
+        vec!["a0".into(), "a1".into()],
+        ["front", "wrist"]
+            .map(|name| CameraSpec {
+                name: name.into(),
+                height: 64,
+                width: 64,
+            })
+            .to_vec(),
+    )
+    .with_video(Some(EncoderSettings::lerobot()));
+    let eps: Vec<Episode> = [(PUSH, 9), (HAMMER, 12), (PUSH, 7)]
+        .iter()
+        .enumerate()
+        .map(|(e, &(task, n))| Episode {
+            index: e,
+            task: Task {
+                index: 0,
+                instruction: task.into(),
+                name: None,
+            },
+            frames: (0..n)
+                .map(|t| Frame {
+                    frame_index: t,
+                    timestamp: t as f32 / 10.0,
+                    state: vec![e as f32, t as f32 * 0.5],
+                    action: vec![(t as f32).cos(), e as f32],
+                    images: [
+                        ("front".to_string(), pattern(e, t, 64)),
+                        ("wrist".to_string(), pattern(e + 3, t, 64)),
+                    ]
+                    .into_iter()
+                    .collect(),
+                })
+                .collect(),
+            success: Some(true),
+            metadata: Default::default(),
+        })
+        .collect();
+    let mut w = LeRobotWriter::create(&root, cfg)?;
+    for e in &eps {
+        w.add_episode(e)?;
+    }
+    w.finish()?;
+    let ours: Vec<Episode> = LeRobotDataset::open(&root)?
+        .stream()
+        .collect::<stellar_data::Result<_>>()?;
+    let view = lerobot_view(&py, &root)?;
+    assert_eq!(view["num_episodes"], 3, "{view}");
+    assert_eq!(view["num_frames"], 28);
+    assert_eq!(view["tasks"], serde_json::json!([PUSH, HAMMER]));
+    let got = view["episodes"].as_array().cloned().unwrap_or_default();
+    assert_eq!(got.len(), 3);
+    for (e, (g, ep)) in got.iter().zip(&ours).enumerate() {
+        assert_eq!(g["length"], ep.len(), "episode {e}");
+        assert_eq!(g["indices_ok"], true, "episode {e}");
+        assert_eq!(floats(&g["first_state"]), ep.frames[0].state, "episode {e}");
+        // Each episode's first and last frame, as LeRobot's video backend decodes them from
+        // the shared file at the episode's window, is the frame Stellar's reader decodes there
+        // (up to the two YUV-to-RGB conversions), and not its neighbour, which Stellar's
+        // decode of the pattern (checked against the source by PSNR in tests/video.rs) tells
+        // apart by more than that.
+        for cam in ["front", "wrist"] {
+            let key = format!("observation.images.{cam}");
+            for (which, t, n) in [
+                ("first_pixel", 0, 1),
+                ("last_pixel", ep.len() - 1, ep.len() - 2),
+            ] {
+                let theirs = pixel(&g[which][&key]);
+                let mine = corner(&ep.frames[t].images[cam]);
+                let next = corner(&ep.frames[n].images[cam]);
+                let off = |a: [i64; 3], b: [i64; 3]| {
+                    (0..3).map(|c| (a[c] - b[c]).abs()).max().unwrap_or(0)
+                };
+                assert!(
+                    off(theirs, mine) <= 3 && off(theirs, next) > 3,
+                    "episode {e} {cam} {which}: LeRobot {theirs:?}, Stellar {mine:?}, Stellar's frame {n} {next:?}"
+                );
+            }
+        }
+    }
     Ok(())
 }

@@ -1,0 +1,217 @@
+//! Camera videos through the CLI: `stellar run` trains on the checked-in LeRobot v3.0 dataset
+//! whose camera LeRobot's own writer stored as AV1 (`datasets/lerobot/tests/data/video_sample`),
+//! on decoded images; `stellar import --video av1` writes a LIBERO HDF5 folder's cameras as AV1
+//! video (files h5py wrote, `datasets/hdf5/python/write_fixtures.py`) that decodes close to the
+//! PNG import of the same data and trains through `stellar run --eval offline`.
+#![allow(clippy::unwrap_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use stellar_data::Episode;
+use stellar_lerobot::LeRobotDataset;
+use stellar_video::psnr;
+
+const CONFIG: &str = r#"
+preset = "cpu-small"
+[train]
+steps_per_task = 6
+batch_size = 4
+n_dp = 3
+n_max = 6
+k_know = 16
+torch_threads = 1
+[eval]
+episodes_per_task = 1
+max_steps = 10
+holdout = 0.25
+"#;
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn stellar(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_stellar"))
+        .current_dir(repo())
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn text(out: &Output) -> String {
+    format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
+}
+
+fn run(data: &Path, config: &Path, out: &Path, eval: &str) -> Output {
+    let (data, config, out) = (
+        data.display().to_string(),
+        config.display().to_string(),
+        out.display().to_string(),
+    );
+    stellar(&[
+        "run",
+        "--dataset",
+        &data,
+        "--config",
+        &config,
+        "--variants",
+        "er",
+        "--seeds",
+        "0",
+        "--out",
+        &out,
+        "--rerun",
+        "none",
+        "--eval",
+        eval,
+    ])
+}
+
+/// The first task's checkpoint holds a camera encoder (`resnet_*` tensors) and names `camera`
+/// in its embedded configuration: the network read images, not the state alone.
+fn assert_camera_in_checkpoint(out: &Path, camera: &str) {
+    let bytes = std::fs::read(out.join("checkpoints/er_seed0/task_0/policy.safetensors")).unwrap();
+    let has = |s: &str| bytes.windows(s.len()).any(|w| w == s.as_bytes());
+    assert!(
+        has("resnet_") && has(&format!("\\\"{camera}\\\"")),
+        "no camera {camera} in the checkpoint"
+    );
+}
+
+#[test]
+fn a_lerobot_dataset_with_av1_cameras_trains_through_stellar_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("tiny.toml");
+    std::fs::write(&config, CONFIG).unwrap();
+    let data = repo().join("datasets/lerobot/tests/data/video_sample");
+    let out = dir.path().join("out");
+    // Two tasks, one of a single episode: nothing to hold out, so no evaluation.
+    let o = run(&data, &config, &out, "none");
+    let log = text(&o);
+    assert!(o.status.success(), "{log}");
+    assert!(log.contains("evaluation: none"), "{log}");
+    assert_camera_in_checkpoint(&out, "front");
+    for task in 0..2 {
+        assert!(
+            out.join(format!(
+                "checkpoints/er_seed0/task_{task}/policy.safetensors"
+            ))
+            .is_file(),
+            "task {task}: {log}"
+        );
+    }
+}
+
+/// Writes LIBERO fixtures with h5py into `dir` (the `libero/` folder: 128 x 128 cameras).
+fn write_fixtures(dir: &Path) {
+    let env = Command::new("bash")
+        .arg(repo().join("scripts/hdf5-env.sh"))
+        .output()
+        .unwrap();
+    assert!(
+        env.status.success(),
+        "{}",
+        String::from_utf8_lossy(&env.stderr)
+    );
+    let python = String::from_utf8_lossy(&env.stdout).trim().to_string();
+    let out = Command::new(python)
+        .arg(repo().join("datasets/hdf5/python/write_fixtures.py"))
+        .arg(dir)
+        .args(["--demos", "4", "--frames", "12", "--image-size", "64"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn read_all(root: &Path) -> Vec<Episode> {
+    LeRobotDataset::open(root)
+        .unwrap()
+        .stream()
+        .collect::<stellar_data::Result<_>>()
+        .unwrap()
+}
+
+#[test]
+fn import_with_video_av1_writes_video_cameras_that_train_offline() {
+    let dir = tempfile::tempdir().unwrap();
+    write_fixtures(dir.path());
+    let libero = dir.path().join("libero").display().to_string();
+    let (png, av1) = (dir.path().join("png"), dir.path().join("av1"));
+    let o = stellar(&["import", &libero, "--out", &png.display().to_string()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let o = stellar(&[
+        "import",
+        &libero,
+        "--video",
+        "av1",
+        "--out",
+        &av1.display().to_string(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+
+    // LeRobot's video layout: `video` features with their codec, one mp4 per camera.
+    let info: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(av1.join("meta/info.json")).unwrap())
+            .unwrap();
+    for cam in ["image", "wrist_image"] {
+        let f = &info["features"][format!("observation.images.{cam}")];
+        assert_eq!(f["dtype"], "video", "{cam}");
+        assert_eq!(f["info"]["video.codec"], "av1", "{cam}");
+        assert!(
+            av1.join(format!(
+                "videos/observation.images.{cam}/chunk-000/file-000.mp4"
+            ))
+            .is_file()
+        );
+    }
+    // Decoded, every frame is its PNG twin up to AV1's loss (the fixture's cameras carry
+    // per-pixel noise, harder to compress than camera images: 25 dB asked), and nearer to it
+    // than to the frames beside it.
+    let (a, b) = (read_all(&png), read_all(&av1));
+    assert_eq!(a.len(), b.len());
+    let mut worst = f64::INFINITY;
+    for (ea, eb) in a.iter().zip(&b) {
+        assert_eq!(ea.len(), eb.len());
+        for (t, (fa, fb)) in ea.frames.iter().zip(&eb.frames).enumerate() {
+            assert_eq!(
+                (fa.timestamp, &fa.state, &fa.action),
+                (fb.timestamp, &fb.state, &fb.action)
+            );
+            for (cam, img) in &fb.images {
+                let own = psnr(img, &fa.images[cam]);
+                for n in [t.wrapping_sub(1), t + 1] {
+                    if let Some(other) = ea.frames.get(n) {
+                        assert!(
+                            own > psnr(img, &other.images[cam]),
+                            "episode {} frame {t} {cam}",
+                            ea.index
+                        );
+                    }
+                }
+                worst = worst.min(own);
+            }
+        }
+    }
+    eprintln!("LIBERO fixture, AV1 import vs PNG import: lowest PSNR {worst:.2} dB");
+    assert!(worst >= 25.0, "lowest PSNR {worst:.2} dB");
+
+    // And it trains, scored on held-out episodes.
+    let config = dir.path().join("tiny.toml");
+    std::fs::write(&config, CONFIG).unwrap();
+    let out = dir.path().join("out");
+    let o = run(&av1, &config, &out, "offline");
+    let log = text(&o);
+    assert!(o.status.success(), "{log}");
+    assert!(log.contains("evaluation: offline"), "{log}");
+    assert_camera_in_checkpoint(&out, "wrist_image");
+    assert!(out.join("R_er_seed0.csv").is_file(), "{log}");
+}
