@@ -59,7 +59,7 @@ fn main() -> anyhow::Result<()> {
     }
     let ours = frames as f64 / best;
     println!(
-        "stellar-video ({}, FFmpeg's default threading): {frames} frames in {best:.3} s = {ours:.0} frames/s",
+        "stellar-video ({}, frame threads, thread_count 0 = one per core): {frames} frames in {best:.3} s = {ours:.0} frames/s",
         info.decoder
     );
 

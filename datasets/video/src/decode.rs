@@ -106,8 +106,15 @@ impl VideoReader {
         let codec = pick_decoder(id).ok_or_else(|| {
             Error::format(&path, format!("no decoder for codec {id:?} in this FFmpeg"))
         })?;
-        let ctx = ff::codec::context::Context::from_parameters(params)
+        let mut ctx = ff::codec::context::Context::from_parameters(params)
             .map_err(Error::ffmpeg("reading codec parameters", &path))?;
+        // One thread per core, as PyAV (LeRobot's backend) opens decoders; FFmpeg's own
+        // default is a single thread.
+        ctx.set_threading(ff::codec::threading::Config {
+            kind: ff::codec::threading::Type::Frame,
+            count: 0,
+            ..Default::default()
+        });
         let decoder = ctx
             .decoder()
             .open_as(codec)
