@@ -9,8 +9,10 @@
 //! same `--out` reuses it when the record matches and refuses a copy made from other data.
 //!
 //! Cameras: images the reader decodes (LIBERO's and robomimic's `obs/*` RGB arrays) are
-//! written as LeRobot `image` features (PNG in parquet); AgiBot World's MP4 camera videos are
-//! not decoded yet, so its episodes are state and action only.
+//! written as LeRobot `image` features (PNG in parquet), or, with `stellar import --video av1`,
+//! as LeRobot `video` features (one AV1 MP4 per camera and data file, LeRobot's encoder
+//! settings); AgiBot World's MP4 camera videos are not converted yet, so its episodes are state
+//! and action only.
 
 use std::path::{Path, PathBuf};
 
@@ -18,7 +20,9 @@ use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
 use stellar_data::{DType, EpisodeSource};
 use stellar_hdf5::{Hdf5Config, Hdf5Source, is_hdf5_dataset};
-use stellar_lerobot::{CameraSpec, LeRobotWriter, WriteSummary, WriterConfig, keys};
+use stellar_lerobot::{
+    CameraSpec, EncoderSettings, LeRobotWriter, WriteSummary, WriterConfig, keys,
+};
 
 /// The name of the import record in the written dataset's `meta/`.
 pub const IMPORT_RECORD: &str = "stellar_import.json";
@@ -105,16 +109,18 @@ pub fn writer_config(
 }
 
 /// Writes every episode of `source` into a new LeRobot v3.0 dataset at `out` (which must not
-/// exist or be empty), with `record` as `meta/stellar_import.json` when given; calls
-/// `progress` with the count after each episode. A failed import removes the folder it made.
+/// exist or be empty), with `record` as `meta/stellar_import.json` when given, cameras as
+/// video encoded with `video` when given (else PNG images); calls `progress` with the count
+/// after each episode. A failed import removes the folder it made.
 pub fn write_lerobot(
     source: &mut dyn EpisodeSource,
     origin: &Path,
     out: &Path,
     record: Option<&ImportRecord>,
+    video: Option<EncoderSettings>,
     progress: &mut dyn FnMut(usize),
 ) -> anyhow::Result<WriteSummary> {
-    let cfg = writer_config(source.spec(), origin)?;
+    let cfg = writer_config(source.spec(), origin)?.with_video(video);
     let fresh = !out.exists();
     let written = write_all(source, out, cfg, record, progress);
     if written.is_err() && fresh {
@@ -255,6 +261,13 @@ pub fn resolve_dataset(dataset: &Path, out: &Path) -> anyhow::Result<PathBuf> {
         source.spec().num_episodes,
         target.display()
     );
-    write_lerobot(&mut source, dataset, &target, Some(&record), &mut |_| {})?;
+    write_lerobot(
+        &mut source,
+        dataset,
+        &target,
+        Some(&record),
+        None,
+        &mut |_| {},
+    )?;
     Ok(target)
 }

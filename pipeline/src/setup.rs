@@ -27,7 +27,8 @@ pub fn data_spec(spec: &DatasetSpec) -> anyhow::Result<DataSpec> {
     };
     let cameras = spec
         .cameras()
-        .filter(|f| matches!(f.dtype, DType::Image))
+        // Video features come decoded from the reader, like images.
+        .filter(|f| matches!(f.dtype, DType::Image | DType::Video))
         .map(|f| -> anyhow::Result<CameraConfig> {
             let (h, w) = match f.shape.as_slice() {
                 [h, w, _] => (*h as i64, *w as i64),

@@ -15,15 +15,15 @@ use stellar_video::psnr;
 const CONFIG: &str = r#"
 preset = "cpu-small"
 [train]
-steps_per_task = 6
-batch_size = 4
-n_dp = 3
-n_max = 6
-k_know = 16
+steps_per_task = 10
+batch_size = 8
+n_dp = 5
+n_max = 10
+k_know = 32
 torch_threads = 1
 [eval]
 episodes_per_task = 1
-max_steps = 10
+max_steps = 20
 holdout = 0.25
 "#;
 

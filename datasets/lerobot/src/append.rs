@@ -181,7 +181,7 @@ fn check_info(path: &Path, info: &Info, cfg: &WriterConfig) -> Result<()> {
             return Err(Error::field(
                 path,
                 field,
-                "a video feature: this writer stores images, it cannot append to video datasets",
+                "a video feature: appending to datasets with video cameras is not supported yet (new datasets can store cameras as video)",
             ));
         }
         let Some(w) = want.get(key) else {

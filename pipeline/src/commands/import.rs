@@ -1,12 +1,14 @@
 //! `stellar import`: LIBERO / robomimic HDF5, AgiBot World HDF5 and MCAP recordings written as
-//! a LeRobot v3.0 dataset (state, action, and the cameras the reader decodes as PNG images;
-//! AgiBot World's MP4 videos are not converted yet).
+//! a LeRobot v3.0 dataset (state, action, and the cameras the reader decodes as PNG images or,
+//! with `--video av1|h264|hevc`, as MP4 video the way LeRobot stores them; AgiBot World's MP4
+//! videos are not converted yet).
 
 use std::path::PathBuf;
 
 use anyhow::bail;
 use stellar_data::EpisodeSource;
 use stellar_hdf5::{Hdf5Config, Hdf5Source};
+use stellar_lerobot::{EncoderSettings, VideoCodec};
 use stellar_mcap::{InstructionSource, McapSource, RecordingLayout};
 
 use crate::import::{DatasetFormat, ImportRecord, detect, write_lerobot};
@@ -24,6 +26,11 @@ pub struct ImportArgs {
     /// Leave the cameras out: a state-only dataset.
     #[arg(long)]
     pub no_images: bool,
+    /// Store the cameras as MP4 video in this codec, as LeRobot does (`av1`: libsvtav1 at
+    /// LeRobot's settings, yuv420p, g=2, crf=30; also `h264`, `hevc`); by default they are PNG
+    /// images in the data files.
+    #[arg(long, value_name = "CODEC", value_parser = parse_codec)]
+    pub video: Option<VideoCodec>,
     /// LIBERO / robomimic: the instruction of every file's task, replacing the file's
     /// (robomimic files carry no language: by default the task is the environment's name).
     #[arg(long)]
@@ -52,7 +59,16 @@ pub struct ImportArgs {
     pub instruction_topic: Option<String>,
 }
 
+fn parse_codec(name: &str) -> Result<VideoCodec, String> {
+    VideoCodec::from_name(name).ok_or_else(|| format!("unknown codec `{name}` (av1, h264, hevc)"))
+}
+
 impl ImportArgs {
+    /// The video encoding `--video` asks for.
+    pub fn video_settings(&self) -> Option<EncoderSettings> {
+        self.video.map(EncoderSettings::with_codec)
+    }
+
     /// The HDF5 readers' configuration these arguments ask for.
     pub fn hdf5_config(&self) -> Hdf5Config {
         let mut cfg = Hdf5Config::default();
@@ -114,6 +130,7 @@ pub fn run(args: &ImportArgs) -> anyhow::Result<()> {
                 &args.input,
                 &args.out,
                 Some(&record),
+                args.video_settings(),
                 &mut progress,
             )?;
             (summary, what)
@@ -126,7 +143,14 @@ pub fn run(args: &ImportArgs) -> anyhow::Result<()> {
                 McapSource::open(vec![args.input.clone()], layout)?
             };
             let what = format!("{} (MCAP)", args.input.display());
-            let summary = write_lerobot(&mut source, &args.input, &args.out, None, &mut progress)?;
+            let summary = write_lerobot(
+                &mut source,
+                &args.input,
+                &args.out,
+                None,
+                args.video_settings(),
+                &mut progress,
+            )?;
             (summary, what)
         }
         Some(DatasetFormat::LeRobot) => {
