@@ -1,5 +1,6 @@
 //! `stellar run` on a LIBERO-layout dataset, evaluated closed loop in LIBERO: a tiny LeRobot
-//! dataset of seeded rollouts recorded with the LIBERO backend (LIBERO has no scripted expert,
+//! dataset (cameras as AV1 video, as LeRobot writes them) of seeded rollouts recorded with the
+//! LIBERO backend (LIBERO has no scripted expert,
 //! and its demonstrations cannot be downloaded here), laid out as LeRobot's LIBERO datasets are
 //! (`observation.state` 8-d, cameras `image` and `wrist_image`, tasks by instruction only);
 //! `--eval auto` must pick the LIBERO backend, whose environment (`scripts/libero-env.sh`)
@@ -15,7 +16,7 @@ use std::process::Command;
 use std::time::Instant;
 
 use stellar_data::{Environment, Episode, Frame, ResetRequest};
-use stellar_lerobot::{CameraSpec, LeRobotDataset, LeRobotWriter, WriterConfig};
+use stellar_lerobot::{CameraSpec, EncoderSettings, LeRobotDataset, LeRobotWriter, WriterConfig};
 use stellar_report::{Measure, read_csv};
 use stellar_sim::{SimClient, SimConfig};
 
@@ -51,21 +52,23 @@ fn libero_python() -> PathBuf {
 }
 
 /// `episodes` seeded rollouts of each task (a hand moving in a small seeded pattern), written
-/// as a LeRobot v3.0 dataset at 32x32.
+/// as a LeRobot v3.0 dataset at 64x64 with the cameras as AV1 video, as LeRobot's LIBERO
+/// datasets store them.
 fn record(python: &Path, root: &Path, episodes: usize) {
     let mut cfg = SimConfig::libero();
     cfg.python = python.to_path_buf();
-    cfg.image_size = [32, 32];
+    cfg.image_size = [64, 64];
     let mut env = SimClient::spawn(&cfg).unwrap();
     let names = |p: &str, n: usize| (0..n).map(|i| format!("{p}_{i}")).collect::<Vec<_>>();
     let cameras = ["image", "wrist_image"]
         .map(|c| CameraSpec {
             name: c.into(),
-            height: 32,
-            width: 32,
+            height: 64,
+            width: 64,
         })
         .to_vec();
-    let mut wcfg = WriterConfig::new(20, names("state", 8), names("action", 7), cameras);
+    let mut wcfg = WriterConfig::new(20, names("state", 8), names("action", 7), cameras)
+        .with_video(Some(EncoderSettings::lerobot()));
     wcfg.robot_type = Some("panda".into());
     let mut writer = LeRobotWriter::create(root, wcfg).unwrap();
     for (k, task) in TASKS.iter().enumerate() {
@@ -163,13 +166,20 @@ fn assert_libero_report(out: &Path, log: &str) {
 }
 
 #[test]
-fn stellar_run_on_a_libero_dataset_evaluates_closed_loop_in_libero() {
+fn stellar_run_on_a_libero_dataset_with_av1_cameras_evaluates_closed_loop_in_libero() {
     let python = libero_python();
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
     let t = Instant::now();
     record(&python, &data, 2);
     let recorded = t.elapsed();
+    let info: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(data.join("meta/info.json")).unwrap()).unwrap();
+    for cam in ["image", "wrist_image"] {
+        let f = &info["features"][format!("observation.images.{cam}")];
+        assert_eq!(f["dtype"], "video", "{f}");
+        assert_eq!(f["info"]["video.codec"], "av1", "{f}");
+    }
     let config = dir.path().join("tiny.toml");
     std::fs::write(&config, CONFIG).unwrap();
     let out = dir.path().join("out");

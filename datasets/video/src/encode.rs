@@ -125,6 +125,15 @@ impl VideoEncoder {
             ));
         }
         let name = settings.codec.encoder_name();
+        // SVT-AV1 (LeRobot's AV1 encoder) refuses frames under 64x64 with a bare EINVAL.
+        if name == "libsvtav1" && (width < 64 || height < 64) {
+            return Err(Error::format(
+                &path,
+                format!(
+                    "cannot encode {width}x{height} with libsvtav1: AV1 frames must be at least 64x64 (store smaller cameras as images, or as h264)"
+                ),
+            ));
+        }
         let codec = ff::encoder::find_by_name(name).ok_or_else(|| {
             Error::format(
                 &path,

@@ -234,3 +234,20 @@ fn corrupt_video_data_is_an_error_naming_the_file() -> Result<()> {
     assert!(e.to_string().contains("bad.mp4"), "{e}");
     Ok(())
 }
+
+#[test]
+fn frames_the_encoder_cannot_take_are_errors_naming_the_file_and_the_size() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let path = dir.path().join("small.mp4");
+    let lerobot = stellar_video::EncoderSettings::lerobot();
+    // SVT-AV1's minimum, and yuv420p's even sizes.
+    for (w, h, says) in [(32, 32, "at least 64x64"), (65, 64, "even")] {
+        let err = match stellar_video::VideoEncoder::create(&path, w, h, FPS, &lerobot) {
+            Err(e) => e.to_string(),
+            Ok(_) => bail!("{w}x{h} was accepted"),
+        };
+        ensure!(err.contains(says) && err.contains("small.mp4"), "{err}");
+        ensure!(err.contains(&format!("{w}x{h}")), "{err}");
+    }
+    Ok(())
+}
