@@ -1,7 +1,7 @@
 //! Reader throughput against the Python readers people use, timed in one run on the same
 //! files: Stellar's HDF5 reader vs h5py for the LIBERO, robomimic and AgiBot World layouts, and
-//! Stellar's LeRobot reader vs LeRobot's own loader (`lerobot==0.4.4`) on a LeRobot v3.0
-//! dataset with PNG cameras made from the LIBERO files by `stellar import`.
+//! Stellar's LeRobot reader vs LeRobot's own loader (`lerobot==0.4.4`) on LeRobot v3.0 datasets
+//! made from the LIBERO files by `stellar import`, with PNG cameras and with AV1 video cameras.
 //!
 //! The HDF5 files are written by h5py (`datasets/hdf5/python/write_fixtures.py`, scripted
 //! motions in the published layouts) into a temporary folder. Every reader reads every frame
@@ -136,43 +136,50 @@ fn main() -> anyhow::Result<()> {
         rows.push(row(what, ours, theirs, "h5py"));
     }
 
-    // The LIBERO files as a LeRobot v3.0 dataset (PNG cameras), read by both loaders.
+    // The LIBERO files as LeRobot v3.0 datasets (PNG cameras; AV1 video cameras as LeRobot
+    // writes them), read by both loaders.
     let stellar_bin = std::env::current_exe()?
         .parent()
         .and_then(Path::parent)
         .map(|d| d.join("stellar"))
         .context("locating the stellar binary")?;
-    let lerobot_root = dir.join("libero_lerobot");
-    let out = Command::new(&stellar_bin)
-        .arg("import")
-        .arg(dir.join("libero"))
-        .arg("--out")
-        .arg(&lerobot_root)
-        .output()
-        .with_context(|| format!("running {}", stellar_bin.display()))?;
-    if !out.status.success() {
-        bail!("stellar import: {}", String::from_utf8_lossy(&out.stderr));
-    }
     let lerobot = python_of("lerobot-env.sh")?;
-    let ours = stellar_lerobot(&lerobot_root)?;
-    let theirs = python_fps(
-        &lerobot,
-        &repo().join("datasets/lerobot/python/bench_lerobot.py"),
-        &[&lerobot_root.display().to_string()],
-    )?;
-    if ours.0 != theirs.0 {
-        bail!(
-            "LeRobot: Stellar read {} frames, lerobot {}",
-            ours.0,
-            theirs.0
-        );
+    let png: &[&str] = &[];
+    for (what, name, extra) in [
+        ("LeRobot v3.0 (2 PNG cameras)", "libero_png", png),
+        (
+            "LeRobot v3.0 (2 AV1 video cameras)",
+            "libero_av1",
+            &["--video", "av1"],
+        ),
+    ] {
+        let root = dir.join(name);
+        let out = Command::new(&stellar_bin)
+            .arg("import")
+            .arg(dir.join("libero"))
+            .arg("--out")
+            .arg(&root)
+            .args(extra)
+            .output()
+            .with_context(|| format!("running {}", stellar_bin.display()))?;
+        if !out.status.success() {
+            bail!("stellar import: {}", String::from_utf8_lossy(&out.stderr));
+        }
+        let ours = stellar_lerobot(&root)?;
+        let theirs = python_fps(
+            &lerobot,
+            &repo().join("datasets/lerobot/python/bench_lerobot.py"),
+            &[&root.display().to_string()],
+        )?;
+        if ours.0 != theirs.0 {
+            bail!(
+                "{what}: Stellar read {} frames, lerobot {}",
+                ours.0,
+                theirs.0
+            );
+        }
+        rows.push(row(what, ours, theirs, "lerobot 0.4.4"));
     }
-    rows.push(row(
-        "LeRobot v3.0 (2 PNG cameras)",
-        ours,
-        theirs,
-        "lerobot 0.4.4",
-    ));
 
     println!(
         "bench_readers: {demos} demos per LIBERO task, {frames}+ frames, {image}x{image} images"
