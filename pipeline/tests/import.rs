@@ -12,20 +12,8 @@ use serde_json::Value;
 use stellar_lerobot::LeRobotDataset;
 use stellar_report::{Measure, read_csv};
 
-const CONFIG: &str = r#"
-preset = "cpu-small"
-[train]
-steps_per_task = 10
-batch_size = 8
-n_dp = 5
-n_max = 10
-k_know = 32
-torch_threads = 1
-[eval]
-episodes_per_task = 1
-max_steps = 20
-holdout = 0.25
-"#;
+mod common;
+use common::TINY_CONFIG as CONFIG;
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")

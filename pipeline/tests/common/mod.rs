@@ -7,6 +7,23 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
+/// A few optimisation steps on the `cpu-small` network, one short rollout, a quarter of each
+/// task's episodes held out: a run that only has to go through every stage.
+pub const TINY_CONFIG: &str = r#"
+preset = "cpu-small"
+[train]
+steps_per_task = 10
+batch_size = 8
+n_dp = 5
+n_max = 10
+k_know = 32
+torch_threads = 1
+[eval]
+episodes_per_task = 1
+max_steps = 20
+holdout = 0.25
+"#;
+
 /// The `stellar` binary, run from the workspace root (where it finds the simulator server).
 pub fn stellar() -> Command {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_stellar"));
