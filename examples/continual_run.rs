@@ -31,6 +31,7 @@ fn main() -> anyhow::Result<()> {
         ],
         seeds: vec![0],
         workers: 1,
+        cluster: stellar::cluster::Cluster::single(),
         out: PathBuf::from("runs/example"), // One recording per run: runs/example/stellar_<variant>_seed0.rrd.
         rerun: Some(SinkTarget::File(PathBuf::from("runs/example/stellar.rrd"))),
         follow: None,

@@ -7,6 +7,9 @@
 //!   shard)                              |                             |        |
 //!                                       +--- feedback: rows of R -----+        |
 //!                                       +--- feedback: knowledge snapshots ----+
+//!  Across processes (`stellar run -n 2 -p 1 ...`): every process reads and encodes its shard
+//!  and summarises its slices of the memoVB batches into `memo_stats`; the learner stays on
+//!  worker 0 (see [`crate::cluster`]).
 //!  sinks: checkpoint (train's TaskDone + replay's buffer + knowledge's state, written once the
 //!         frontier has passed the task), Rerun, progress; outcomes leave through capture.
 //! ```
@@ -16,6 +19,7 @@
 //! the snapshot, which comes back through the feedback edge (summary `(0, 1)`) at round r + 1.
 //! Only one task trains at a time; the next one is read, encoded and planned meanwhile.
 
+use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
 
@@ -23,7 +27,7 @@ use stellar_data::{Episode, Task, TaskRound, task_round};
 use stellar_encode::{Encode, Rejected};
 use stellar_eval::{EvalRow, EvalStage, Evaluate, Scorer};
 use stellar_knowledge::{KnowledgeConfig, SpaceKind};
-use stellar_memovb::{FitKnowledge, KnowledgeUpdate};
+use stellar_memovb::{FitKnowledge, KnowledgeStreams, KnowledgeUpdate, Summarized};
 use stellar_policy::{PolicyConfig, TextEncoder};
 use stellar_replay::{Replay, ReplayBuffer, ReplayStage};
 use stellar_trainer::{EncodeLatents, TaskDone, Train, TrainStage, TrainerConfig};
@@ -37,7 +41,8 @@ use timely::progress::Stamp;
 use crate::checkpoint::Resume;
 use crate::error::StageError;
 use crate::feed::TaskFeed;
-use crate::feeder::{Decided, feed_tasks};
+use crate::cluster::Cluster;
+use crate::feeder::feed_tasks;
 use crate::learner::{empty_space, knowledge_state, learner_state};
 use crate::sinks::{Sinks, checkpoint_sink, rerun_sink};
 
@@ -66,6 +71,9 @@ pub struct RunOutcome {
     pub skipped: Vec<Rejected>,
     /// The first failure, if the run stopped early (after the stages it finished).
     pub failure: Option<StageError>,
+    /// What every timely worker summarised into `memo_stats`, by global worker index (known
+    /// to the process of worker 0).
+    pub summarized: BTreeMap<usize, Summarized>,
 }
 
 /// The episodes of one task, in order, as a worker reads them.
@@ -103,12 +111,14 @@ pub struct RunSpec<E> {
     pub stop: Arc<AtomicBool>,
 }
 
-/// Runs the continual dataflow on `workers` threads over the tasks `feed` delivers.
+/// Runs the continual dataflow on `workers` threads in each process of `cluster` over the
+/// tasks `feed` delivers.
 pub fn run_continual<E, F>(
     spec: Arc<RunSpec<E>>,
     feed: Arc<F>,
     sinks: Arc<Sinks>,
     workers: usize,
+    cluster: &Cluster,
 ) -> anyhow::Result<RunOutcome>
 where
     E: TextEncoder + 'static,
@@ -117,33 +127,33 @@ where
     let done_before = done_before_of(&spec);
     let first = done_before.len();
     let done_before_w = done_before.clone();
-    let decided = Arc::new(Mutex::new(Decided::default()));
     let (done_tx, done_rx) = mpsc::channel();
     let (fail_tx, fail_rx) = mpsc::channel();
     let (skip_tx, skip_rx) = mpsc::channel();
-    let (done_tx, fail_tx, skip_tx) = (
+    let (summarized_tx, summarized_rx) = mpsc::channel();
+    let (done_tx, fail_tx, skip_tx, summarized_tx) = (
         Mutex::new(done_tx),
         Mutex::new(fail_tx),
         Mutex::new(skip_tx),
+        Mutex::new(summarized_tx),
     );
     // Raised by the first failure (or by `spec.stop`): the feeders stop reading, and `train`
     // abandons its task instead of waiting for a reply that will not come.
     let halt = Arc::new(AtomicBool::new(false));
-    let config = if workers <= 1 {
-        timely::Config::thread()
-    } else {
-        timely::Config::process(workers)
-    };
+    let config = cluster.timely(workers);
     let guards = timely::execute(config, move |worker| {
         let index = worker.index();
         let peers = worker.peers();
         let halt = Arc::clone(&halt);
-        let (done_tx, fail_tx, skip_tx) = (
+        let (done_tx, fail_tx, skip_tx, summarized_tx) = (
             done_tx.lock().map(|t| t.clone()),
             fail_tx.lock().map(|t| t.clone()),
             skip_tx.lock().map(|t| t.clone()),
+            summarized_tx.lock().map(|t| t.clone()),
         );
-        let (Ok(done_tx), Ok(fail_tx), Ok(skip_tx)) = (done_tx, fail_tx, skip_tx) else {
+        let (Ok(done_tx), Ok(fail_tx), Ok(skip_tx), Ok(summarized_tx)) =
+            (done_tx, fail_tx, skip_tx, summarized_tx)
+        else {
             return;
         };
         // The learner's state lives on worker 0; the other workers' stages stay empty. Every
@@ -211,7 +221,12 @@ where
                 Some(s) => s,
                 None => empty_space(&spec),
             };
-            let (updates, knowledge_failures) = latents.fit_knowledge(space);
+            let KnowledgeStreams {
+                updates,
+                failures: knowledge_failures,
+                summarized,
+            } = latents.fit_knowledge(space);
+            summarized.capture_into(summarized_tx);
             updates.clone().connect_loop(updates_handle);
             let (rows, eval_failures) = train.evaluations.evaluate(EvalStage {
                 scorer: if index == 0 { (spec.scorer)() } else { None },
@@ -246,7 +261,6 @@ where
         feed_tasks(
             worker,
             &*feed,
-            &decided,
             &spec.stop,
             &halt,
             first,
@@ -274,11 +288,22 @@ where
         .min_by_key(|(t, _)| *t)
         .map(|(_, f)| f);
     let skipped = messages(&skip_rx).into_iter().map(|(_, s)| s).collect();
+    let mut summarized: BTreeMap<usize, Summarized> = BTreeMap::new();
+    for (_, s) in messages(&summarized_rx) {
+        let total = summarized.entry(s.worker).or_insert(Summarized {
+            worker: s.worker,
+            slices: 0,
+            points: 0,
+        });
+        total.slices += s.slices;
+        total.points += s.points;
+    }
     Ok(RunOutcome {
         stages,
         done,
         skipped,
         failure,
+        summarized,
     })
 }
 

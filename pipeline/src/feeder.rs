@@ -1,32 +1,62 @@
 //! The graph's input side: each worker feeds its shard of every task, in stream order, as the
 //! [`TaskFeed`] delivers complete tasks.
+//!
+//! Worker 0 alone asks the feed what comes next and broadcasts its decisions (where the stream
+//! starts, each task, its end) to every worker of every process through a small control
+//! dataflow, so that all of them feed the same tasks in the same order.
 
-use std::sync::Mutex;
+use std::cell::RefCell;
+use std::rc::Rc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
+use serde::{Deserialize, Serialize};
 use stellar_data::{Episode, Task, TaskRound, task_round};
 use timely::container::CapacityContainerBuilder;
+use timely::dataflow::operators::vec::Broadcast;
+use timely::dataflow::operators::{Input, Inspect};
 use timely::dataflow::{InputHandle, ProbeHandle};
 
 use crate::feed::{FeedPoll, TaskFeed};
 
-/// The tasks decided so far (by worker 0, from the feed) and whether the stream has ended.
+/// What worker 0 decided about the stream.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+enum Decision {
+    /// The stream position of the first task (the tasks before it are in the checkpoint).
+    Start(usize),
+    /// The next task of the stream is complete.
+    Task(Task),
+    /// No task comes after the ones decided.
+    End,
+}
+
+/// The decisions one worker has received, in order.
 #[derive(Debug, Default)]
-pub(crate) struct Decided {
+struct Decided {
+    first: Option<usize>,
     tasks: Vec<Task>,
     ended: bool,
 }
 
+impl Decided {
+    fn apply(&mut self, d: Decision) {
+        match d {
+            Decision::Start(first) => self.first = Some(first),
+            Decision::Task(task) => self.tasks.push(task),
+            Decision::End => self.ended = true,
+        }
+    }
+}
+
 /// Feeds the graph task after task: worker 0 polls the feed for the next complete task and
-/// records it; every worker then sends its shard of the task's episodes and closes the task's
-/// round 0. At most one task is read ahead of the one training. While it waits (for the feed
-/// or for the graph) a worker keeps stepping its dataflow, so the sharded statistics go on.
+/// broadcasts it; every worker then sends its shard of the task's episodes and closes the
+/// task's round 0. At most one task is read ahead of the one training. While it waits (for the
+/// feed or for the graph) a worker keeps stepping its dataflows, so the sharded statistics go
+/// on.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn feed_tasks<F: TaskFeed + ?Sized>(
     worker: &mut timely::worker::Worker,
     feed: &F,
-    decided: &Mutex<Decided>,
     stop: &AtomicBool,
     halt: &AtomicBool,
     first: usize,
@@ -35,49 +65,96 @@ pub(crate) fn feed_tasks<F: TaskFeed + ?Sized>(
     mut tasks_in: InputHandle<TaskRound, CapacityContainerBuilder<Vec<Task>>>,
     probe: &ProbeHandle<TaskRound>,
 ) {
-    let mut next = first;
-    episodes_in.advance_to(task_round(next, 0));
-    tasks_in.advance_to(task_round(next, 0));
+    let decided = Rc::new(RefCell::new(Decided::default()));
+    let mut control = InputHandle::<u64, CapacityContainerBuilder<Vec<Decision>>>::new();
+    let sink = Rc::clone(&decided);
+    worker.dataflow::<u64, _, _>(|scope| {
+        scope
+            .input_from(&mut control)
+            .broadcast()
+            .inspect(move |d| sink.borrow_mut().apply(d.clone()));
+    });
+    // Only worker 0 decides; the others' control inputs close at once.
+    let mut control = if index == 0 {
+        control.send(Decision::Start(first));
+        control.flush();
+        Some(control)
+    } else {
+        // Shadowing would keep the handle (and the control dataflow) open to the end.
+        drop(control);
+        None
+    };
+    // Tasks worker 0 has decided (it decides one more once it has fed them all).
+    let mut sent = 0;
+    let mut next: Option<usize> = None;
     let idle = Some(Duration::from_millis(50));
     // An open stream can wait long for its next task: say so once per task.
     let mut announced = None;
     loop {
-        if index == 0 {
-            let mut d = decided.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(handle) = control.as_mut() {
             if stop.load(Ordering::SeqCst) {
                 halt.store(true, Ordering::SeqCst);
             }
-            if halt.load(Ordering::SeqCst) {
-                d.ended = true;
-            } else if !d.ended && d.tasks.len() == next - first {
-                match feed.poll(next) {
-                    Ok(FeedPoll::Ready(task)) => d.tasks.push(task),
-                    Ok(FeedPoll::Ended) => d.ended = true,
+            let fed = next.map_or(0, |n| n - first);
+            let mut end = halt.load(Ordering::SeqCst);
+            if !end && sent == fed {
+                match feed.poll(first + sent) {
+                    Ok(FeedPoll::Ready(task)) => {
+                        handle.send(Decision::Task(task));
+                        // An input holds records until flushed (or advanced, or closed).
+                        handle.flush();
+                        sent += 1;
+                    }
+                    Ok(FeedPoll::Ended) => end = true,
                     Ok(FeedPoll::Pending) => {
-                        if announced != Some(next) && !probe.less_than(&task_round(next, 0)) {
+                        let position = first + sent;
+                        if announced != Some(position)
+                            && !probe.less_than(&task_round(position, 0))
+                        {
                             eprintln!(
                                 "waiting for task {} of the stream (all earlier tasks learned)",
-                                next + 1
+                                position + 1
                             );
-                            announced = Some(next);
+                            announced = Some(position);
                         }
                     }
                     Err(e) => {
                         // The feed itself failed (an unreadable dataset): end the stream; the
                         // tasks learned so far stay checkpointed.
                         eprintln!("stopping: {e:#}");
-                        d.ended = true;
+                        end = true;
                     }
                 }
             }
+            if end {
+                handle.send(Decision::End);
+                control = None;
+            }
         }
-        let (task, ended) = {
-            let d = decided.lock().unwrap_or_else(|p| p.into_inner());
-            (d.tasks.get(next - first).cloned(), d.ended)
+        let (start, task, ended) = {
+            let d = decided.borrow();
+            let start = d.first;
+            let at = next.or(start).map(|n| n - start.unwrap_or(0));
+            (start, at.and_then(|i| d.tasks.get(i).cloned()), d.ended)
+        };
+        let Some(start) = start else {
+            // Worker 0's first decision has not arrived yet.
+            worker.step_or_park(idle);
+            continue;
+        };
+        let position = match next {
+            Some(n) => n,
+            None => {
+                episodes_in.advance_to(task_round(start, 0));
+                tasks_in.advance_to(task_round(start, 0));
+                next = Some(start);
+                start
+            }
         };
         match task {
-            // One task ahead at most: task `next - 2` must be done before `next` is read.
-            Some(_) if next > first && probe.less_than(&task_round(next - 1, 0)) => {
+            // One task ahead at most: task `position - 2` must be done before `position` is
+            // read.
+            Some(_) if position > start && probe.less_than(&task_round(position - 1, 0)) => {
                 worker.step_or_park(idle);
             }
             Some(task) => {
@@ -90,9 +167,9 @@ pub(crate) fn feed_tasks<F: TaskFeed + ?Sized>(
                 if index == 0 {
                     tasks_in.send(task);
                 }
-                next += 1;
-                episodes_in.advance_to(task_round(next, 0));
-                tasks_in.advance_to(task_round(next, 0));
+                next = Some(position + 1);
+                episodes_in.advance_to(task_round(position + 1, 0));
+                tasks_in.advance_to(task_round(position + 1, 0));
                 worker.step();
             }
             None if ended => break,

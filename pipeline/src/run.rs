@@ -18,6 +18,7 @@ use stellar_sim::{SimBackend, SimClient};
 use stellar_trainer::{TaskLog, space_kind};
 
 use crate::checkpoint::{Checkpointer, RunIdentity, run_dir};
+use crate::cluster::Cluster;
 use crate::config::{StellarConfig, Variant};
 use crate::dataflow::{RunOutcome, RunSpec, ScorerFactory, run_continual};
 use crate::feed::{DatasetTasks, FollowDataset, PooledTasks, held_out_episodes, task_split};
@@ -42,8 +43,10 @@ pub struct Experiment {
     pub variants: Vec<Variant>,
     /// Seeds per variant.
     pub seeds: Vec<u64>,
-    /// Timely worker threads.
+    /// Timely worker threads (in each process of the cluster).
     pub workers: usize,
+    /// The timely cluster this process belongs to (one process by default).
+    pub cluster: Cluster,
     /// Report folder.
     pub out: PathBuf,
     /// Where each run is recorded for Rerun (a `.rrd` file or a live viewer); `None` records
@@ -220,6 +223,17 @@ pub fn run_one(
         tasks
     };
     let (mode, measure) = evaluation(cfg, decided_on);
+    if exp.follow.is_some()
+        && exp.cluster.processes() > 1
+        && cfg.eval.mode == EvalMode::Auto
+    {
+        // `auto` looks at the tasks there when each process starts, which can differ.
+        anyhow::bail!(
+            "{}: a cluster following an open stream needs an explicit evaluation mode on every \
+             process (--eval sim, offline or none), not auto",
+            exp.config_origin
+        );
+    }
     let checkpoints = Checkpointer::new(
         run_dir(&exp.out, cfg.variant.slug(), cfg.seed),
         identity,
@@ -231,12 +245,23 @@ pub fn run_one(
         },
     )
     .with_measure(measure);
+    let lead = exp.cluster.leads();
+    // A peer process starts wherever worker 0 (in process 0) says the stream starts.
     let resume_from = match start {
+        _ if !lead => None,
         Start::Fresh => None,
         Start::Resume => checkpoints.latest()?,
         Start::Continue(from) => Some(checkpoints.continue_from(from)?),
     };
     match (start, &resume_from) {
+        _ if !lead => say(
+            bars,
+            format!(
+                "{label}: process {} of {}: reading, encoding and summarising for process 0",
+                exp.cluster.process,
+                exp.cluster.processes()
+            ),
+        ),
         (Start::Fresh, _) => {}
         (Start::Resume, Some(r)) => say(
             bars,
@@ -273,7 +298,7 @@ pub fn run_one(
         ),
     }
     let steps_per_task = trainer_cfg.schedule.steps_per_task;
-    let run_log = open_run_log(rerun, &label, tasks, steps_per_task, bars);
+    let run_log = open_run_log(rerun.filter(|_| lead), &label, tasks, steps_per_task, bars);
     if let Some(log) = &run_log {
         log.lock()
             .unwrap_or_else(|p| p.into_inner())
@@ -302,6 +327,8 @@ pub fn run_one(
         }
     }
     let scorer: ScorerFactory = match mode {
+        // Evaluation runs on worker 0, in process 0.
+        _ if !lead => Arc::new(|| None),
         EvalMode::Sim | EvalMode::Auto => {
             let (episodes, spec, workers) = (
                 cfg.eval.episodes_per_task,
@@ -338,14 +365,16 @@ pub fn run_one(
     } else {
         String::new()
     };
-    say(
-        bars,
-        format!(
-            "{label}: evaluation: {} ({}{evaluated_in})",
-            mode.slug(),
-            measure.label()
-        ),
-    );
+    if lead {
+        say(
+            bars,
+            format!(
+                "{label}: evaluation: {} ({}{evaluated_in})",
+                mode.slug(),
+                measure.label()
+            ),
+        );
+    }
     let spec = Arc::new(RunSpec {
         chunk: cfg.model.chunk as usize,
         policy: policy_cfg,
@@ -370,7 +399,7 @@ pub fn run_one(
     });
     let sinks = Arc::new(Sinks {
         // The multitask bound has one pooled stage and no task boundary to resume at.
-        checkpoints: (!multitask).then_some(checkpoints),
+        checkpoints: (!multitask && lead).then_some(checkpoints),
         rerun: run_log.clone(),
         progress: Progress {
             bars: bars.clone(),
@@ -394,10 +423,10 @@ pub fn run_one(
             pooled,
             holdout,
         };
-        run_continual(spec, Arc::new(feed), sinks, exp.workers)?
+        run_continual(spec, Arc::new(feed), sinks, exp.workers, &exp.cluster)?
     } else if let Some(n) = exp.follow {
         let feed = FollowDataset::new(exp.dataset.clone(), n).with_holdout(holdout);
-        run_continual(spec, Arc::new(feed), sinks, exp.workers)?
+        run_continual(spec, Arc::new(feed), sinks, exp.workers, &exp.cluster)?
     } else if done.len() == tasks.len() {
         // Every task is in the checkpoint: nothing to learn, R comes from it.
         RunOutcome {
@@ -410,9 +439,16 @@ pub fn run_one(
             tasks: tasks.to_vec(),
             holdout,
         };
-        run_continual(spec, Arc::new(feed), sinks, exp.workers)?
+        run_continual(spec, Arc::new(feed), sinks, exp.workers, &exp.cluster)?
     };
     close_run_log(run_log, bars);
+    if !lead {
+        say(bars, format!("{label}: process {} done", exp.cluster.process));
+        return Ok(None);
+    }
+    if exp.cluster.processes() > 1 || exp.workers > 1 {
+        say(bars, summarized_line(&label, &outcome, exp.workers));
+    }
     for skipped in &outcome.skipped {
         say(
             bars,
@@ -567,6 +603,32 @@ fn open_run_log(
     }
 }
 
+/// Where `memo_stats`'s statistics came from: slices and points per process and worker.
+fn summarized_line(label: &str, outcome: &RunOutcome, threads: usize) -> String {
+    let mut by_process: std::collections::BTreeMap<usize, (u64, u64)> = Default::default();
+    for s in outcome.summarized.values() {
+        let e = by_process
+            .entry(Cluster::process_of(s.worker, threads))
+            .or_default();
+        e.0 += s.slices;
+        e.1 += s.points;
+    }
+    let processes: Vec<String> = by_process
+        .iter()
+        .map(|(p, (slices, points))| format!("process {p}: {slices} slices ({points} points)"))
+        .collect();
+    let workers: Vec<String> = outcome
+        .summarized
+        .values()
+        .map(|s| format!("w{} {}", s.worker, s.slices))
+        .collect();
+    format!(
+        "{label}: memo_stats summaries from {}; by worker: {}",
+        processes.join(", "),
+        workers.join(", ")
+    )
+}
+
 /// Flushes and closes the run's recording; a failure (a viewer that went away) only warns.
 fn close_run_log(log: Option<SharedRunLog>, bars: &MultiProgress) {
     let Some(log) = log else { return };
@@ -593,13 +655,19 @@ pub fn run_experiment_with(
     exp: &Experiment,
     start: &Start,
 ) -> anyhow::Result<Vec<RunResult>> {
-    std::fs::create_dir_all(&exp.out)
-        .map_err(|e| anyhow::anyhow!("creating {}: {e}", exp.out.display()))?;
-    let _lock = crate::lock::OutLock::acquire(&exp.out)?;
-    let config_text = base.to_toml();
-    crate::lock::write_atomic(&exp.out.join(CONFIG_FILE), |p| {
-        Ok(std::fs::write(p, &config_text)?)
-    })?;
+    // Process 0 alone writes the report folder; a peer only reads the dataset.
+    let _lock = if exp.cluster.leads() {
+        std::fs::create_dir_all(&exp.out)
+            .map_err(|e| anyhow::anyhow!("creating {}: {e}", exp.out.display()))?;
+        let lock = crate::lock::OutLock::acquire(&exp.out)?;
+        let config_text = base.to_toml();
+        crate::lock::write_atomic(&exp.out.join(CONFIG_FILE), |p| {
+            Ok(std::fs::write(p, &config_text)?)
+        })?;
+        Some(lock)
+    } else {
+        None
+    };
     let tasks = if exp.follow.is_some() {
         // An open stream: the tasks are whatever arrives (the dataset may not exist yet).
         match LeRobotDataset::open(&exp.dataset) {

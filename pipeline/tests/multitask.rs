@@ -124,6 +124,7 @@ fn multitask_bound_runs_and_reports_a_joint_evaluation() {
         variants: vec![Variant::Multitask],
         seeds: vec![0],
         workers: 2,
+        cluster: stellar::cluster::Cluster::single(),
         out: dir.path().join("lib"),
         rerun: None,
         follow: None,

@@ -6,7 +6,9 @@
 //! the finished dataset (on 1 and on 2 workers), the followed run, and a 2-task run continued
 //! with the other 2 tasks (`stellar continue`) end with the same R (not all zeros), the same
 //! policy weights and replay buffer (tensor digests), and the same knowledge space, byte for
-//! byte; so does a followed run killed after its second task and resumed (`--follow --resume`).
+//! byte; so do a followed run killed after its second task and resumed (`--follow --resume`)
+//! and the batch run on a timely cluster of 2 processes on loopback, to which both processes
+//! contributed memo_stats summaries.
 #![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
@@ -81,6 +83,33 @@ fn wait(mut child: Child, limit: Duration, what: &str) -> Output {
     }
 }
 
+/// A loopback port nobody listens on now.
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// (process, slices) from a run's "memo_stats summaries from process 0: N slices (M points),
+/// process 1: ..." line.
+fn summarized(log: &str) -> Vec<(usize, u64)> {
+    let line = log
+        .lines()
+        .find_map(|l| l.split_once("memo_stats summaries from ").map(|(_, r)| r))
+        .unwrap_or_else(|| panic!("no memo_stats line in:\n{log}"));
+    let (processes, _) = line.split_once("; by worker").unwrap();
+    processes
+        .split(", ")
+        .map(|p| {
+            let (name, rest) = p.split_once(": ").unwrap();
+            let process = name.trim_start_matches("process ").parse().unwrap();
+            (process, rest.split(' ').next().unwrap().parse().unwrap())
+        })
+        .collect()
+}
+
 /// What must agree: R, and the last checkpoint's tensors and knowledge space.
 #[derive(Debug, PartialEq)]
 struct Learned {
@@ -143,10 +172,45 @@ fn a_followed_stream_and_a_continued_run_learn_what_a_batch_run_learns() {
     let batch = dir.path().join("batch");
     ok(run(&grow, &cfg, &batch, &[]).output().unwrap(), "batch run");
     let batch2 = dir.path().join("batch2");
-    ok(
+    let log = ok(
         run(&grow, &cfg, &batch2, &["-w", "2"]).output().unwrap(),
         "batch run -w 2",
     );
+    let by_process = summarized(&log);
+    assert_eq!(by_process.len(), 1, "{log}");
+
+    // The batch run on a timely cluster of 2 processes on loopback (1 worker each): process 1
+    // reads and encodes its shard and summarises its slices of the memoVB batches; process 0
+    // trains and alone writes its report folder.
+    let cluster = dir.path().join("cluster");
+    let peer_out = dir.path().join("peer");
+    let hosts = dir.path().join("hosts");
+    std::fs::write(
+        &hosts,
+        format!("# process 0, then 1\n127.0.0.1:{}\n127.0.0.1:{}\n", free_port(), free_port()),
+    )
+    .unwrap();
+    let cluster_flags = |p: &'static str| ["-n", "2", "-p", p, "--hostfile", hosts.to_str().unwrap()];
+    let peer = run(&grow, &cfg, &peer_out, &cluster_flags("1"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let lead_log = ok(
+        run(&grow, &cfg, &cluster, &cluster_flags("0"))
+            .output()
+            .unwrap(),
+        "cluster process 0",
+    );
+    let peer_log = ok(
+        wait(peer, Duration::from_secs(300), "cluster process 1"),
+        "cluster process 1",
+    );
+    assert!(peer_log.contains("process 1 of 2"), "{peer_log}");
+    assert!(!peer_out.exists(), "process 1 wrote a report folder");
+    let by_process = summarized(&lead_log);
+    assert_eq!(by_process.len(), 2, "both processes contributed: {lead_log}");
+    assert!(by_process.iter().all(|&(_, slices)| slices > 0), "{lead_log}");
 
     // A followed run killed (SIGKILL) after its second task, then `--follow --resume`: it
     // goes on from the checkpoint, as `stellar serve` does after a restart.
@@ -251,6 +315,7 @@ fn a_followed_stream_and_a_continued_run_learn_what_a_batch_run_learns() {
         reference.r
     );
     assert_eq!(learned(&batch2), reference, "-w 2");
+    assert_eq!(learned(&cluster), reference, "2 processes");
     assert_eq!(learned(&followed), reference, "run --follow");
     assert_eq!(
         learned(&resumed),

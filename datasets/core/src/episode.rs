@@ -15,7 +15,9 @@ pub struct Task {
     /// Natural-language instruction, e.g. "Push the puck to a goal.".
     pub instruction: String,
     /// Benchmark-specific name (e.g. Meta-World's `push-v3`), when known.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    // Always written (`null` when unknown): tasks cross timely processes in bincode, which
+    // cannot read a struct with a field left out.
+    #[serde(default)]
     pub name: Option<String>,
 }
 

@@ -3,20 +3,25 @@
 //! the published snapshot summed by the differential `memo_stats` collection.
 //!
 //! ```text
-//!  latents --> fit ------ per-batch summaries: SS_old[b] out, SS_new[b] in --> memo_stats
-//!               |                                                                 |
-//!               +-- round (task, version, K, skills, state) --> publish <-- global statistics
+//!  latents --> fit --- changed batches' slices (points, responsibilities) ---> summarize
+//!               |                                          (slice owners, every process)
+//!               |                          SS_old[b, s] out, SS_new[b, s] in  |
+//!               |                                                             v
+//!               +-- round (task, version, K, skills, state) --> publish <-- memo_stats
 //!                                                                  |
 //!                                                       versioned snapshot
 //! ```
 //!
 //! `fit` owns the knowledge space ([`KnowledgeSpace`]): it runs where the latents arrive (the
-//! worker that trains), updates the space with a round's latents, and emits every batch's summary
-//! change as a retraction of what it published before and an insertion of the new summary, in
-//! fixed point. `memo_stats` (the collection of [`crate::MemoStats`]) sums them by statistic,
-//! sharded across all workers; `publish` decodes the sum once the round is complete and runs
-//! the global step on it. So the snapshot the policy trains against is the collection's: a
-//! change of its input changes the snapshot.
+//! worker that trains) and updates the space with a round's latents (memoVB's sequential laps,
+//! bnpy's algorithm). Every batch the round changed leaves it as fixed slices of points and
+//! responsibilities ([`crate::summarize`]); each slice's owner, on whichever process of the
+//! timely cluster, summarises it and emits the retraction of its old statistics and the new
+//! ones, in fixed point. `memo_stats` (the collection of [`crate::MemoStats`]) sums them by
+//! statistic, sharded across all workers; `publish` decodes the sum once the round is complete
+//! and runs the global step on it. So the snapshot the policy trains against is the
+//! collection's: a change of its input changes the snapshot, and it is the same bits on any
+//! number of workers and processes.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -35,12 +40,14 @@ use timely::dataflow::operators::Capability;
 use timely::dataflow::operators::generic::OutputBuilder;
 use timely::dataflow::operators::generic::builder_rc::OperatorBuilder;
 use timely::dataflow::operators::generic::operator::Operator;
-use timely::dataflow::operators::{Concat, OkErr};
+use timely::dataflow::operators::vec::Map;
+use timely::dataflow::operators::{Concat, Exchange as _, OkErr};
 
 use crate::error::Error;
-use crate::fixed::{StatKey, encode};
+use crate::fixed::StatKey;
 use crate::operator::{BatchId, MemoStats};
 use crate::publish::snapshot_from_total;
+use crate::summarize::{SLICE_ROWS, SliceWork, Summarized, slices_of, summarize};
 
 /// One round's latents, encoded by the VAE of that moment.
 #[derive(Debug, Clone)]
@@ -94,6 +101,16 @@ pub struct KnowledgeFailure {
     pub error: Arc<Error>,
 }
 
+/// The knowledge stage's outputs.
+pub struct KnowledgeStreams<'scope> {
+    /// The published snapshot of every round (on worker 0).
+    pub updates: Stream<'scope, TaskRound, Vec<KnowledgeUpdate>>,
+    /// Updates that failed (the run stops at the first).
+    pub failures: Stream<'scope, TaskRound, Vec<KnowledgeFailure>>,
+    /// What every worker summarised for `memo_stats` in each round, gathered on worker 0.
+    pub summarized: Stream<'scope, TaskRound, Vec<Summarized>>,
+}
+
 /// What `fit` tells `publish` about a round besides the statistics.
 #[derive(Debug, Clone)]
 struct RoundMeta {
@@ -109,12 +126,11 @@ struct RoundMeta {
     batches: std::ops::Range<usize>,
 }
 
-type StatUpdate = ((BatchId, StatKey), TaskRound, i128);
-
 /// The knowledge stage on a stream of round latents.
 pub trait FitKnowledge<'scope> {
-    /// Updates `space` with every round's latents and publishes the snapshot of each round;
-    /// the second stream has the updates that failed (the run stops at the first).
+    /// Updates `space` with every round's latents and publishes the snapshot of each round,
+    /// with the updates that failed (the run stops at the first) and what every worker
+    /// summarised.
     ///
     /// # Examples
     ///
@@ -134,38 +150,29 @@ pub trait FitKnowledge<'scope> {
     ///         z_task: Arc::new(z), z_skill: None, encode_time: Default::default(),
     ///     };
     ///     let space = KnowledgeSpace::new(KnowledgeConfig::default(), 2, SpaceKind::Tasks).unwrap();
-    ///     let (updates, _failures) = vec![latents].to_stream(scope).container::<Vec<_>>().fit_knowledge(space);
-    ///     updates.inspect(move |u| sink.lock().unwrap().push(u.snapshot.k));
+    ///     let knowledge = vec![latents].to_stream(scope).container::<Vec<_>>().fit_knowledge(space);
+    ///     knowledge.updates.inspect(move |u| sink.lock().unwrap().push(u.snapshot.k));
     /// });
     /// assert_eq!(seen.lock().unwrap().len(), 1);
     /// ```
     fn fit_knowledge(
         self,
         space: KnowledgeSpace,
-    ) -> (
-        Stream<'scope, TaskRound, Vec<KnowledgeUpdate>>,
-        Stream<'scope, TaskRound, Vec<KnowledgeFailure>>,
-    );
+    ) -> KnowledgeStreams<'scope>;
 
     /// [`FitKnowledge::fit_knowledge`] with a name for the dataflow graph.
     fn fit_knowledge_named(
         self,
         name: &str,
         space: KnowledgeSpace,
-    ) -> (
-        Stream<'scope, TaskRound, Vec<KnowledgeUpdate>>,
-        Stream<'scope, TaskRound, Vec<KnowledgeFailure>>,
-    );
+    ) -> KnowledgeStreams<'scope>;
 }
 
 impl<'scope> FitKnowledge<'scope> for Stream<'scope, TaskRound, Vec<RoundLatents>> {
     fn fit_knowledge(
         self,
         space: KnowledgeSpace,
-    ) -> (
-        Stream<'scope, TaskRound, Vec<KnowledgeUpdate>>,
-        Stream<'scope, TaskRound, Vec<KnowledgeFailure>>,
-    ) {
+    ) -> KnowledgeStreams<'scope> {
         self.fit_knowledge_named("Knowledge", space)
     }
 
@@ -173,13 +180,18 @@ impl<'scope> FitKnowledge<'scope> for Stream<'scope, TaskRound, Vec<RoundLatents
         self,
         name: &str,
         space: KnowledgeSpace,
-    ) -> (
-        Stream<'scope, TaskRound, Vec<KnowledgeUpdate>>,
-        Stream<'scope, TaskRound, Vec<KnowledgeFailure>>,
-    ) {
+    ) -> KnowledgeStreams<'scope> {
         let cfg = space.memo().config().clone();
         let d = space.memo().d();
-        let (stats, meta, failures) = fit(self, name, space);
+        let (work, meta, failures) = fit(self, name, space);
+        let (stats, summarized, slice_failures) = summarize(work, name);
+        // A slice that failed on any worker stops the run where the failures are read.
+        let slice_failures = slice_failures
+            .exchange(|_| 0)
+            .map(|f| KnowledgeFailure {
+                task: f.task,
+                error: Arc::new(Error::Timely(f.message)),
+            });
         let global = stats
             .as_collection()
             .global_stats_named(&format!("MemoStats: {name}"))
@@ -254,7 +266,11 @@ impl<'scope> FitKnowledge<'scope> for Stream<'scope, TaskRound, Vec<RoundLatents
         let (updates, unpublished) = updates
             .container::<Vec<Result<KnowledgeUpdate, KnowledgeFailure>>>()
             .ok_err(|r| r);
-        (updates, failures.concat(unpublished))
+        KnowledgeStreams {
+            updates,
+            failures: failures.concat(unpublished).concat(slice_failures),
+            summarized: summarized.exchange(|_| 0),
+        }
     }
 }
 
@@ -265,23 +281,24 @@ fn fit<'scope>(
     name: &str,
     mut space: KnowledgeSpace,
 ) -> (
-    Stream<'scope, TaskRound, Vec<StatUpdate>>,
+    Stream<'scope, TaskRound, Vec<SliceWork>>,
     Stream<'scope, TaskRound, Vec<RoundMeta>>,
     Stream<'scope, TaskRound, Vec<KnowledgeFailure>>,
 ) {
     let mut builder = OperatorBuilder::new(format!("Fit: {name}"), latents.scope());
     // The latents arrive on the worker that trains; the statistics are sharded from here.
     let mut input = builder.new_input(latents, Pipeline);
-    let (stats_out, stats) = builder.new_output::<Vec<StatUpdate>>();
+    let (stats_out, stats) = builder.new_output::<Vec<SliceWork>>();
     let (meta_out, meta) = builder.new_output::<Vec<RoundMeta>>();
     let (fail_out, failures) = builder.new_output::<Vec<KnowledgeFailure>>();
     let mut stats_out =
-        OutputBuilder::<_, CapacityContainerBuilder<Vec<StatUpdate>>>::from(stats_out);
+        OutputBuilder::<_, CapacityContainerBuilder<Vec<SliceWork>>>::from(stats_out);
     let mut meta_out = OutputBuilder::<_, CapacityContainerBuilder<Vec<RoundMeta>>>::from(meta_out);
     let mut fail_out =
         OutputBuilder::<_, CapacityContainerBuilder<Vec<KnowledgeFailure>>>::from(fail_out);
-    // What the collection holds for each batch (fixed point), to retract on its next change.
-    let mut published: Vec<Vec<(StatKey, i128)>> = Vec::new();
+    // What was last sent out of each batch (points, responsibilities, slices), so that only
+    // the batches a round changed are summarised again.
+    let mut sent: Vec<(Array2<f64>, Array2<f64>, usize)> = Vec::new();
     builder.build(move |_capabilities| {
         move |_frontiers| {
             let mut stats_s = stats_out.activate();
@@ -298,41 +315,57 @@ fn fit<'scope>(
                         let result = space
                             .update(task, l.moves_seed, l.z_task.view(), l.z_skill)
                             .map_err(Error::from)
-                            .and_then(|round| {
+                            .map(|round| {
                                 let memo = space.memo();
-                                let mut changes = Vec::new();
-                                let mut now = Vec::with_capacity(memo.batches().len());
+                                let obs = memo.config().obs;
+                                let mut work = Vec::new();
                                 for (b, batch) in memo.batches().iter().enumerate() {
-                                    let enc = encode(&batch.ss)?;
-                                    if published.get(b) != Some(&enc) {
-                                        for (key, v) in published.get(b).into_iter().flatten() {
-                                            changes.push(((b as BatchId, *key), time, -*v));
-                                        }
-                                        for (key, v) in &enc {
-                                            changes.push(((b as BatchId, *key), time, *v));
+                                    let changed = sent.get(b).is_none_or(|(x, resp, _)| {
+                                        *x != batch.x || *resp != batch.resp
+                                    });
+                                    if changed {
+                                        let before = sent.get(b).map_or(0, |s| s.2);
+                                        let slices = slices_of(
+                                            task,
+                                            b as BatchId,
+                                            obs,
+                                            (batch.x.view(), batch.resp.view()),
+                                            before,
+                                        );
+                                        let count = batch.x.nrows().div_ceil(SLICE_ROWS);
+                                        work.extend(slices);
+                                        let entry =
+                                            (batch.x.clone(), batch.resp.clone(), count);
+                                        match sent.get_mut(b) {
+                                            Some(s) => *s = entry,
+                                            None => sent.push(entry),
                                         }
                                     }
-                                    now.push(enc);
                                 }
                                 // Batches memoVB no longer has (none today) leave entirely.
-                                for (b, old) in published.iter().enumerate().skip(now.len()) {
-                                    for (key, v) in old {
-                                        changes.push(((b as BatchId, *key), time, -*v));
-                                    }
+                                for (b, (_, _, before)) in
+                                    sent.iter().enumerate().skip(memo.batches().len())
+                                {
+                                    let none = ndarray::Array2::<f64>::zeros((0, memo.d()));
+                                    work.extend(slices_of(
+                                        task,
+                                        b as BatchId,
+                                        obs,
+                                        (none.view(), none.view()),
+                                        *before,
+                                    ));
                                 }
+                                sent.truncate(memo.batches().len());
                                 let state = Arc::new((
                                     memo.to_state(),
                                     space.skills().map(SkillKnowledge::state),
                                 ));
-                                Ok((round, changes, now, state))
+                                (round, work, state)
                             });
                         match result {
-                            Ok((round, changes, now, state)) => {
-                                published = now;
-                                let stats_cap = cap.delayed(&time, stats_s.output_index());
-                                stats_s
-                                    .session(&stats_cap)
-                                    .give_iterator(changes.into_iter());
+                            Ok((round, work, state)) => {
+                                let work_cap = cap.delayed(&time, stats_s.output_index());
+                                stats_s.session(&work_cap).give_iterator(work.into_iter());
                                 let meta_cap = cap.delayed(&time, meta_s.output_index());
                                 meta_s.session(&meta_cap).give(RoundMeta {
                                     task,

@@ -17,13 +17,17 @@ pub mod fixed;
 pub mod knowledge;
 pub mod operator;
 pub mod publish;
+pub mod summarize;
 
 pub use driver::{Update, run_rounds, run_rounds_fixed};
 pub use error::{Error, Result};
 pub use fixed::{StatKey, decode, encode};
-pub use knowledge::{FitKnowledge, KnowledgeFailure, KnowledgeUpdate, RoundLatents};
+pub use knowledge::{
+    FitKnowledge, KnowledgeFailure, KnowledgeStreams, KnowledgeUpdate, RoundLatents,
+};
 pub use operator::{BatchId, MemoStats};
 pub use publish::{exact_snapshot, exact_total, snapshot_from_total};
+pub use summarize::{SLICE_ROWS, SliceWork, Summarized, slices_of, summarize_slice};
 
 /// Dependency crates, re-exported.
 pub mod external {

@@ -8,12 +8,19 @@ use stellar_knowledge::{DpmmModel, KnowledgeConfig, KnowledgeSnapshot, MemoVb, P
 
 use crate::error::Result;
 use crate::fixed::{StatKey, decode, encode};
+use crate::summarize::{slices_of, summarize_slice};
 
-/// The fixed-point sum of every memoized batch summary of `memo` (what the collection holds).
+/// The fixed-point sum of every memoized batch's statistics of `memo`, slice by slice as the
+/// `summarize` stage computes them (what the collection holds, on any number of workers).
 pub fn exact_total(memo: &MemoVb) -> Result<BTreeMap<StatKey, i128>> {
     let mut total: BTreeMap<StatKey, i128> = BTreeMap::new();
-    for batch in memo.batches() {
-        add_summary(&mut total, &batch.ss, 1)?;
+    let obs = memo.config().obs;
+    for (b, batch) in memo.batches().iter().enumerate() {
+        for slice in slices_of(0, b as u64, obs, (batch.x.view(), batch.resp.view()), 0) {
+            for (key, v) in summarize_slice(&slice)? {
+                *total.entry(key).or_insert(0) += v;
+            }
+        }
     }
     total.retain(|_, v| *v != 0);
     Ok(total)

@@ -3,6 +3,7 @@
 //! workers, round after round; and perturbing the collection's input changes it.
 #![allow(clippy::unwrap_used)]
 
+use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 
 use ndarray::Array2;
@@ -37,7 +38,7 @@ fn config() -> KnowledgeConfig {
 /// (task, round) of every update in the scenario: two tasks, three rounds each.
 const ROUNDS: [(usize, usize); 6] = [(0, 0), (0, 1), (0, 2), (1, 0), (1, 1), (1, 2)];
 
-fn sequential() -> Vec<KnowledgeSnapshot> {
+fn sequential(n: usize) -> Vec<KnowledgeSnapshot> {
     let mut space = KnowledgeSpace::new(config(), 3, SpaceKind::Tasks).unwrap();
     ROUNDS
         .iter()
@@ -46,7 +47,7 @@ fn sequential() -> Vec<KnowledgeSnapshot> {
                 .update(
                     task,
                     17 + task as u64,
-                    latents(task, round, 60).view(),
+                    latents(task, round, n).view(),
                     None,
                 )
                 .unwrap();
@@ -55,21 +56,31 @@ fn sequential() -> Vec<KnowledgeSnapshot> {
         .collect()
 }
 
-fn through_the_graph(workers: usize) -> Vec<KnowledgeSnapshot> {
+/// The published snapshots, and the slices every worker summarised (gathered on worker 0).
+fn through_the_graph(workers: usize, n: usize) -> (Vec<KnowledgeSnapshot>, BTreeMap<usize, u64>) {
     let seen = Arc::new(Mutex::new(Vec::new()));
     let sink = Arc::clone(&seen);
+    let summarized = Arc::new(Mutex::new(BTreeMap::new()));
+    let by_worker = Arc::clone(&summarized);
     timely::execute(timely::Config::process(workers), move |worker| {
         let mut input = InputHandle::new();
         let probe = ProbeHandle::new();
         let sink = Arc::clone(&sink);
+        let by_worker = Arc::clone(&by_worker);
         worker.dataflow::<u64, _, _>(|scope| {
             let space = KnowledgeSpace::new(config(), 3, SpaceKind::Tasks).unwrap();
-            let (updates, failures) = scope
+            let knowledge = scope
                 .input_from(&mut input)
                 .container::<Vec<RoundLatents>>()
                 .fit_knowledge(space);
-            failures.inspect(|f| panic!("knowledge update failed: {:?}", f.error));
-            updates
+            knowledge
+                .failures
+                .inspect(|f| panic!("knowledge update failed: {:?}", f.error));
+            knowledge.summarized.inspect(move |s| {
+                *by_worker.lock().unwrap().entry(s.worker).or_insert(0) += s.slices;
+            });
+            knowledge
+                .updates
                 .inspect(move |u| {
                     sink.lock()
                         .unwrap()
@@ -85,7 +96,7 @@ fn through_the_graph(workers: usize) -> Vec<KnowledgeSnapshot> {
                     round,
                     step: round * 5,
                     moves_seed: 17 + task as u64,
-                    z_task: Arc::new(latents(task, round, 60)),
+                    z_task: Arc::new(latents(task, round, n)),
                     z_skill: None,
                     encode_time: Default::default(),
                 });
@@ -102,22 +113,43 @@ fn through_the_graph(workers: usize) -> Vec<KnowledgeSnapshot> {
         ROUNDS.to_vec(),
         "one snapshot per round"
     );
-    got.into_iter().map(|(_, _, s)| s).collect()
+    let summarized = summarized.lock().unwrap().clone();
+    (got.into_iter().map(|(_, _, s)| s).collect(), summarized)
 }
 
 #[test]
 fn the_published_snapshots_are_the_exact_sequential_ones_on_one_worker() {
-    let expected = sequential();
+    let expected = sequential(60);
     assert!(
         expected.last().unwrap().k > expected[0].k,
         "the space grows"
     );
-    assert_eq!(through_the_graph(1), expected);
+    assert_eq!(through_the_graph(1, 60).0, expected);
 }
 
 #[test]
 fn the_published_snapshots_are_the_exact_sequential_ones_on_two_workers() {
-    assert_eq!(through_the_graph(2), sequential());
+    assert_eq!(through_the_graph(2, 60).0, sequential(60));
+}
+
+#[test]
+fn every_worker_summarises_slices_and_the_snapshots_stay_the_same_bits() {
+    // 900 points in 3 batches: 300 per batch, 3 slices each (SLICE_ROWS = 128), 9 slices a
+    // round over 3 workers.
+    assert_eq!(stellar_memovb::SLICE_ROWS, 128);
+    let expected = sequential(900);
+    let (one, alone) = through_the_graph(1, 900);
+    assert_eq!(one, expected);
+    assert_eq!(alone.keys().copied().collect::<Vec<_>>(), vec![0]);
+    let (three, shared) = through_the_graph(3, 900);
+    assert_eq!(three, expected);
+    assert_eq!(shared.keys().copied().collect::<Vec<_>>(), vec![0, 1, 2]);
+    assert!(shared.values().all(|&s| s > 0), "{shared:?}");
+    assert_eq!(
+        shared.values().sum::<u64>(),
+        alone[&0],
+        "the same slices, spread over the workers"
+    );
 }
 
 #[test]

@@ -76,6 +76,7 @@ pub fn run(args: &ContinueArgs) -> anyhow::Result<()> {
         variants,
         seeds,
         workers: args.workers.max(1),
+        cluster: crate::cluster::Cluster::single(),
         out: out.clone(),
         rerun: crate::rerun_log::rerun_arg(args.rerun.as_deref(), &out)?,
         follow: None,

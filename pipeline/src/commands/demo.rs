@@ -122,6 +122,7 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         ],
         seeds: vec![cfg.seed],
         workers: args.workers.max(1),
+        cluster: crate::cluster::Cluster::single(),
         out: args.out.clone(),
         rerun: crate::rerun_log::rerun_arg(args.rerun.as_deref(), &args.out)?,
         follow: None,

@@ -52,6 +52,10 @@ pub struct RunArgs {
     /// Timely worker threads (ingestion and encoding scale with them; training runs on worker 0).
     #[arg(short = 'w', long, default_value_t = 1)]
     pub workers: usize,
+    /// A timely cluster of several processes (every process runs the same command with its
+    /// own `-p`; process 0 trains and writes `--out`).
+    #[command(flatten)]
+    pub cluster: crate::cluster::ClusterArgs,
     /// Report folder (R per seed as CSV, metrics.md / .csv, heatmaps, curves; checkpoints
     /// after every task in `checkpoints/<variant>_seed<seed>/`).
     #[arg(long, default_value = "runs/latest")]
@@ -140,6 +144,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
             args.seeds.clone()
         },
         workers: args.workers.max(1),
+        cluster: crate::cluster::Cluster::from_args(&args.cluster)?,
         out: args.out.clone(),
         rerun: crate::rerun_log::rerun_arg(args.rerun.as_deref(), &args.out)?,
         follow: args.follow.then_some(args.episodes_per_task),
@@ -158,11 +163,33 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         Start::Fresh
     };
     let results = run_experiment_with(&cfg, &exp, &start)?;
-    if results.is_empty() {
-        println!("stopped before any task was learned; nothing to report");
+    // A batch run a signal stopped did not finish: say so in the exit status, so that scripts
+    // (`scripts/bench_cw10.sh`) resume it rather than count it done. An open stream ends on a
+    // signal by design.
+    let interrupted = !args.follow && exp.stop.load(std::sync::atomic::Ordering::SeqCst);
+    if !exp.cluster.leads() {
+        println!(
+            "process {} of {}: done (process 0 writes the report)",
+            exp.cluster.process,
+            exp.cluster.processes()
+        );
         return Ok(());
     }
-    print_results(&results);
+    if results.is_empty() {
+        println!("stopped before any task was learned; nothing to report");
+    } else {
+        print_results(&results);
+    }
+    if interrupted {
+        anyhow::bail!(
+            "stopped by a signal before the run finished; `--resume` continues it from its last \
+             checkpoint in {}",
+            args.out.display()
+        );
+    }
+    if results.is_empty() {
+        return Ok(());
+    }
     println!("report: {}", args.out.join("metrics.md").display());
     Ok(())
 }

@@ -83,6 +83,10 @@ pub struct ServeArgs {
     /// Learner: timely worker threads.
     #[arg(short = 'w', long, default_value_t = 1)]
     pub workers: usize,
+    /// The learner as process 0 of a timely cluster: the peers are `stellar run --follow
+    /// --dataset <this dataset> -n N -p i` (same configuration and cluster flags).
+    #[command(flatten)]
+    pub cluster: crate::cluster::ClusterArgs,
     /// Learner: report folder (as `stellar run --out`).
     #[arg(long, default_value = "runs/serve")]
     pub out: PathBuf,
@@ -177,6 +181,17 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
             args.seeds.clone()
         },
         workers: args.workers.max(1),
+        cluster: {
+            let cluster = crate::cluster::Cluster::from_args(&args.cluster)?;
+            if !cluster.leads() {
+                anyhow::bail!(
+                    "stellar serve is process 0 of its cluster; run the peers with `stellar run \
+                     --follow -n {} -p <i>` on the same dataset",
+                    cluster.processes()
+                );
+            }
+            cluster
+        },
         out: args.out.clone(),
         rerun: crate::rerun_log::rerun_arg(args.rerun.as_deref(), &args.out)?,
         follow: Some(args.episodes_per_task),
