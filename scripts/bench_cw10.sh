@@ -6,6 +6,10 @@
 #
 #   scripts/bench_cw10.sh [OUT=runs/cw10] [VARIANTS=er,wo_ks,t_stellar,ts_stellar,multitask] [SEEDS=0,1] [JOBS=2]
 #
+# A variant written `<variant>.<name>` runs with docs/results/cw10/ablations/<name>.toml (the
+# preset with one setting changed: `t_stellar.no_know`, `t_stellar.sf_1e-3`, ...); its results
+# are summarised under that name.
+#
 # Resumable: rerun the same command after an interruption; finished runs are kept, interrupted
 # ones resume from their last checkpoint.
 # Logs: OUT/<variant>_seed<s>/log.txt; summary: OUT/summary.md and OUT/plots/ (metrics.png,
@@ -38,6 +42,8 @@ done
 started=$(date +%s)
 printf '%s\n' "${jobs_list[@]}" | xargs -P "$JOBS" -L 1 bash -c '
   v=$0; s=$1; dir="'"$OUT"'/${v}_seed${s}"; mkdir -p "$dir"
+  base=${v%%.*}; settings=(--preset cw10-cpu)
+  if [ "$base" != "$v" ]; then settings=(--config "'"$ROOT"'/docs/results/cw10/ablations/${v#*.}.toml"); fi
   # Resumable: a finished (variant, seed) is not run again; an interrupted one continues
   # from its last checkpoint.
   if [ -f "$dir/R_${v}_seed${s}.csv" ]; then echo "$v seed $s: done before, kept"; exit 0; fi
@@ -47,7 +53,12 @@ printf '%s\n' "${jobs_list[@]}" | xargs -P "$JOBS" -L 1 bash -c '
     if [ "$v" = multitask ]; then rm -rf "$dir"; mkdir -p "$dir"; else resume="--resume"; fi
   fi
   t0=$(date +%s)
-  if "'"$STELLAR"'" run --preset cw10-cpu --dataset "'"$DATA"'" --variants "$v" --seeds "$s" --out "$dir" $resume >> "$dir/log.txt" 2>&1; then
+  if "'"$STELLAR"'" run "${settings[@]}" --dataset "'"$DATA"'" --variants "$base" --seeds "$s" --out "$dir" $resume >> "$dir/log.txt" 2>&1; then
+    if [ "$base" != "$v" ]; then
+      # Under the ablation'"'"'s name, for `stellar metrics --by-variant`.
+      cp "$dir/R_${base}_seed${s}.samples.json" "$dir/R_${v}_seed${s}.samples.json"
+      cp "$dir/R_${base}_seed${s}.csv" "$dir/R_${v}_seed${s}.csv"
+    fi
     echo "$v seed $s: done in $(( $(date +%s) - t0 )) s"
   else
     echo "$v seed $s: FAILED (see $dir/log.txt)"; tail -5 "$dir/log.txt"

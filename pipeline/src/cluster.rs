@@ -137,7 +137,10 @@ fn read_hostfile(path: &Path, processes: usize) -> anyhow::Result<Vec<String>> {
         if line.is_empty() || line.starts_with('#') {
             continue;
         }
-        if line.rsplit_once(':').is_none_or(|(_, p)| p.parse::<u16>().is_err()) {
+        if line
+            .rsplit_once(':')
+            .is_none_or(|(_, p)| p.parse::<u16>().is_err())
+        {
             anyhow::bail!(
                 "{} line {}: `{line}` is not host:port",
                 path.display(),

@@ -39,9 +39,9 @@ use timely::dataflow::{InputHandle, ProbeHandle};
 use timely::progress::Stamp;
 
 use crate::checkpoint::Resume;
+use crate::cluster::Cluster;
 use crate::error::StageError;
 use crate::feed::TaskFeed;
-use crate::cluster::Cluster;
 use crate::feeder::feed_tasks;
 use crate::learner::{empty_space, knowledge_state, learner_state};
 use crate::sinks::{Sinks, checkpoint_sink, rerun_sink};

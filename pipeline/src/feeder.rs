@@ -108,8 +108,7 @@ pub(crate) fn feed_tasks<F: TaskFeed + ?Sized>(
                     Ok(FeedPoll::Ended) => end = true,
                     Ok(FeedPoll::Pending) => {
                         let position = first + sent;
-                        if announced != Some(position)
-                            && !probe.less_than(&task_round(position, 0))
+                        if announced != Some(position) && !probe.less_than(&task_round(position, 0))
                         {
                             eprintln!(
                                 "waiting for task {} of the stream (all earlier tasks learned)",

@@ -223,10 +223,7 @@ pub fn run_one(
         tasks
     };
     let (mode, measure) = evaluation(cfg, decided_on);
-    if exp.follow.is_some()
-        && exp.cluster.processes() > 1
-        && cfg.eval.mode == EvalMode::Auto
-    {
+    if exp.follow.is_some() && exp.cluster.processes() > 1 && cfg.eval.mode == EvalMode::Auto {
         // `auto` looks at the tasks there when each process starts, which can differ.
         anyhow::bail!(
             "{}: a cluster following an open stream needs an explicit evaluation mode on every \
@@ -443,7 +440,10 @@ pub fn run_one(
     };
     close_run_log(run_log, bars);
     if !lead {
-        say(bars, format!("{label}: process {} done", exp.cluster.process));
+        say(
+            bars,
+            format!("{label}: process {} done", exp.cluster.process),
+        );
         return Ok(None);
     }
     if exp.cluster.processes() > 1 || exp.workers > 1 {

@@ -187,10 +187,15 @@ fn a_followed_stream_and_a_continued_run_learn_what_a_batch_run_learns() {
     let hosts = dir.path().join("hosts");
     std::fs::write(
         &hosts,
-        format!("# process 0, then 1\n127.0.0.1:{}\n127.0.0.1:{}\n", free_port(), free_port()),
+        format!(
+            "# process 0, then 1\n127.0.0.1:{}\n127.0.0.1:{}\n",
+            free_port(),
+            free_port()
+        ),
     )
     .unwrap();
-    let cluster_flags = |p: &'static str| ["-n", "2", "-p", p, "--hostfile", hosts.to_str().unwrap()];
+    let cluster_flags =
+        |p: &'static str| ["-n", "2", "-p", p, "--hostfile", hosts.to_str().unwrap()];
     let peer = run(&grow, &cfg, &peer_out, &cluster_flags("1"))
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -209,8 +214,15 @@ fn a_followed_stream_and_a_continued_run_learn_what_a_batch_run_learns() {
     assert!(peer_log.contains("process 1 of 2"), "{peer_log}");
     assert!(!peer_out.exists(), "process 1 wrote a report folder");
     let by_process = summarized(&lead_log);
-    assert_eq!(by_process.len(), 2, "both processes contributed: {lead_log}");
-    assert!(by_process.iter().all(|&(_, slices)| slices > 0), "{lead_log}");
+    assert_eq!(
+        by_process.len(),
+        2,
+        "both processes contributed: {lead_log}"
+    );
+    assert!(
+        by_process.iter().all(|&(_, slices)| slices > 0),
+        "{lead_log}"
+    );
 
     // A followed run killed (SIGKILL) after its second task, then `--follow --resume`: it
     // goes on from the checkpoint, as `stellar serve` does after a restart.

@@ -51,6 +51,7 @@ fn run(dataset: &Path, out: &Path, workers: usize, rerun: Option<SinkTarget>) ->
         variants: vec![Variant::Continual(PolicyVariant::TStellar)],
         seeds: vec![0],
         workers,
+        cluster: stellar::cluster::Cluster::single(),
         out: out.to_path_buf(),
         rerun,
         follow: None,

@@ -39,6 +39,7 @@ fn components_are_born_as_tasks_arrive() {
         variants: vec![Variant::Continual(PolicyVariant::TStellar)],
         seeds: vec![0],
         workers: 1,
+        cluster: stellar::cluster::Cluster::single(),
         out: dir.path().join("run"),
         rerun: None,
         follow: None,

@@ -155,43 +155,27 @@ pub trait FitKnowledge<'scope> {
     /// });
     /// assert_eq!(seen.lock().unwrap().len(), 1);
     /// ```
-    fn fit_knowledge(
-        self,
-        space: KnowledgeSpace,
-    ) -> KnowledgeStreams<'scope>;
+    fn fit_knowledge(self, space: KnowledgeSpace) -> KnowledgeStreams<'scope>;
 
     /// [`FitKnowledge::fit_knowledge`] with a name for the dataflow graph.
-    fn fit_knowledge_named(
-        self,
-        name: &str,
-        space: KnowledgeSpace,
-    ) -> KnowledgeStreams<'scope>;
+    fn fit_knowledge_named(self, name: &str, space: KnowledgeSpace) -> KnowledgeStreams<'scope>;
 }
 
 impl<'scope> FitKnowledge<'scope> for Stream<'scope, TaskRound, Vec<RoundLatents>> {
-    fn fit_knowledge(
-        self,
-        space: KnowledgeSpace,
-    ) -> KnowledgeStreams<'scope> {
+    fn fit_knowledge(self, space: KnowledgeSpace) -> KnowledgeStreams<'scope> {
         self.fit_knowledge_named("Knowledge", space)
     }
 
-    fn fit_knowledge_named(
-        self,
-        name: &str,
-        space: KnowledgeSpace,
-    ) -> KnowledgeStreams<'scope> {
+    fn fit_knowledge_named(self, name: &str, space: KnowledgeSpace) -> KnowledgeStreams<'scope> {
         let cfg = space.memo().config().clone();
         let d = space.memo().d();
         let (work, meta, failures) = fit(self, name, space);
         let (stats, summarized, slice_failures) = summarize(work, name);
         // A slice that failed on any worker stops the run where the failures are read.
-        let slice_failures = slice_failures
-            .exchange(|_| 0)
-            .map(|f| KnowledgeFailure {
-                task: f.task,
-                error: Arc::new(Error::Timely(f.message)),
-            });
+        let slice_failures = slice_failures.exchange(|_| 0).map(|f| KnowledgeFailure {
+            task: f.task,
+            error: Arc::new(Error::Timely(f.message)),
+        });
         let global = stats
             .as_collection()
             .global_stats_named(&format!("MemoStats: {name}"))
@@ -334,8 +318,7 @@ fn fit<'scope>(
                                         );
                                         let count = batch.x.nrows().div_ceil(SLICE_ROWS);
                                         work.extend(slices);
-                                        let entry =
-                                            (batch.x.clone(), batch.resp.clone(), count);
+                                        let entry = (batch.x.clone(), batch.resp.clone(), count);
                                         match sent.get_mut(b) {
                                             Some(s) => *s = entry,
                                             None => sent.push(entry),

@@ -162,15 +162,19 @@ pub fn summarize<'scope>(
     let (fail_out, failures) = builder.new_output::<Vec<SliceFailure>>();
     let mut stats_out =
         OutputBuilder::<_, CapacityContainerBuilder<Vec<StatUpdate>>>::from(stats_out);
-    let mut done_out = OutputBuilder::<_, CapacityContainerBuilder<Vec<Summarized>>>::from(done_out);
+    let mut done_out =
+        OutputBuilder::<_, CapacityContainerBuilder<Vec<Summarized>>>::from(done_out);
     let mut fail_out =
         OutputBuilder::<_, CapacityContainerBuilder<Vec<SliceFailure>>>::from(fail_out);
     // What the collection holds for each slice this worker owns, to retract on its next change.
     let mut published: HashMap<(BatchId, u32), Vec<(StatKey, i128)>> = HashMap::new();
     builder.build(move |_| {
         move |_| {
-            let (mut stats_s, mut done_s, mut fail_s) =
-                (stats_out.activate(), done_out.activate(), fail_out.activate());
+            let (mut stats_s, mut done_s, mut fail_s) = (
+                stats_out.activate(),
+                done_out.activate(),
+                fail_out.activate(),
+            );
             input.for_each_stamp(|cap, data| {
                 let Some(time) = cap.least().copied() else {
                     return;

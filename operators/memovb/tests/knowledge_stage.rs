@@ -44,12 +44,7 @@ fn sequential(n: usize) -> Vec<KnowledgeSnapshot> {
         .iter()
         .map(|&(task, round)| {
             space
-                .update(
-                    task,
-                    17 + task as u64,
-                    latents(task, round, n).view(),
-                    None,
-                )
+                .update(task, 17 + task as u64, latents(task, round, n).view(), None)
                 .unwrap();
             exact_snapshot(space.memo()).unwrap().unwrap()
         })
