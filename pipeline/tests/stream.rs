@@ -224,6 +224,53 @@ fn a_followed_stream_and_a_continued_run_learn_what_a_batch_run_learns() {
         "{lead_log}"
     );
 
+    // The same cluster following the (now ended) stream, as `stellar serve`'s learner and its
+    // peers do: worker 0 decides each task as it completes and every process feeds it. An open
+    // stream needs an explicit evaluation mode on every process.
+    let follow_flags = |p: &'static str| {
+        let mut f = cluster_flags(p).to_vec();
+        f.extend(["--follow", "--episodes-per-task", "3"]);
+        f
+    };
+    let refused = run(
+        &grow,
+        &cfg,
+        &dir.path().join("refused-auto"),
+        &follow_flags("0"),
+    )
+    .output()
+    .unwrap();
+    assert!(!refused.status.success());
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(err.contains("--eval") && err.contains("auto"), "{err}");
+    let followed_cluster = dir.path().join("followed-cluster");
+    let with_eval = |p: &'static str| {
+        let mut f = follow_flags(p);
+        f.extend(["--eval", "sim"]);
+        f
+    };
+    let peer = run(&grow, &cfg, &peer_out, &with_eval("1"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let lead_log = ok(
+        run(&grow, &cfg, &followed_cluster, &with_eval("0"))
+            .output()
+            .unwrap(),
+        "followed cluster, process 0",
+    );
+    ok(
+        wait(
+            peer,
+            Duration::from_secs(300),
+            "followed cluster, process 1",
+        ),
+        "followed cluster, process 1",
+    );
+    assert!(!peer_out.exists(), "process 1 wrote a report folder");
+    assert_eq!(summarized(&lead_log).len(), 2, "{lead_log}");
+
     // A followed run killed (SIGKILL) after its second task, then `--follow --resume`: it
     // goes on from the checkpoint, as `stellar serve` does after a restart.
     let resumed = dir.path().join("resumed");
@@ -328,6 +375,11 @@ fn a_followed_stream_and_a_continued_run_learn_what_a_batch_run_learns() {
     );
     assert_eq!(learned(&batch2), reference, "-w 2");
     assert_eq!(learned(&cluster), reference, "2 processes");
+    assert_eq!(
+        learned(&followed_cluster),
+        reference,
+        "2 processes, --follow"
+    );
     assert_eq!(learned(&followed), reference, "run --follow");
     assert_eq!(
         learned(&resumed),
