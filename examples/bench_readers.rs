@@ -66,9 +66,9 @@ fn python_fps(python: &str, script: &Path, args: &[&str]) -> anyhow::Result<(usi
 }
 
 /// Stellar's HDF5 reader over every episode: (frames, frames/s).
-fn stellar_hdf5(path: &Path) -> anyhow::Result<(usize, f64)> {
+fn stellar_hdf5(path: &Path, cfg: &Hdf5Config) -> anyhow::Result<(usize, f64)> {
     let t0 = Instant::now();
-    let source = Hdf5Source::open(path, &Hdf5Config::default())?;
+    let source = Hdf5Source::open(path, cfg)?;
     let mut frames = 0;
     for episode in source {
         frames += episode?.frames.len();
@@ -128,7 +128,13 @@ fn main() -> anyhow::Result<()> {
         ),
         ("AgiBot World HDF5 (proprio)", dir.join("agibot"), "agibot"),
     ] {
-        let ours = stellar_hdf5(&path)?;
+        // h5py reads AgiBot World's proprio_stats.h5 only: so does Stellar here.
+        let cfg = if kind == "agibot" {
+            Hdf5Config::default().without_cameras()
+        } else {
+            Hdf5Config::default()
+        };
+        let ours = stellar_hdf5(&path, &cfg)?;
         let theirs = python_fps(&h5py, &bench_h5py, &[kind, &path.display().to_string()])?;
         if ours.0 != theirs.0 {
             bail!("{what}: Stellar read {} frames, h5py {}", ours.0, theirs.0);

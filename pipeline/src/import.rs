@@ -11,8 +11,10 @@
 //! Cameras: images the reader decodes (LIBERO's and robomimic's `obs/*` RGB arrays) are
 //! written as LeRobot `image` features (PNG in parquet), or, with `stellar import --video av1`,
 //! as LeRobot `video` features (one AV1 MP4 per camera and data file, LeRobot's encoder
-//! settings); AgiBot World's MP4 camera videos are not converted yet, so its episodes are state
-//! and action only.
+//! settings). AgiBot World's MP4 cameras are decoded a frame per timestamp and written the same
+//! ways. A video dataset places frame i at i / fps (LeRobot's rule); recorded timestamps that
+//! jitter by less than half a frame around it (AgiBot World's do, by about 0.2 ms a step) are
+//! written at i / fps, as AgiBot World's own LeRobot conversion does; larger gaps stay an error.
 
 use std::path::{Path, PathBuf};
 
@@ -137,13 +139,18 @@ fn write_all(
     record: Option<&ImportRecord>,
     progress: &mut dyn FnMut(usize),
 ) -> anyhow::Result<WriteSummary> {
+    let video = cfg.video.is_some() && !cfg.cameras.is_empty();
+    let dt = 1.0 / f64::from(cfg.fps.max(1));
     let mut writer = LeRobotWriter::create(out, cfg)?;
     if let Some(r) = record {
         writer.stage_meta_file(IMPORT_RECORD, serde_json::to_vec_pretty(r)?)?;
     }
     let mut n = 0;
     for episode in source {
-        let episode = episode.map_err(|e| anyhow::anyhow!("{e}"))?;
+        let mut episode = episode.map_err(|e| anyhow::anyhow!("{e}"))?;
+        if video {
+            retime(&mut episode, dt);
+        }
         writer
             .add_episode(&episode)
             .with_context(|| format!("writing episode {} to {}", episode.index, out.display()))?;
@@ -154,6 +161,21 @@ fn write_all(
         bail!("no episodes to import into {}", out.display());
     }
     Ok(writer.finish()?)
+}
+
+/// Frame i at exactly i * dt when every frame is within half a frame of it (else unchanged,
+/// and the writer's check names the frame).
+fn retime(episode: &mut stellar_data::Episode, dt: f64) {
+    let near = episode
+        .frames
+        .iter()
+        .enumerate()
+        .all(|(i, f)| (f64::from(f.timestamp) - i as f64 * dt).abs() < 0.5 * dt);
+    if near {
+        for (i, f) in episode.frames.iter_mut().enumerate() {
+            f.timestamp = (i as f64 * dt) as f32;
+        }
+    }
 }
 
 /// One source file: its path, size and modification time.

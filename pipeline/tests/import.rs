@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use serde_json::Value;
+use stellar_data::Image;
 use stellar_lerobot::LeRobotDataset;
 use stellar_report::{Measure, read_csv};
 
@@ -20,7 +21,8 @@ fn repo() -> PathBuf {
 }
 
 /// Writes the fixtures with h5py into `dir`: LIBERO files of 4 demonstrations (128 x 128
-/// cameras), an AgiBot World folder of 2 tasks x 4 episodes.
+/// cameras), an AgiBot World folder of 2 tasks x 4 episodes (three 64 x 48 H.264 cameras
+/// each, written by the ffmpeg CLI).
 fn write_fixtures(dir: &Path) -> Value {
     let env = Command::new("bash")
         .arg(repo().join("scripts/hdf5-env.sh"))
@@ -171,7 +173,7 @@ fn a_libero_hdf5_folder_trains_through_stellar_run_with_offline_evaluation() {
 }
 
 #[test]
-fn an_agibot_world_folder_trains_through_stellar_run_and_imports_state_and_action() {
+fn an_agibot_world_folder_with_cameras_trains_through_stellar_run_and_imports_to_lerobot() {
     let dir = tempfile::tempdir().unwrap();
     let expected = write_fixtures(dir.path());
     let config = dir.path().join("tiny.toml");
@@ -199,8 +201,30 @@ fn an_agibot_world_folder_trains_through_stellar_run_and_imports_state_and_actio
     assert_eq!(names[15], "right_gripper");
     let want = expected["agibot"].as_array().unwrap();
     assert_eq!(ds.episodes().len(), want.len());
+    // And with the cameras stored as H.264 video (`--video h264`): the recorded timestamps
+    // jitter around i / fps, so the frames are written at i / fps.
+    let as_video = dir.path().join("agibot_h264");
+    let o = stellar(&[
+        "import",
+        &data.display().to_string(),
+        "--video",
+        "h264",
+        "--out",
+        &as_video.display().to_string(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let video = LeRobotDataset::open(&as_video).unwrap();
+    assert_eq!(video.episodes().len(), want.len());
     for (p, w) in want.iter().enumerate() {
         let ep = ds.read_episode(p).unwrap();
+        let from_video = video.read_episode(p).unwrap();
+        for (f, (a, b)) in ep.frames.iter().zip(&from_video.frames).enumerate() {
+            assert_eq!(a.state, b.state, "episode {p} frame {f}");
+            for (camera, image) in &a.images {
+                let db = stellar_video::psnr(image, &b.images[camera]);
+                assert!(db >= 30.0, "episode {p} frame {f} {camera}: {db:.1} dB");
+            }
+        }
         assert_eq!(ep.task.instruction, w["instruction"].as_str().unwrap());
         let last = w["frames"].as_u64().unwrap() as usize - 1;
         let state: Vec<f32> = w["state"][last]
@@ -210,6 +234,19 @@ fn an_agibot_world_folder_trains_through_stellar_run_and_imports_state_and_actio
             .map(|x| x.as_f64().unwrap() as f32)
             .collect();
         assert_eq!(ep.frames[last].state, state, "episode {p}");
+        // The cameras: the H.264 videos the ffmpeg CLI wrote, decoded at each frame's time.
+        for (stem, c) in w["cameras"].as_object().unwrap() {
+            let (h, wd) = (
+                c["height"].as_u64().unwrap() as usize,
+                c["width"].as_u64().unwrap() as usize,
+            );
+            let raw = std::fs::read(c["frames"].as_str().unwrap()).unwrap();
+            let picture =
+                Image::new(h, wd, 3, raw[last * h * wd * 3..][..h * wd * 3].to_vec()).unwrap();
+            let got = &ep.frames[last].images[stem.strip_suffix("_color").unwrap()];
+            let db = stellar_video::psnr(got, &picture);
+            assert!(db >= 30.0, "episode {p} {stem}: {db:.1} dB");
+        }
     }
 }
 

@@ -23,7 +23,9 @@ published files:
 - AgiBot World (`proprio_stats.h5` as released): `timestamp (N,)` int64 ns, `state/*` and
   `action/*` groups with (N, ...) float64 fields, unrecorded fields of shape (0,), sparse
   `action/*/index` int64; `task_info/task_<id>.json` lists the episodes with `task_name`,
-  `init_scene_text`, `label_info.action_config`.
+  `init_scene_text`, `label_info.action_config`. Cameras: `observations/<task>/<episode>/videos/
+  {head,hand_left,hand_right}_color.mp4`, H.264 at 30 frames per second encoded by the ffmpeg
+  CLI from known frames (kept as raw RGB under `agibot_frames/` for the tests to compare).
 
 Usage: python write_fixtures.py OUT [--demos N] [--frames T] [--image-size S]
 """
@@ -31,6 +33,7 @@ Usage: python write_fixtures.py OUT [--demos N] [--frames T] [--image-size S]
 import argparse
 import json
 import os
+import subprocess
 
 import h5py
 import numpy as np
@@ -384,7 +387,38 @@ def write_agibot_episode(path, rng, n, sparse=False, faults=()):
     }
 
 
-def write_agibot(root, rng, frames_per_episode, faults=()):
+AGIBOT_CAMERAS = ["head_color", "hand_left_color", "hand_right_color"]
+AGIBOT_VIDEO_SIZE = (48, 64)  # height, width (even, for yuv420p)
+
+
+def camera_frames(n, cam, seed):
+    """Frames that differ from one to the next: a gradient with a square that moves."""
+    h, w = AGIBOT_VIDEO_SIZE
+    y, x = np.mgrid[0:h, 0:w]
+    frames = np.empty((n, h, w, 3), np.uint8)
+    for t in range(n):
+        img = np.stack([x * 2 + 40 * cam, y * 3 + seed % 50, np.full_like(x, 60 + 50 * cam)], -1)
+        x0, y0 = (t * 5) % (w - 12), (t * 3) % (h - 12)
+        # Brighter by the same amount in every channel: a change of luma, not of colour, so
+        # that 4:2:0 chroma subsampling does not blur the square's edges.
+        img[y0:y0 + 12, x0:x0 + 12] += 45
+        frames[t] = img.astype(np.uint8)
+    return frames
+
+
+def write_video(path, frames):
+    """H.264 MP4 at 30 frames per second by the ffmpeg CLI (AgiBot World's cameras are MP4)."""
+    n, h, w, _ = frames.shape
+    subprocess.run(
+        ["ffmpeg", "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{w}x{h}", "-r", "30",
+         "-i", "-", "-c:v", "libx264", "-pix_fmt", "yuv420p", "-crf", "10", "-g", "30", path],
+        input=frames.tobytes(), check=True,
+    )
+
+
+def write_agibot(root, rng, frames_per_episode, faults=(), videos=False):
+    """An AgiBot World folder; with `videos`, every episode's cameras as MP4 under observations/
+    and the frames they hold as raw RGB under <root>_frames/ (the test's reference)."""
     expected = []
     os.makedirs(os.path.join(root, "task_info"), exist_ok=True)
     for task_id, name, scene, episodes in AGIBOT_TASKS:
@@ -396,6 +430,20 @@ def write_agibot(root, rng, frames_per_episode, faults=()):
             mine = faults if (task_id, k) == (352, 1) else ()
             e = write_agibot_episode(os.path.join(d, "proprio_stats.h5"), rng, n, sparse=(k == 2), faults=mine)
             e.update({"task_id": task_id, "episode_id": ep, "instruction": name, "path": f"proprio_stats/{task_id}/{ep}/proprio_stats.h5"})
+            if videos:
+                vdir = os.path.join(root, "observations", str(task_id), str(ep), "videos")
+                fdir = os.path.join(root + "_frames", str(task_id), str(ep))
+                os.makedirs(vdir, exist_ok=True)
+                os.makedirs(fdir, exist_ok=True)
+                e["cameras"] = {}
+                for c, stem in enumerate(AGIBOT_CAMERAS):
+                    frames = camera_frames(n, c, task_id + ep)
+                    # The truncated-video fault: the camera stops 5 frames before the episode.
+                    write_video(os.path.join(vdir, f"{stem}.mp4"), frames[:-5] if "short_video" in mine else frames)
+                    raw = os.path.join(fdir, f"{stem}.rgb")
+                    with open(raw, "wb") as fh:
+                        fh.write(frames.tobytes())
+                    e["cameras"][stem] = {"frames": raw, "height": AGIBOT_VIDEO_SIZE[0], "width": AGIBOT_VIDEO_SIZE[1]}
             expected.append(e)
             half = n // 2
             entries.append(
@@ -444,7 +492,7 @@ def main():
         os.path.join(multitask_dir, "kitchen.hdf5"), rng, 5, args.frames, 16,
         languages=["open the top drawer", "put the bowl on the plate"],
     )
-    agibot = write_agibot(os.path.join(out, "agibot"), rng, 3 * args.frames)
+    agibot = write_agibot(os.path.join(out, "agibot"), rng, 3 * args.frames, videos=True)
     bad = os.path.join(out, "bad")
     os.makedirs(bad, exist_ok=True)
     for fault in ("missing_key", "short_state", "nan"):
@@ -453,6 +501,7 @@ def main():
         f.create_group("data").create_group("demo_0").create_dataset("actions", data=np.zeros((3, 7)))
     for fault in ("narrow_joints", "no_gripper_action"):
         write_agibot(os.path.join(bad, f"agibot_{fault}"), rng, args.frames, faults=(fault,))
+    write_agibot(os.path.join(bad, "agibot_short_video"), rng, 3 * args.frames, faults=("short_video",), videos=True)
     with open(os.path.join(out, "expected.json"), "w") as fh:
         json.dump({"libero": libero, "robomimic": robomimic, "multitask": multitask, "agibot": agibot}, fh)
 

@@ -8,8 +8,10 @@
 //! `action/` the same fields, each with a sparse `index` of the frames at which the
 //! controller sent a command. Fields a robot did not record are stored with shape `(0,)`.
 //!
-//! Cameras are MP4 files under `observations/<task id>/<episode id>/videos/`; they are not
-//! read here (video decoding is another part of issue 14): episodes are state and action only.
+//! Cameras are MP4 files under `observations/<task id>/<episode id>/videos/`
+//! (`head_color.mp4`, `hand_left_color.mp4`, `hand_right_color.mp4`), decoded by
+//! `stellar-video`: each frame gets the video frame nearest its timestamp (within half a video
+//! frame), as camera `observation.images.<head | hand_left | hand_right>`.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -56,6 +58,10 @@ pub struct AgibotLayout {
     pub action: Vec<String>,
     /// Frames per second, replacing the rate the timestamps show.
     pub fps: Option<f32>,
+    /// Camera videos read, by file stem under `observations/<task>/<episode>/videos/`; a
+    /// camera is named by its stem without `_color`. Those the first episode lacks are left out
+    /// (with a warning); the others every episode must have.
+    pub cameras: Vec<String>,
 }
 
 impl AgibotLayout {
@@ -72,7 +78,18 @@ impl AgibotLayout {
                 "action/effector/position".into(),
             ],
             fps: None,
+            cameras: vec![
+                "head_color".into(),
+                "hand_left_color".into(),
+                "hand_right_color".into(),
+            ],
         }
+    }
+
+    /// The same layout without cameras (state-only episodes).
+    pub fn without_cameras(mut self) -> Self {
+        self.cameras.clear();
+        self
     }
 
     /// Checks the layout: a state and an action dataset at least, a positive rate.
@@ -86,6 +103,13 @@ impl AgibotLayout {
         }
         if self.fps.is_some_and(|f| !(f.is_finite() && f > 0.0)) {
             return Err(bad("fps must be a positive rate"));
+        }
+        if let Some(c) =
+            self.cameras.iter().enumerate().find_map(|(i, c)| {
+                (c.trim().is_empty() || self.cameras[..i].contains(c)).then_some(c)
+            })
+        {
+            return Err(bad(&format!("cameras: `{c}` empty or twice")));
         }
         Ok(())
     }
@@ -123,6 +147,8 @@ pub struct AgibotEpisode {
     pub episode_id: u64,
     /// Its `proprio_stats.h5`.
     pub path: PathBuf,
+    /// Its camera videos' folder, `observations/<task>/<episode>/videos/`.
+    pub videos: PathBuf,
     /// The instruction: the entry's `task_name`.
     pub instruction: String,
     /// The entry's `init_scene_text` and `label_info`, kept in the episode's metadata.
@@ -201,10 +227,16 @@ pub fn discover(root: &Path) -> Result<(Vec<AgibotEpisode>, Vec<String>)> {
                     info.insert(key.to_string(), v.clone());
                 }
             }
+            let videos = root
+                .join("observations")
+                .join(task_id.to_string())
+                .join(episode_id.to_string())
+                .join("videos");
             mine.push(AgibotEpisode {
                 task_id,
                 episode_id,
                 path,
+                videos,
                 instruction,
                 info,
             });
@@ -227,6 +259,19 @@ pub(crate) struct AgibotShape {
     pub state: Vec<(String, usize)>,
     pub action: Vec<(String, usize)>,
     pub fps: f32,
+    /// Every camera read.
+    pub cameras: Vec<AgibotCamera>,
+}
+
+/// One camera of an AgiBot World episode.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct AgibotCamera {
+    /// The video's file stem (`head_color`).
+    pub stem: String,
+    /// The camera's name (`head`).
+    pub name: String,
+    /// Frame size, height x width x 3.
+    pub dims: [usize; 3],
 }
 
 impl AgibotShape {
@@ -268,7 +313,35 @@ fn rate(h5: &H5, stamps: &[i64]) -> Result<Option<f32>> {
     Ok(Some((1e9 / median as f64).round().max(1.0) as f32))
 }
 
-/// The shape of the episodes, from `path` under `layout`.
+/// The camera name of a video file stem (`head_color` -> `head`).
+fn camera_name(stem: &str) -> String {
+    stem.strip_suffix("_color").unwrap_or(stem).to_string()
+}
+
+/// The cameras of `layout` that `ep` has, with their frame sizes; the stems it lacks.
+pub(crate) fn probe_cameras(
+    ep: &AgibotEpisode,
+    layout: &AgibotLayout,
+) -> Result<(Vec<AgibotCamera>, Vec<String>)> {
+    let mut found = Vec::new();
+    let mut missing = Vec::new();
+    for stem in &layout.cameras {
+        let file = ep.videos.join(format!("{stem}.mp4"));
+        if !file.is_file() {
+            missing.push(stem.clone());
+            continue;
+        }
+        let info = stellar_video::probe(&file)?;
+        found.push(AgibotCamera {
+            stem: stem.clone(),
+            name: camera_name(stem),
+            dims: [info.height, info.width, 3],
+        });
+    }
+    Ok((found, missing))
+}
+
+/// The shape of the episodes, from `path` under `layout` (cameras are added by the caller).
 pub(crate) fn probe(path: &Path, layout: &AgibotLayout) -> Result<AgibotShape> {
     let h5 = H5::open(path)?;
     let state = layout
@@ -285,7 +358,12 @@ pub(crate) fn probe(path: &Path, layout: &AgibotLayout) -> Result<AgibotShape> {
         Some(f) => f,
         None => rate(&h5, &h5.read_i64("timestamp")?)?.unwrap_or(AGIBOT_FPS),
     };
-    Ok(AgibotShape { state, action, fps })
+    Ok(AgibotShape {
+        state,
+        action,
+        fps,
+        cameras: Vec::new(),
+    })
 }
 
 /// An action dataset at `object` made dense over `n` frames: as stored when it has `n` rows,
@@ -362,8 +440,39 @@ pub(crate) fn read_episode(
         .map(|(p, w)| dense_action(&h5, p, n, *w))
         .collect::<Result<Vec<_>>>()?;
     let t0 = stamps[0];
+    let times: Vec<f64> = stamps.iter().map(|s| (s - t0) as f64 / 1e9).collect();
+    let mut cameras: Vec<(String, std::vec::IntoIter<stellar_data::Image>)> = Vec::new();
+    for AgibotCamera { stem, name, dims } in &shape.cameras {
+        let file = ep.videos.join(format!("{stem}.mp4"));
+        let mut video = stellar_video::VideoReader::open(&file)?;
+        let video_fps = video.info().fps;
+        let rate = if video_fps > 0.0 {
+            video_fps
+        } else {
+            f64::from(shape.fps)
+        };
+        // The frame nearest each timestamp, at most half a video frame away (plus 1 ms for
+        // the recorder's jitter).
+        let images = video.frames_at(&times, 0.5 / rate + 1e-3)?;
+        if let Some(img) = images.iter().find(|i| i.shape() != *dims) {
+            return Err(Error::Layout {
+                path: file,
+                message: format!(
+                    "frames are {:?}, the first episode's `{stem}` is {dims:?}",
+                    img.shape()
+                ),
+            });
+        }
+        cameras.push((name.clone(), images.into_iter()));
+    }
     let mut frames = Vec::with_capacity(n);
     for (i, stamp) in stamps.iter().enumerate() {
+        let mut images = BTreeMap::new();
+        for (key, rest) in &mut cameras {
+            if let Some(img) = rest.next() {
+                images.insert(key.clone(), img);
+            }
+        }
         frames.push(Frame {
             frame_index: i,
             timestamp: ((stamp - t0) as f64 / 1e9) as f32,
@@ -375,7 +484,7 @@ pub(crate) fn read_episode(
                 .iter()
                 .flat_map(|r| r.row(i).iter().copied())
                 .collect(),
-            images: BTreeMap::new(),
+            images,
         });
     }
     let mut metadata = ep.info.clone();

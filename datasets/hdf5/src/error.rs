@@ -64,6 +64,9 @@ pub enum Error {
         /// What is wrong, naming the field.
         message: String,
     },
+    /// A camera video could not be read (the message names the file).
+    #[error(transparent)]
+    Video(#[from] stellar_video::Error),
     /// The path given is none of the layouts this crate reads.
     #[error("{}: {message}", path.display())]
     Layout {

@@ -9,13 +9,16 @@
 //!   LIBERO datasets hold it (8-d state, cameras `image` and `wrist_image` upright).
 //! - AgiBot World ([`agibot`]): `task_info/task_<id>.json` and
 //!   `proprio_stats/<task>/<episode>/proprio_stats.h5`; state and action are the G1's 14 arm
-//!   joints and 2 grippers ([`AgibotLayout::g1`]); its camera videos are not read.
+//!   joints and 2 grippers ([`AgibotLayout::g1`]); the camera videos under
+//!   `observations/<task>/<episode>/videos/` are decoded by `stellar-video`, a frame per
+//!   timestamp.
 //!
 //! [`Hdf5Source`] streams a file, a folder of files or an AgiBot World folder as an
 //! [`EpisodeSource`](stellar_data::EpisodeSource) with the feature keys LeRobot uses
 //! (`observation.state`, `action`, `observation.images.<camera>`). Anything missing, of the
 //! wrong shape or dtype, or not finite is an [`Error`] naming the file and the HDF5 path.
-//! Tested on files written by h5py in each layout (`tests/`, made by `python/write_fixtures.py`).
+//! Tested on files written by h5py in each layout, with AgiBot World's camera MP4s written by
+//! the ffmpeg CLI (`tests/`, made by `python/write_fixtures.py`).
 //!
 //! [`Episode`]: stellar_data::Episode
 

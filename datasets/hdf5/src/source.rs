@@ -64,6 +64,7 @@ impl Hdf5Config {
     pub fn without_cameras(mut self) -> Self {
         self.libero = self.libero.without_cameras();
         self.robomimic = self.robomimic.without_cameras();
+        self.agibot = self.agibot.without_cameras();
         self
     }
 
@@ -317,7 +318,7 @@ impl Hdf5Source {
 
     fn open_agibot(root: &Path, layout: &AgibotLayout) -> Result<Self> {
         let (episodes, mut warnings) = agibot::discover(root)?;
-        let shape = agibot::probe(&episodes[0].path, layout)?;
+        let mut shape = agibot::probe(&episodes[0].path, layout)?;
         let mut tasks = Vec::new();
         let mut items = Vec::with_capacity(episodes.len());
         let mut num_frames = 0;
@@ -330,19 +331,36 @@ impl Hdf5Source {
             let h5 = H5::open(&ep.path)?;
             num_frames += h5.shape("timestamp")?.first().copied().unwrap_or(0);
         }
-        if root.join("observations").is_dir() {
+        // The cameras are those the first episode has; every other episode must have them.
+        let (cameras, missing) = agibot::probe_cameras(&episodes[0], layout)?;
+        if !missing.is_empty() {
             warnings.push(format!(
-                "{}: the camera videos under observations/ are not read (video decoding is not built yet): state and action only",
-                root.display()
+                "{}: no {} video; read without {}",
+                episodes[0].videos.display(),
+                missing
+                    .iter()
+                    .map(|m| format!("{m}.mp4"))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                if missing.len() == 1 { "it" } else { "them" }
             ));
         }
+        shape.cameras = cameras;
         let spec = DatasetSpec {
             fps: shape.fps,
             robot_type: Some("agibot_g1".into()),
-            features: vec![
+            features: [
                 vector(STATE_KEY, shape.state_names()),
                 vector(ACTION_KEY, shape.action_names()),
-            ],
+            ]
+            .into_iter()
+            .chain(shape.cameras.iter().map(|c| FeatureSpec {
+                key: format!("{IMAGES_PREFIX}{}", c.name),
+                dtype: DType::Image,
+                shape: c.dims.to_vec(),
+                names: Some(vec!["height".into(), "width".into(), "channels".into()]),
+            }))
+            .collect(),
             tasks,
             num_episodes: items.len(),
             num_frames,
@@ -368,11 +386,12 @@ impl Hdf5Source {
         self.format
     }
 
-    /// Every file the source reads (the HDF5 files, and AgiBot World's `task_info/` lists).
+    /// Every file the source reads (the HDF5 files, and AgiBot World's `task_info/` lists and
+    /// camera videos).
     pub fn files(&self) -> Vec<PathBuf> {
         match &self.layout {
             Layout::Robomimic { files, .. } => files.iter().map(|f| f.path.clone()).collect(),
-            Layout::Agibot { episodes, .. } => {
+            Layout::Agibot { episodes, shape } => {
                 let mut tasks: Vec<PathBuf> = episodes
                     .iter()
                     .map(|e| {
@@ -383,6 +402,14 @@ impl Hdf5Source {
                     .collect();
                 tasks.dedup();
                 tasks.extend(episodes.iter().map(|e| e.path.clone()));
+                for e in episodes {
+                    tasks.extend(
+                        shape
+                            .cameras
+                            .iter()
+                            .map(|c| e.videos.join(format!("{}.mp4", c.stem))),
+                    );
+                }
                 tasks
             }
         }

@@ -82,6 +82,18 @@ fn agibot_wrong_joint_count_names_the_episode_file_and_the_dataset() {
 }
 
 #[test]
+fn agibot_camera_video_shorter_than_the_episode_names_the_video_and_the_time() {
+    let root = fixtures().join("bad/agibot_short_video");
+    let err = error_of(&root);
+    let video = root.join("observations/352/648564/videos/head_color.mp4");
+    assert!(err.contains(&video.display().to_string()), "{err}");
+    assert!(
+        err.contains("timestamp") && err.contains("tolerance"),
+        "{err}"
+    );
+}
+
+#[test]
 fn agibot_missing_action_names_the_episode_file_and_the_dataset() {
     let root = fixtures().join("bad/agibot_no_gripper_action");
     let err = error_of(&root);

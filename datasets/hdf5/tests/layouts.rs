@@ -3,6 +3,8 @@
 #![allow(clippy::unwrap_used)]
 
 mod common;
+use stellar_data::Image;
+use stellar_video::psnr;
 
 use serde_json::Value;
 use stellar_data::{Episode, EpisodeSource};
@@ -268,6 +270,12 @@ fn agibot_folder_reads_tasks_by_id_episodes_by_id_and_holds_sparse_commands() {
     assert_eq!(names[13], "idx67_arm_r_joint7");
     assert_eq!(names[15], "right_gripper");
     assert_eq!(spec.feature("action").unwrap().shape, vec![16]);
+    for camera in ["head", "hand_left", "hand_right"] {
+        let f = spec
+            .feature(&format!("observation.images.{camera}"))
+            .unwrap();
+        assert_eq!(f.shape, vec![48, 64, 3], "{camera}");
+    }
     let want = expected()["agibot"].as_array().unwrap();
     let tasks: Vec<(&str, Option<&str>)> = spec
         .tasks
@@ -313,5 +321,36 @@ fn agibot_folder_reads_tasks_by_id_episodes_by_id_and_holds_sparse_commands() {
             }),
             false,
         );
+        // Every frame's camera images: the H.264 frames the ffmpeg CLI encoded from known
+        // pictures, each within 30 dB PSNR of its picture and closer to it than to the
+        // pictures before and after it.
+        let cameras = w["cameras"].as_object().unwrap();
+        assert_eq!(cameras.len(), 3);
+        for (stem, c) in cameras {
+            let name = stem.strip_suffix("_color").unwrap();
+            let (h, wd) = (
+                c["height"].as_u64().unwrap() as usize,
+                c["width"].as_u64().unwrap() as usize,
+            );
+            let raw = std::fs::read(c["frames"].as_str().unwrap()).unwrap();
+            let pictures: Vec<Image> = raw
+                .chunks(h * wd * 3)
+                .map(|b| Image::new(h, wd, 3, b.to_vec()).unwrap())
+                .collect();
+            assert_eq!(pictures.len(), ep.frames.len());
+            for (i, frame) in ep.frames.iter().enumerate() {
+                let got = &frame.images[name];
+                let own = psnr(got, &pictures[i]);
+                assert!(own >= 30.0, "{stem} frame {i}: {own:.1} dB");
+                for j in [i.wrapping_sub(1), i + 1] {
+                    if let Some(other) = pictures.get(j) {
+                        assert!(
+                            own > psnr(got, other),
+                            "{stem} frame {i} is nearer frame {j}"
+                        );
+                    }
+                }
+            }
+        }
     }
 }
