@@ -6,6 +6,11 @@
 //! process 0, which alone writes the report folder. The other processes ("peers") encode their
 //! episodes and summarise their slices of the memoVB batches; the differential `memo_stats`
 //! collection sums the statistics from all of them.
+//!
+//! Stop a cluster at process 0: SIGINT / SIGTERM there ends the stream after the last complete
+//! checkpoint, and every process with it. A peer that dies takes the cluster down (timely's
+//! links between processes are TCP connections), and process 0 exits with an error; its last
+//! checkpoint stands, and the same commands with `--resume` on process 0 go on from it.
 
 use std::path::{Path, PathBuf};
 

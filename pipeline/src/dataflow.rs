@@ -271,8 +271,23 @@ where
         );
     })
     .map_err(|e| anyhow::anyhow!("starting timely: {e}"))?;
-    for result in guards.join() {
-        result.map_err(|e| anyhow::anyhow!("a timely worker failed: {e}"))?;
+    // Dropping the guards joins timely's network threads, which panic when a process of the
+    // cluster went away: that becomes an error (the last checkpoint stands).
+    let joined = std::panic::catch_unwind(std::panic::AssertUnwindSafe(move || {
+        guards
+            .join()
+            .into_iter()
+            .collect::<Result<Vec<()>, String>>()
+    }));
+    match joined {
+        Ok(Ok(_)) => {}
+        Ok(Err(e)) => anyhow::bail!("a timely worker failed: {e}"),
+        Err(_) if cluster.processes() > 1 => anyhow::bail!(
+            "the timely cluster lost a process (a peer exited or its connection closed); the \
+             last complete checkpoint stands, and the same commands with --resume on process 0 \
+             go on from it"
+        ),
+        Err(_) => anyhow::bail!("a timely worker panicked"),
     }
     let mut done: Vec<TaskDone> = messages(&done_rx).into_iter().map(|(_, d)| d).collect();
     done.sort_by_key(|d| d.stage);

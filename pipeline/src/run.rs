@@ -424,8 +424,9 @@ pub fn run_one(
     } else if let Some(n) = exp.follow {
         let feed = FollowDataset::new(exp.dataset.clone(), n).with_holdout(holdout);
         run_continual(spec, Arc::new(feed), sinks, exp.workers, &exp.cluster)?
-    } else if done.len() == tasks.len() {
-        // Every task is in the checkpoint: nothing to learn, R comes from it.
+    } else if done.len() == tasks.len() && exp.cluster.processes() == 1 {
+        // Every task is in the checkpoint: nothing to learn, R comes from it. (A cluster still
+        // starts, so that its peers learn that the stream is over.)
         RunOutcome {
             stages: done,
             ..RunOutcome::default()

@@ -439,3 +439,51 @@ fn follow_refuses_the_multitask_bound_and_a_second_run_on_the_same_folder() {
         "a stopped follower exits cleanly"
     );
 }
+
+#[test]
+fn a_cluster_that_loses_a_peer_ends_with_an_error_and_keeps_its_checkpoint() {
+    use std::io::BufRead;
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path());
+    let data = dir.path().join("data");
+    export(&data, &TASKS[..3], false);
+    let hosts = dir.path().join("hosts");
+    std::fs::write(
+        &hosts,
+        format!("127.0.0.1:{}\n127.0.0.1:{}\n", free_port(), free_port()),
+    )
+    .unwrap();
+    let flags = |p: &'static str| ["-n", "2", "-p", p, "--hostfile", hosts.to_str().unwrap()];
+    let mut peer = run(&data, &cfg, &dir.path().join("peer"), &flags("1"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let out = dir.path().join("lead");
+    let mut lead = run(&data, &cfg, &out, &flags("0"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Once process 0 has learned its first task, the peer dies (SIGKILL).
+    let mut log = String::new();
+    for line in std::io::BufReader::new(lead.stderr.take().unwrap()).lines() {
+        let line = line.unwrap();
+        if line.contains("learned \"") && peer.try_wait().unwrap().is_none() {
+            peer.kill().unwrap();
+            peer.wait().unwrap();
+        }
+        log.push_str(&line);
+        log.push('\n');
+    }
+    let status = wait(lead, Duration::from_secs(300), "process 0").status;
+    assert!(!status.success(), "{log}");
+    assert!(log.contains("lost a process"), "{log}");
+    assert_eq!(
+        std::fs::read_to_string(out.join("checkpoints/t_stellar_seed0/latest"))
+            .unwrap()
+            .trim(),
+        "task_0",
+        "the first task's checkpoint stands"
+    );
+}
