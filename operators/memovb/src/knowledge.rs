@@ -258,7 +258,7 @@ impl<'scope> FitKnowledge<'scope> for Stream<'scope, TaskRound, Vec<RoundLatents
     }
 }
 
-/// The `fit` operator: (statistics changes, round meta, failures).
+/// The `fit` operator: (the slices to summarise, round meta, failures).
 #[allow(clippy::type_complexity)]
 fn fit<'scope>(
     latents: Stream<'scope, TaskRound, Vec<RoundLatents>>,
@@ -272,11 +272,10 @@ fn fit<'scope>(
     let mut builder = OperatorBuilder::new(format!("Fit: {name}"), latents.scope());
     // The latents arrive on the worker that trains; the statistics are sharded from here.
     let mut input = builder.new_input(latents, Pipeline);
-    let (stats_out, stats) = builder.new_output::<Vec<SliceWork>>();
+    let (work_out, work) = builder.new_output::<Vec<SliceWork>>();
     let (meta_out, meta) = builder.new_output::<Vec<RoundMeta>>();
     let (fail_out, failures) = builder.new_output::<Vec<KnowledgeFailure>>();
-    let mut stats_out =
-        OutputBuilder::<_, CapacityContainerBuilder<Vec<SliceWork>>>::from(stats_out);
+    let mut work_out = OutputBuilder::<_, CapacityContainerBuilder<Vec<SliceWork>>>::from(work_out);
     let mut meta_out = OutputBuilder::<_, CapacityContainerBuilder<Vec<RoundMeta>>>::from(meta_out);
     let mut fail_out =
         OutputBuilder::<_, CapacityContainerBuilder<Vec<KnowledgeFailure>>>::from(fail_out);
@@ -285,7 +284,7 @@ fn fit<'scope>(
     let mut sent: Vec<(Array2<f64>, Array2<f64>, usize)> = Vec::new();
     builder.build(move |_capabilities| {
         move |_frontiers| {
-            let mut stats_s = stats_out.activate();
+            let mut work_s = work_out.activate();
             let mut meta_s = meta_out.activate();
             let mut fail_s = fail_out.activate();
             input.for_each_stamp(|cap, data| {
@@ -347,8 +346,8 @@ fn fit<'scope>(
                             });
                         match result {
                             Ok((round, work, state)) => {
-                                let work_cap = cap.delayed(&time, stats_s.output_index());
-                                stats_s.session(&work_cap).give_iterator(work.into_iter());
+                                let work_cap = cap.delayed(&time, work_s.output_index());
+                                work_s.session(&work_cap).give_iterator(work.into_iter());
                                 let meta_cap = cap.delayed(&time, meta_s.output_index());
                                 meta_s.session(&meta_cap).give(RoundMeta {
                                     task,
@@ -376,5 +375,5 @@ fn fit<'scope>(
             });
         }
     });
-    (stats, meta, failures)
+    (work, meta, failures)
 }

@@ -4,10 +4,10 @@
 
 use std::collections::BTreeMap;
 
-use stellar_knowledge::{DpmmModel, KnowledgeConfig, KnowledgeSnapshot, MemoVb, Prior, Summary};
+use stellar_knowledge::{DpmmModel, KnowledgeConfig, KnowledgeSnapshot, MemoVb, Prior};
 
 use crate::error::Result;
-use crate::fixed::{StatKey, decode, encode};
+use crate::fixed::{StatKey, decode};
 use crate::summarize::{slices_of, summarize_slice};
 
 /// The fixed-point sum of every memoized batch's statistics of `memo`, slice by slice as the
@@ -24,14 +24,6 @@ pub fn exact_total(memo: &MemoVb) -> Result<BTreeMap<StatKey, i128>> {
     }
     total.retain(|_, v| *v != 0);
     Ok(total)
-}
-
-/// Adds `sign` times `ss`'s fixed-point statistics into `total`.
-pub fn add_summary(total: &mut BTreeMap<StatKey, i128>, ss: &Summary, sign: i128) -> Result<()> {
-    for (key, v) in encode(ss)? {
-        *total.entry(key).or_insert(0) += sign * v;
-    }
-    Ok(())
 }
 
 /// The versioned snapshot of the DP mixture whose global statistics are `total` (K at least
