@@ -5,8 +5,7 @@
 //! MCAP recording written by rosbags (`datasets/mcap/tests/fixtures/`).
 #![allow(clippy::unwrap_used)]
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
 
 use serde_json::Value;
 use stellar_data::Image;
@@ -14,79 +13,16 @@ use stellar_lerobot::LeRobotDataset;
 use stellar_report::{Measure, read_csv};
 
 mod common;
-use common::TINY_CONFIG as CONFIG;
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
+use common::{
+    TINY_CONFIG as CONFIG, repo, run_er, stellar_with as stellar, text, write_hdf5_fixtures,
+};
 
 /// Writes the fixtures with h5py into `dir`: LIBERO files of 4 demonstrations (128 x 128
 /// cameras), an AgiBot World folder of 2 tasks x 4 episodes (three 64 x 48 H.264 cameras
 /// each, written by the ffmpeg CLI).
 fn write_fixtures(dir: &Path) -> Value {
-    let env = Command::new("bash")
-        .arg(repo().join("scripts/hdf5-env.sh"))
-        .output()
-        .unwrap();
-    assert!(
-        env.status.success(),
-        "{}",
-        String::from_utf8_lossy(&env.stderr)
-    );
-    let python = String::from_utf8_lossy(&env.stdout).trim().to_string();
-    let out = Command::new(python)
-        .arg(repo().join("datasets/hdf5/python/write_fixtures.py"))
-        .arg(dir)
-        .args(["--demos", "4", "--frames", "16"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    write_hdf5_fixtures(dir, &["--demos", "4", "--frames", "16"]);
     serde_json::from_str(&std::fs::read_to_string(dir.join("expected.json")).unwrap()).unwrap()
-}
-
-fn stellar(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_stellar"))
-        .current_dir(repo())
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn text(out: &Output) -> String {
-    format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    )
-}
-
-fn run(data: &Path, config: &Path, out: &Path) -> Output {
-    let (data, config, out) = (
-        data.display().to_string(),
-        config.display().to_string(),
-        out.display().to_string(),
-    );
-    stellar(&[
-        "run",
-        "--dataset",
-        &data,
-        "--config",
-        &config,
-        "--variants",
-        "er",
-        "--seeds",
-        "0",
-        "--out",
-        &out,
-        "--rerun",
-        "none",
-        "--eval",
-        "offline",
-    ])
 }
 
 /// The run learned both tasks and scored them by action error on held-out episodes.
@@ -113,7 +49,7 @@ fn a_libero_hdf5_folder_trains_through_stellar_run_with_offline_evaluation() {
     std::fs::write(&config, CONFIG).unwrap();
     let data = dir.path().join("libero");
     let out = dir.path().join("out");
-    let o = run(&data, &config, &out);
+    let o = run_er(&data, &config, &out, "offline");
     let log = text(&o);
     assert!(o.status.success(), "{log}");
     assert!(log.contains("importing"), "{log}");
@@ -166,7 +102,7 @@ fn a_libero_hdf5_folder_trains_through_stellar_run_with_offline_evaluation() {
     }
 
     // A second run with the same --out reuses the import.
-    let again = run(&data, &config, &out);
+    let again = run_er(&data, &config, &out, "offline");
     let log = text(&again);
     assert!(again.status.success(), "{log}");
     assert!(!log.contains("importing"), "{log}");
@@ -180,7 +116,7 @@ fn an_agibot_world_folder_with_cameras_trains_through_stellar_run_and_imports_to
     std::fs::write(&config, CONFIG).unwrap();
     let data = dir.path().join("agibot");
     let out = dir.path().join("out");
-    let o = run(&data, &config, &out);
+    let o = run_er(&data, &config, &out, "offline");
     let log = text(&o);
     assert!(o.status.success(), "{log}");
     assert_offline_report(&out, &log);

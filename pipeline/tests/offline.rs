@@ -4,8 +4,7 @@
 //! knows every task; a task too small to hold episodes out is refused, naming it.
 #![allow(clippy::unwrap_used)]
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
 
 use stellar::feed::{DatasetTasks, TaskFeed, held_out_episodes};
 use stellar_lerobot::LeRobotDataset;
@@ -13,54 +12,13 @@ use stellar_report::{Measure, read_csv};
 use stellar_sim::{ExportConfig, export_demos};
 
 mod common;
-use common::TINY_CONFIG as CONFIG;
-
-fn stellar(args: &[&str]) -> Output {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_stellar"));
-    if let Some(dir) = std::env::var_os("CARGO_MANIFEST_DIR") {
-        cmd.current_dir(PathBuf::from(dir).join(".."));
-    }
-    cmd.args(args).output().unwrap()
-}
-
-fn text(out: &Output) -> String {
-    format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    )
-}
+use common::{TINY_CONFIG as CONFIG, run_er as run, text};
 
 fn export(data: &Path, episodes: usize) {
     let mut export = ExportConfig::cw10(data, episodes);
     export.tasks = vec!["drawer-close-v3".into(), "reach-v3".into()];
     export.sim.cameras = Vec::new();
     export_demos(&export, &mut |_| {}).unwrap();
-}
-
-fn run(data: &Path, config: &Path, out: &Path, eval: &str) -> Output {
-    let (data, config, out) = (
-        data.display().to_string(),
-        config.display().to_string(),
-        out.display().to_string(),
-    );
-    stellar(&[
-        "run",
-        "--dataset",
-        &data,
-        "--config",
-        &config,
-        "--variants",
-        "er",
-        "--seeds",
-        "0",
-        "--out",
-        &out,
-        "--rerun",
-        "none",
-        "--eval",
-        eval,
-    ])
 }
 
 #[test]

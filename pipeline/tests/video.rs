@@ -5,60 +5,16 @@
 //! PNG import of the same data and trains through `stellar run --eval offline`.
 #![allow(clippy::unwrap_used)]
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
 
 use stellar_data::Episode;
 use stellar_lerobot::LeRobotDataset;
 use stellar_video::psnr;
 
 mod common;
-use common::TINY_CONFIG as CONFIG;
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn stellar(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_stellar"))
-        .current_dir(repo())
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn text(out: &Output) -> String {
-    format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    )
-}
-
-fn run(data: &Path, config: &Path, out: &Path, eval: &str) -> Output {
-    let (data, config, out) = (
-        data.display().to_string(),
-        config.display().to_string(),
-        out.display().to_string(),
-    );
-    stellar(&[
-        "run",
-        "--dataset",
-        &data,
-        "--config",
-        &config,
-        "--variants",
-        "er",
-        "--seeds",
-        "0",
-        "--out",
-        &out,
-        "--rerun",
-        "none",
-        "--eval",
-        eval,
-    ])
-}
+use common::{
+    TINY_CONFIG as CONFIG, repo, run_er as run, stellar_with as stellar, text, write_hdf5_fixtures,
+};
 
 /// The first task's checkpoint holds a camera encoder (`resnet_*` tensors) and names `camera`
 /// in its embedded configuration: the network read images, not the state alone.
@@ -97,26 +53,9 @@ fn a_lerobot_dataset_with_av1_cameras_trains_through_stellar_run() {
 
 /// Writes LIBERO fixtures with h5py into `dir` (the `libero/` folder: 128 x 128 cameras).
 fn write_fixtures(dir: &Path) {
-    let env = Command::new("bash")
-        .arg(repo().join("scripts/hdf5-env.sh"))
-        .output()
-        .unwrap();
-    assert!(
-        env.status.success(),
-        "{}",
-        String::from_utf8_lossy(&env.stderr)
-    );
-    let python = String::from_utf8_lossy(&env.stdout).trim().to_string();
-    let out = Command::new(python)
-        .arg(repo().join("datasets/hdf5/python/write_fixtures.py"))
-        .arg(dir)
-        .args(["--demos", "4", "--frames", "12", "--image-size", "64"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    write_hdf5_fixtures(
+        dir,
+        &["--demos", "4", "--frames", "12", "--image-size", "64"],
     );
 }
 

@@ -24,11 +24,79 @@ max_steps = 20
 holdout = 0.25
 "#;
 
+/// The workspace root.
+pub fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
 /// The `stellar` binary, run from the workspace root (where it finds the simulator server).
 pub fn stellar() -> Command {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_stellar"));
-    cmd.current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join(".."));
+    cmd.current_dir(repo());
     cmd
+}
+
+/// `stellar` with `args`, run to its end.
+pub fn stellar_with(args: &[&str]) -> Output {
+    stellar().args(args).output().unwrap()
+}
+
+/// Stdout, then stderr.
+pub fn text(out: &Output) -> String {
+    format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
+}
+
+/// `stellar run` of ER, seed 0, on `data` with `config` into `out`, evaluated by `eval`
+/// (`sim`, `offline`, `none` or `auto`), without Rerun.
+pub fn run_er(data: &Path, config: &Path, out: &Path, eval: &str) -> Output {
+    let (data, config, out) = (s(data), s(config), s(out));
+    stellar_with(&[
+        "run",
+        "--dataset",
+        &data,
+        "--config",
+        &config,
+        "--variants",
+        "er",
+        "--seeds",
+        "0",
+        "--out",
+        &out,
+        "--rerun",
+        "none",
+        "--eval",
+        eval,
+    ])
+}
+
+/// Runs `datasets/hdf5/python/write_fixtures.py` into `dir` with `args`, in the h5py
+/// environment `scripts/hdf5-env.sh` sets up.
+pub fn write_hdf5_fixtures(dir: &Path, args: &[&str]) {
+    let env = Command::new("bash")
+        .arg(repo().join("scripts/hdf5-env.sh"))
+        .output()
+        .unwrap();
+    assert!(
+        env.status.success(),
+        "{}",
+        String::from_utf8_lossy(&env.stderr)
+    );
+    let python = String::from_utf8_lossy(&env.stdout).trim().to_string();
+    let out = Command::new(python)
+        .arg(repo().join("datasets/hdf5/python/write_fixtures.py"))
+        .arg(dir)
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 /// A path as an argument.
@@ -38,11 +106,7 @@ pub fn s(p: &Path) -> String {
 
 /// Stdout and stderr of a command that must have succeeded (else both, in the panic).
 pub fn ok(out: Output, what: &str) -> String {
-    let text = format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let text = text(&out);
     assert!(out.status.success(), "{what} failed:\n{text}");
     text
 }

@@ -6,6 +6,8 @@
 use std::path::Path;
 use std::sync::Once;
 
+use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
@@ -28,6 +30,28 @@ fn plot_error(path: &Path, e: impl std::fmt::Display) -> Error {
         origin: path.display().to_string(),
         message: format!("drawing the plot failed: {e}"),
     }
+}
+
+/// A chart over two `f64` axes on a bitmap.
+type Chart<'a> = ChartContext<'a, BitMapBackend<'a>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// Draws the chart's legend at `position` (on a translucent white box) and writes `root` to
+/// `path`.
+fn legend_and_write(
+    chart: &mut Chart<'_>,
+    root: &DrawingArea<BitMapBackend<'_>, Shift>,
+    position: SeriesLabelPosition,
+    path: &Path,
+) -> Result<()> {
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(position)
+        .draw()
+        .map_err(|e| plot_error(path, e))?;
+    root.present().map_err(|e| plot_error(path, e))?;
+    Ok(())
 }
 
 /// `text` cut to `max` characters with an ellipsis (instructions make long labels).
@@ -197,15 +221,7 @@ pub fn plot_success_curves(r: &SuccessMatrix, title: &str, path: &Path) -> Resul
             )
             .map_err(|e| plot_error(path, e))?;
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::LowerLeft)
-        .draw()
-        .map_err(|e| plot_error(path, e))?;
-    root.present().map_err(|e| plot_error(path, e))?;
-    Ok(())
+    legend_and_write(&mut chart, &root, SeriesLabelPosition::LowerLeft, path)
 }
 
 /// A run's pictures in `dir`: `<stem>_heatmap.png` and, unless `r` is joint (one evaluation
@@ -339,15 +355,7 @@ pub fn plot_metric_bars(rows: &[(String, MetricSummary)], title: &str, path: &Pa
             }
         }
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()
-        .map_err(|e| plot_error(path, e))?;
-    root.present().map_err(|e| plot_error(path, e))?;
-    Ok(())
+    legend_and_write(&mut chart, &root, SeriesLabelPosition::UpperRight, path)
 }
 
 /// A 2-D map of points (e.g. a t-SNE of expert activations) coloured by group, one legend
@@ -408,13 +416,5 @@ pub fn plot_embedding(
             .label(short(name, 40))
             .legend(move |(x, y)| Circle::new((x + 8, y), 4, colour.filled()));
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()
-        .map_err(|e| plot_error(path, e))?;
-    root.present().map_err(|e| plot_error(path, e))?;
-    Ok(())
+    legend_and_write(&mut chart, &root, SeriesLabelPosition::UpperRight, path)
 }
