@@ -3,7 +3,9 @@
 //!
 //! Worker 0 alone asks the feed what comes next and broadcasts its decisions (where the stream
 //! starts, each task, its end) to every worker of every process through a small control
-//! dataflow, so that all of them feed the same tasks in the same order.
+//! dataflow, so that all of them feed the same tasks in the same order. A worker whose process
+//! was told to stop (SIGINT, SIGTERM) asks worker 0 through the same dataflow, so stopping any
+//! process of a cluster stops all of them at the last checkpoint.
 
 use std::cell::RefCell;
 use std::rc::Rc;
@@ -19,7 +21,7 @@ use timely::dataflow::{InputHandle, ProbeHandle};
 
 use crate::feed::{FeedPoll, TaskFeed};
 
-/// What worker 0 decided about the stream.
+/// What worker 0 decided about the stream, or a worker's request to stop it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 enum Decision {
     /// The stream position of the first task (the tasks before it are in the checkpoint).
@@ -28,6 +30,8 @@ enum Decision {
     Task(Task),
     /// No task comes after the ones decided.
     End,
+    /// The process of this worker (its index) was told to stop.
+    StopRequested(usize),
 }
 
 /// The decisions one worker has received, in order.
@@ -36,6 +40,8 @@ struct Decided {
     first: Option<usize>,
     tasks: Vec<Task>,
     ended: bool,
+    /// The first worker that asked to stop.
+    stop_requested_by: Option<usize>,
 }
 
 impl Decided {
@@ -44,6 +50,9 @@ impl Decided {
             Decision::Start(first) => self.first = Some(first),
             Decision::Task(task) => self.tasks.push(task),
             Decision::End => self.ended = true,
+            Decision::StopRequested(worker) => {
+                self.stop_requested_by.get_or_insert(worker);
+            }
         }
     }
 }
@@ -74,16 +83,14 @@ pub(crate) fn feed_tasks<F: TaskFeed + ?Sized>(
             .broadcast()
             .inspect(move |d| sink.borrow_mut().apply(d.clone()));
     });
-    // Only worker 0 decides; the others' control inputs close at once.
-    let mut control = if index == 0 {
+    // Only worker 0 decides; the others keep their control inputs to ask for a stop, and
+    // close them when the stream has ended.
+    if index == 0 {
         control.send(Decision::Start(first));
         control.flush();
-        Some(control)
-    } else {
-        // Shadowing would keep the handle (and the control dataflow) open to the end.
-        drop(control);
-        None
-    };
+    }
+    let mut control = Some(control);
+    let mut asked_to_stop = false;
     // Tasks worker 0 has decided (it decides one more once it has fed them all).
     let mut sent = 0;
     let mut next: Option<usize> = None;
@@ -91,7 +98,22 @@ pub(crate) fn feed_tasks<F: TaskFeed + ?Sized>(
     // An open stream can wait long for its next task: say so once per task.
     let mut announced = None;
     loop {
-        if let Some(handle) = control.as_mut() {
+        if index != 0 {
+            if let Some(handle) = control.as_mut().filter(|_| !asked_to_stop) {
+                if stop.load(Ordering::SeqCst) {
+                    handle.send(Decision::StopRequested(index));
+                    handle.flush();
+                    asked_to_stop = true;
+                }
+            }
+        } else if let Some(handle) = control.as_mut() {
+            let requested_by = decided.borrow().stop_requested_by;
+            if let Some(by) = requested_by.filter(|_| !stop.load(Ordering::SeqCst)) {
+                // Another process was told to stop: this one stops as if told itself, so the
+                // report and the exit status say the run did not finish.
+                eprintln!("worker {by} was told to stop: stopping the cluster");
+                stop.store(true, Ordering::SeqCst);
+            }
             if stop.load(Ordering::SeqCst) {
                 halt.store(true, Ordering::SeqCst);
             }
@@ -178,6 +200,7 @@ pub(crate) fn feed_tasks<F: TaskFeed + ?Sized>(
         }
     }
     // Closing the inputs lets the frontier pass the last task; then drain the graph.
+    drop(control);
     episodes_in.close();
     tasks_in.close();
     while worker.step_or_park(idle) {}

@@ -8,7 +8,8 @@
 //! policy weights and replay buffer (tensor digests), and the same knowledge space, byte for
 //! byte; so do a followed run killed after its second task and resumed (`--follow --resume`)
 //! and the batch run on a timely cluster of 2 processes on loopback, to which both processes
-//! contributed memo_stats summaries.
+//! contributed memo_stats summaries. A cluster that loses a peer ends with an error; one whose
+//! peer is told to stop (SIGTERM) stops as a whole, at a checkpoint.
 #![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
@@ -440,50 +441,106 @@ fn follow_refuses_the_multitask_bound_and_a_second_run_on_the_same_folder() {
     );
 }
 
-#[test]
-fn a_cluster_that_loses_a_peer_ends_with_an_error_and_keeps_its_checkpoint() {
-    use std::io::BufRead;
-    let dir = tempfile::tempdir().unwrap();
-    let cfg = config(dir.path());
-    let data = dir.path().join("data");
+/// A batch run on a 2-process loopback cluster over three tasks: process 1 (started, its
+/// output in `dir/peer.log`) and process 0 (its stderr piped), which writes to `dir/lead`.
+fn cluster_of_two(dir: &Path) -> (Child, Child) {
+    let cfg = config(dir);
+    let data = dir.join("data");
     export(&data, &TASKS[..3], false);
-    let hosts = dir.path().join("hosts");
+    let hosts = dir.join("hosts");
     std::fs::write(
         &hosts,
         format!("127.0.0.1:{}\n127.0.0.1:{}\n", free_port(), free_port()),
     )
     .unwrap();
     let flags = |p: &'static str| ["-n", "2", "-p", p, "--hostfile", hosts.to_str().unwrap()];
-    let mut peer = run(&data, &cfg, &dir.path().join("peer"), &flags("1"))
+    let peer_log = std::fs::File::create(dir.join("peer.log")).unwrap();
+    let peer = run(&data, &cfg, &dir.join("peer"), &flags("1"))
         .stdout(Stdio::null())
-        .stderr(Stdio::null())
+        .stderr(peer_log)
         .spawn()
         .unwrap();
-    let out = dir.path().join("lead");
-    let mut lead = run(&data, &cfg, &out, &flags("0"))
+    let lead = run(&data, &cfg, &dir.join("lead"), &flags("0"))
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    // Once process 0 has learned its first task, the peer dies (SIGKILL).
+    (peer, lead)
+}
+
+/// Reads process 0's stderr to its end; `on_learned` runs at each task it learned.
+fn lead_log(lead: &mut Child, mut on_learned: impl FnMut()) -> String {
+    use std::io::BufRead;
     let mut log = String::new();
     for line in std::io::BufReader::new(lead.stderr.take().unwrap()).lines() {
         let line = line.unwrap();
-        if line.contains("learned \"") && peer.try_wait().unwrap().is_none() {
-            peer.kill().unwrap();
-            peer.wait().unwrap();
+        if line.contains("learned \"") {
+            on_learned();
         }
         log.push_str(&line);
         log.push('\n');
     }
+    log
+}
+
+fn latest_checkpoint(out: &Path) -> String {
+    std::fs::read_to_string(out.join("checkpoints/t_stellar_seed0/latest"))
+        .unwrap()
+        .trim()
+        .to_string()
+}
+
+#[test]
+fn a_cluster_that_loses_a_peer_ends_with_an_error_and_keeps_its_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut peer, mut lead) = cluster_of_two(dir.path());
+    // Once process 0 has learned its first task, the peer dies (SIGKILL).
+    let log = lead_log(&mut lead, || {
+        if peer.try_wait().unwrap().is_none() {
+            peer.kill().unwrap();
+            peer.wait().unwrap();
+        }
+    });
     let status = wait(lead, Duration::from_secs(300), "process 0").status;
     assert!(!status.success(), "{log}");
     assert!(log.contains("lost a process"), "{log}");
     assert_eq!(
-        std::fs::read_to_string(out.join("checkpoints/t_stellar_seed0/latest"))
-            .unwrap()
-            .trim(),
+        latest_checkpoint(&dir.path().join("lead")),
         "task_0",
         "the first task's checkpoint stands"
+    );
+}
+
+#[test]
+fn sigterm_to_a_peer_stops_the_whole_cluster_at_a_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let (peer, mut lead) = cluster_of_two(dir.path());
+    let pid = peer.id().to_string();
+    // Once process 0 has learned its first task, the peer is told to stop (SIGTERM, once).
+    let mut told = false;
+    let log = lead_log(&mut lead, || {
+        if !told {
+            Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+            told = true;
+        }
+    });
+    let status = wait(lead, Duration::from_secs(300), "process 0").status;
+    let peer_status = wait(peer, Duration::from_secs(60), "process 1").status;
+    let peer_log = std::fs::read_to_string(dir.path().join("peer.log")).unwrap();
+    assert!(
+        log.contains("was told to stop: stopping the cluster"),
+        "{log}"
+    );
+    // Both exit non-zero, saying the run did not finish, without a panic.
+    assert_eq!(status.code(), Some(1), "{log}");
+    assert!(log.contains("stopped by a signal"), "{log}");
+    assert_eq!(peer_status.code(), Some(1), "{peer_log}");
+    assert!(peer_log.contains("stopped by a signal"), "{peer_log}");
+    assert!(!log.contains("panicked") && !peer_log.contains("panicked"));
+    // Stopped before the third task, at a task's checkpoint.
+    let latest = latest_checkpoint(&dir.path().join("lead"));
+    assert!(
+        ["task_0", "task_1"].contains(&latest.as_str()),
+        "{latest}\n{log}"
     );
 }

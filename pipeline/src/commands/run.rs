@@ -168,6 +168,14 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     // signal by design.
     let interrupted = !args.follow && exp.stop.load(std::sync::atomic::Ordering::SeqCst);
     if !exp.cluster.leads() {
+        if interrupted {
+            anyhow::bail!(
+                "process {} of {}: stopped by a signal; the cluster stopped with it, and \
+                 process 0's `--resume` continues from its last checkpoint",
+                exp.cluster.process,
+                exp.cluster.processes()
+            );
+        }
         println!(
             "process {} of {}: done (process 0 writes the report)",
             exp.cluster.process,
