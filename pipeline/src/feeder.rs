@@ -99,12 +99,13 @@ pub(crate) fn feed_tasks<F: TaskFeed + ?Sized>(
     let mut announced = None;
     loop {
         if index != 0 {
-            if let Some(handle) = control.as_mut().filter(|_| !asked_to_stop) {
-                if stop.load(Ordering::SeqCst) {
-                    handle.send(Decision::StopRequested(index));
-                    handle.flush();
-                    asked_to_stop = true;
-                }
+            if let Some(handle) = control
+                .as_mut()
+                .filter(|_| !asked_to_stop && stop.load(Ordering::SeqCst))
+            {
+                handle.send(Decision::StopRequested(index));
+                handle.flush();
+                asked_to_stop = true;
             }
         } else if let Some(handle) = control.as_mut() {
             let requested_by = decided.borrow().stop_requested_by;
