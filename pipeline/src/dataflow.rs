@@ -239,7 +239,7 @@ where
                 &sinks,
                 &done_before_w,
                 initial_knowledge,
-                (&train.done, &train.checkpoints),
+                (&train.done, &train.checkpoints, &train.steps),
                 &replay.saved,
                 &updates,
             );

@@ -9,9 +9,9 @@ use stellar_data::Task;
 use stellar_eval::{EvalMode, OfflineScorer, Scorer, SimScorer};
 use stellar_lerobot::LeRobotDataset;
 use stellar_report::{
-    ClMetrics, Measure, MetricIntervals, MetricSummary, RunSamples, SuccessMatrix,
+    ClMetrics, LossLog, Measure, MetricIntervals, MetricSummary, RunSamples, SuccessMatrix,
     bootstrap_metrics, differences_markdown, matrix_markdown, metrics_csv, metrics_markdown,
-    paired_difference, plot_metric_bars, plot_run, write_csv,
+    paired_difference, plot_losses, plot_metric_bars, plot_run, read_losses, write_csv,
 };
 use stellar_rerun::SinkTarget;
 use stellar_sim::{SimBackend, SimClient};
@@ -372,6 +372,36 @@ pub fn run_one(
             ),
         );
     }
+    let losses = if lead {
+        let path = exp.out.join(format!(
+            "losses_{}_seed{}.csv",
+            cfg.variant.slug(),
+            cfg.seed
+        ));
+        // A resumed run keeps the rows before its checkpoint and takes the later steps again.
+        let resume_at = resume_from.as_ref().map(|r| {
+            r.manifest
+                .in_task
+                .as_ref()
+                .map_or((r.stages.len(), 0), |t| (t.stage, t.progress.next_step))
+        });
+        let log = match (start, resume_at) {
+            (_, None) => LossLog::create(&path),
+            // `from` is `run_dir(earlier out, ..)`: the earlier run's log is two levels up.
+            (Start::Continue(from), Some(at)) => match from.parent().and_then(Path::parent) {
+                Some(earlier) => LossLog::continue_from(
+                    &earlier.join(path.file_name().unwrap_or_default()),
+                    &path,
+                    at,
+                ),
+                None => LossLog::create(&path),
+            },
+            (_, Some(at)) => LossLog::resume(&path, at),
+        };
+        Some(Mutex::new(log?))
+    } else {
+        None
+    };
     let spec = Arc::new(RunSpec {
         chunk: cfg.model.chunk as usize,
         policy: policy_cfg,
@@ -398,6 +428,7 @@ pub fn run_one(
         // The multitask bound has one pooled stage and no task boundary to resume at.
         checkpoints: (!multitask && lead).then_some(checkpoints),
         rerun: run_log.clone(),
+        losses,
         progress: Progress {
             bars: bars.clone(),
             label: label.clone(),
@@ -440,6 +471,9 @@ pub fn run_one(
         run_continual(spec, Arc::new(feed), sinks, exp.workers, &exp.cluster)?
     };
     close_run_log(run_log, bars);
+    if lead {
+        plot_loss_log(&exp.out, cfg, steps_per_task, &label, bars);
+    }
     if !lead {
         say(
             bars,
@@ -631,6 +665,29 @@ fn summarized_line(label: &str, outcome: &RunOutcome, threads: usize) -> String 
 }
 
 /// Flushes and closes the run's recording; a failure (a viewer that went away) only warns.
+/// Draws `losses_<variant>_seed<seed>.png` from the run's loss log; a log that cannot be
+/// drawn is said, not an error (the run's results stand).
+fn plot_loss_log(
+    out: &Path,
+    cfg: &StellarConfig,
+    steps_per_task: usize,
+    label: &str,
+    bars: &MultiProgress,
+) {
+    let stem = format!("losses_{}_seed{}", cfg.variant.slug(), cfg.seed);
+    let drawn = read_losses(&out.join(format!("{stem}.csv"))).and_then(|rows| {
+        plot_losses(
+            &rows,
+            steps_per_task,
+            &format!("{label}: training loss"),
+            &out.join(format!("{stem}.png")),
+        )
+    });
+    if let Err(e) = drawn {
+        say(bars, format!("{label}: no loss curves: {e}"));
+    }
+}
+
 fn close_run_log(log: Option<SharedRunLog>, bars: &MultiProgress) {
     let Some(log) = log else { return };
     let closed = match log.lock() {

@@ -1,9 +1,10 @@
-//! The dataflow's sink operators: the checkpoint writer, the Rerun recording and the progress
-//! display. Each consumes streams of the graph; none feeds anything back.
+//! The dataflow's sink operators: the checkpoint writer (with the loss log), the Rerun
+//! recording and the progress display. Each consumes streams of the graph; none feeds anything
+//! back.
 
 use std::collections::BTreeMap;
 use std::ops::Range;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use stellar_data::{TaskRound, position_of, task_round};
@@ -11,7 +12,7 @@ use stellar_eval::EvalRow;
 use stellar_knowledge::{MemoVbState, SkillState};
 use stellar_memovb::KnowledgeUpdate;
 use stellar_replay::ReplaySaved;
-use stellar_report::Measure;
+use stellar_report::{LossLog, LossRow, Measure};
 use stellar_trainer::{StepLog, TaskCheckpoint, TaskDone};
 use timely::container::CapacityContainerBuilder;
 use timely::dataflow::Stream;
@@ -32,6 +33,8 @@ pub struct Sinks {
     pub checkpoints: Option<Checkpointer>,
     /// The run's Rerun recording.
     pub rerun: Option<SharedRunLog>,
+    /// The run's loss log (`losses_<variant>_seed<seed>.csv`; None on a peer process).
+    pub losses: Option<Mutex<LossLog>>,
     /// Progress bars and lines.
     pub progress: Progress,
 }
@@ -216,11 +219,30 @@ pub struct Checkpointed<'s> {
     pub failures: Stream<'s, TaskRound, Vec<StageError>>,
 }
 
-/// What the checkpoint sink takes from `train`: finished tasks, checkpoints inside tasks.
+/// What the checkpoint sink takes from `train`: finished tasks, checkpoints inside tasks,
+/// step logs.
 pub type TrainOutputs<'a, 's> = (
     &'a Stream<'s, TaskRound, Vec<TaskDone>>,
     &'a Stream<'s, TaskRound, Vec<TaskCheckpoint>>,
+    &'a Stream<'s, TaskRound, Vec<StepLog>>,
 );
+
+/// A step log as a row of the loss log, at stage `stage`.
+fn loss_row(stage: usize, s: &StepLog) -> LossRow {
+    let l = &s.loss;
+    LossRow {
+        stage,
+        task: s.task,
+        step: s.step,
+        total: l.total,
+        sm: l.sm,
+        bal: l.bal,
+        recon_lang: l.recon_lang,
+        recon_obs: l.recon_obs,
+        kl: l.kl,
+        components: s.components,
+    }
+}
 
 /// The knowledge space's state as checkpoints hold it: memoVB's and TS-Stellar's skills.
 pub type KnowledgeState = Arc<(MemoVbState, Option<SkillState>)>;
@@ -236,11 +258,16 @@ pub type KnowledgeState = Arc<(MemoVbState, Option<SkillState>)>;
 /// through the feedback edge), or, before the task's first update, the last state before the
 /// task (`initial` at the run's start). The sink writes it once the replay buffer before the
 /// task is in and the tasks before it are written.
+///
+/// It also appends the step logs to the loss log, before any checkpoint it writes in the same
+/// activation: `train` emits a step's log before a checkpoint after that step, so a
+/// checkpoint on disk always has its steps' rows on disk, and a resumed run's log cut back to
+/// its checkpoint is the uninterrupted run's.
 pub fn checkpoint_sink<'s>(
     sinks: &Arc<Sinks>,
     done_before: &[StageResult],
     initial: Option<KnowledgeState>,
-    (done, in_task): TrainOutputs<'_, 's>,
+    (done, in_task, steps): TrainOutputs<'_, 's>,
     saved: &Stream<'s, TaskRound, Vec<ReplaySaved>>,
     updates: &Stream<'s, TaskRound, Vec<KnowledgeUpdate>>,
 ) -> Checkpointed<'s> {
@@ -249,6 +276,7 @@ pub fn checkpoint_sink<'s>(
     let mut in_task_in = builder.new_input(in_task.clone(), Pipeline);
     let mut saved_in = builder.new_input(saved.clone(), Pipeline);
     let mut updates_in = builder.new_input(updates.clone(), Pipeline);
+    let mut steps_in = builder.new_input(steps.clone(), Pipeline);
     let (written_out, written) = builder.new_output::<Vec<usize>>();
     let (fail_out, failures) = builder.new_output::<Vec<StageError>>();
     let mut written_out =
@@ -267,9 +295,36 @@ pub fn checkpoint_sink<'s>(
         }
         let mut inside: Vec<(Capability<TaskRound>, TaskCheckpoint)> = Vec::new();
         let mut stopped = false;
+        let mut rows: Vec<LossRow> = Vec::new();
+        let mut losses_failed = false;
         move |frontiers| {
             let (mut written_s, mut fail_s) = (written_out.activate(), fail_out.activate());
             let ports = [written_s.output_index(), fail_s.output_index()];
+            steps_in.for_each_stamp(|cap, data| {
+                let Some(time) = cap.least().copied() else {
+                    return;
+                };
+                for batch in data {
+                    rows.extend(batch.iter().map(|s| loss_row(position_of(time), s)));
+                }
+            });
+            if let Some(losses) = sinks.losses.as_ref().filter(|_| !losses_failed)
+                && !rows.is_empty()
+            {
+                let appended = losses
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .append(&rows);
+                if let Err(e) = appended {
+                    // The log is a record, not the run: say so once and learn on.
+                    say(
+                        &sinks.progress.bars,
+                        format!("{}: the loss log stops here: {e}", sinks.progress.label),
+                    );
+                    losses_failed = true;
+                }
+            }
+            rows.clear();
             done_in.for_each_stamp(|cap, data| {
                 let Some(time) = cap.least().copied() else {
                     return;

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use stellar::checkpoint::{
     KNOWLEDGE, LATEST, MANIFEST, Manifest, OPTIMIZER, POLICY, REPLAY, SKILLS,
 };
-use stellar_report::read_csv;
+use stellar_report::{read_csv, read_losses};
 use stellar_sim::{CW10, ExportConfig, export_demos};
 
 /// Tiny sizes; one torch thread so both runs compute in the same order, bit for bit.
@@ -208,6 +208,23 @@ fn a_killed_run_resumes_to_the_same_results() {
         assert_eq!(ma.files[KNOWLEDGE], mb.files[KNOWLEDGE]);
         assert_eq!(ma.files[REPLAY], mb.files[REPLAY]);
     }
+    // Every step's losses, in order, once: the resumed run's log is the uninterrupted one's.
+    let losses = "losses_t_stellar_seed0.csv";
+    let rows = read_losses(&full.join(losses)).unwrap();
+    let at: Vec<(usize, usize)> = rows.iter().map(|r| (r.stage, r.step)).collect();
+    let expected: Vec<(usize, usize)> = (0..2).flat_map(|t| (0..16).map(move |i| (t, i))).collect();
+    assert_eq!(at, expected);
+    assert!(rows.iter().all(|r| r.total.is_finite() && r.total > 0.0));
+    assert!(
+        rows.iter().all(|r| r.components.is_some()),
+        "T-Stellar logs K"
+    );
+    assert_eq!(
+        std::fs::read(part.join(losses)).unwrap(),
+        std::fs::read(full.join(losses)).unwrap()
+    );
+    let png = std::fs::read(full.join("losses_t_stellar_seed0.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     let m = manifest(&ckpt(&part).join("task_1").join(MANIFEST));
     assert_eq!(m.tasks_done, 2);
     assert_eq!(m.rows.len(), 2);
@@ -446,6 +463,13 @@ fn runs_aborted_at_named_crash_points_resume_inside_the_task_to_the_same_results
             read_csv(&part.join(&r_file)).unwrap(),
             r_full,
             "{variant} {point}"
+        );
+        // The loss log, cut back to the checkpoint and continued, is the uninterrupted run's.
+        let losses = format!("losses_{variant}_seed0.csv");
+        assert_eq!(
+            std::fs::read_to_string(part.join(&losses)).unwrap(),
+            std::fs::read_to_string(full.join(&losses)).unwrap(),
+            "{variant} {point}: the loss log differs from the uninterrupted run's"
         );
         let (a, b) = (ckpt(&full).join("task_1"), ckpt(&part).join("task_1"));
         assert!(

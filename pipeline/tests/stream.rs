@@ -5,8 +5,8 @@
 //! learns them as they complete, and `stellar close --end` ends the stream. The batch run on
 //! the finished dataset (on 1 and on 2 workers), the followed run, and a 2-task run continued
 //! with the other 2 tasks (`stellar continue`) end with the same R (not all zeros), the same
-//! policy weights and replay buffer (tensor digests), and the same knowledge space, byte for
-//! byte; so do a followed run killed after its second task and resumed (`--follow --resume`)
+//! policy weights and replay buffer (tensor digests), the same knowledge space and the same
+//! loss log, byte for byte; so do a followed run killed after its second task and resumed (`--follow --resume`)
 //! and the batch run on a timely cluster of 2 processes on loopback, to which both processes
 //! contributed memo_stats summaries. A cluster that loses a peer ends with an error; one whose
 //! peer is told to stop (SIGTERM) stops as a whole, at a checkpoint.
@@ -111,12 +111,13 @@ fn summarized(log: &str) -> Vec<(usize, u64)> {
         .collect()
 }
 
-/// What must agree: R, and the last checkpoint's tensors and knowledge space.
+/// What must agree: R, the last checkpoint's tensors and knowledge space, and the loss log.
 #[derive(Debug, PartialEq)]
 struct Learned {
     r: String,
     tensors: String,
     knowledge: Vec<u8>,
+    losses: String,
 }
 
 fn learned(out: &Path) -> Learned {
@@ -132,6 +133,7 @@ fn learned(out: &Path) -> Learned {
         r: std::fs::read_to_string(out.join("R_t_stellar_seed0.csv")).unwrap(),
         tensors: ok(digest, "tensor_digest.py"),
         knowledge: std::fs::read(last.join("knowledge.json")).unwrap(),
+        losses: std::fs::read_to_string(out.join("losses_t_stellar_seed0.csv")).unwrap(),
     }
 }
 

@@ -24,6 +24,14 @@ pub enum Error {
         /// What is wrong, naming the row and column.
         message: String,
     },
+    /// A line of a loss log is wrong.
+    #[error("{origin}: {message}")]
+    Losses {
+        /// The file.
+        origin: String,
+        /// What is wrong, naming the line and the column.
+        message: String,
+    },
     /// Seeds disagree on the number of tasks.
     #[error("success matrices disagree on the number of tasks: {0}")]
     SeedMismatch(String),

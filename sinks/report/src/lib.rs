@@ -1,6 +1,7 @@
 //! Stellar's report sink: the continual-learning success matrix `R`, the metrics the paper
 //! reports (FWT, NBT, AUC, Final SR) with their mean and standard deviation over seeds, and
-//! renderings as CSV, markdown and PNG (heatmap of `R`, success curves).
+//! renderings as CSV, markdown and PNG (heatmap of `R`, success curves); and a run's loss log
+//! with its loss curves.
 //!
 //! ```
 //! use stellar_report::{ClMetrics, SuccessMatrix};
@@ -15,6 +16,7 @@
 mod bootstrap;
 mod csv;
 mod error;
+mod losses;
 mod matrix;
 mod measure;
 mod metrics;
@@ -27,11 +29,13 @@ pub use crate::bootstrap::{
 };
 pub use crate::csv::{parse_csv, read_csv, to_csv, write_csv};
 pub use crate::error::{Error, Result};
+pub use crate::losses::{LOSS_HEADER, LossLog, LossRow, losses_csv, read_losses};
 pub use crate::matrix::SuccessMatrix;
 pub use crate::measure::Measure;
 pub use crate::metrics::{ClMetrics, MetricSummary};
 pub use crate::plot::{
-    plot_embedding, plot_metric_bars, plot_run, plot_success_curves, plot_success_heatmap,
+    plot_embedding, plot_losses, plot_metric_bars, plot_run, plot_success_curves,
+    plot_success_heatmap,
 };
 pub use crate::render::{differences_markdown, matrix_markdown, metrics_csv, metrics_markdown};
 pub use crate::tsne::{TsneConfig, tsne};

@@ -7,7 +7,6 @@ use std::path::Path;
 use std::sync::Once;
 
 use plotters::coord::Shift;
-use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
@@ -32,14 +31,11 @@ fn plot_error(path: &Path, e: impl std::fmt::Display) -> Error {
     }
 }
 
-/// A chart over two `f64` axes on a bitmap.
-type Chart<'a> = ChartContext<'a, BitMapBackend<'a>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
-
 /// Draws the chart's legend at `position` (on a translucent white box) and writes `root` to
 /// `path`.
-fn legend_and_write(
-    chart: &mut Chart<'_>,
-    root: &DrawingArea<BitMapBackend<'_>, Shift>,
+fn legend_and_write<'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, BitMapBackend<'a>, CT>,
+    root: &DrawingArea<BitMapBackend<'a>, Shift>,
     position: SeriesLabelPosition,
     path: &Path,
 ) -> Result<()> {
@@ -415,6 +411,103 @@ pub fn plot_embedding(
             .map_err(|e| plot_error(path, e))?
             .label(short(name, 40))
             .legend(move |(x, y)| Circle::new((x + 8, y), 4, colour.filled()));
+    }
+    legend_and_write(&mut chart, &root, SeriesLabelPosition::UpperRight, path)
+}
+
+/// The mean of `values` over a trailing window of `window` steps (shorter at the start).
+fn trailing_mean(values: &[f64], window: usize) -> Vec<f64> {
+    let mut sum = 0.0;
+    let mut out = Vec::with_capacity(values.len());
+    for (i, v) in values.iter().enumerate() {
+        sum += v;
+        if i >= window {
+            sum -= values[i - window];
+        }
+        out.push(sum / (i + 1).min(window) as f64);
+    }
+    out
+}
+
+/// A run's loss curves against its training step (all tasks end to end, a dashed line at
+/// each task's start): L_total per step, and its and L_SM's mean over the last 50 steps, on a
+/// log scale. `steps_per_task` places the tasks on the axis.
+pub fn plot_losses(
+    rows: &[crate::LossRow],
+    steps_per_task: usize,
+    title: &str,
+    path: &Path,
+) -> Result<()> {
+    register_font();
+    let at = |r: &crate::LossRow| (r.stage * steps_per_task + r.step) as f64;
+    let drawn: Vec<&crate::LossRow> = rows
+        .iter()
+        .filter(|r| r.total.is_finite() && r.total > 0.0 && r.sm.is_finite() && r.sm > 0.0)
+        .collect();
+    let (Some(first), Some(last)) = (drawn.first(), drawn.last()) else {
+        return Err(plot_error(path, "no finite positive losses to draw"));
+    };
+    let (lo, hi) = drawn.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), r| {
+        (lo.min(r.total).min(r.sm), hi.max(r.total).max(r.sm))
+    });
+    let x = at(first)..(at(last) + 1.0);
+    let root = BitMapBackend::new(path, (900, 420)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(x, (lo * 0.8..hi * 1.25).log_scale())
+        .map_err(|e| plot_error(path, e))?;
+    chart
+        .configure_mesh()
+        .x_desc("training step (all tasks)")
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_desc("loss")
+        // 10, 1, 0.1 rather than 1.00e1.
+        .y_label_formatter(&|v| format!("{}", (v * 1e4).round() / 1e4))
+        .draw()
+        .map_err(|e| plot_error(path, e))?;
+    let mut stages: Vec<usize> = drawn.iter().map(|r| r.stage).collect();
+    stages.dedup();
+    for stage in stages.iter().skip(1) {
+        let x = (stage * steps_per_task) as f64;
+        chart
+            .draw_series(DashedLineSeries::new(
+                [(x, lo * 0.8), (x, hi * 1.25)],
+                4,
+                4,
+                RGBColor(160, 160, 160).stroke_width(1),
+            ))
+            .map_err(|e| plot_error(path, e))?;
+    }
+    let xs: Vec<f64> = drawn.iter().map(|r| at(r)).collect();
+    let total: Vec<f64> = drawn.iter().map(|r| r.total).collect();
+    let sm: Vec<f64> = drawn.iter().map(|r| r.sm).collect();
+    let light = RGBColor(66, 133, 244).mix(0.25);
+    let series: [(&str, Vec<f64>, ShapeStyle); 3] = [
+        ("L_total, each step", total.clone(), light.stroke_width(1)),
+        (
+            "L_total, mean of 50 steps",
+            trailing_mean(&total, 50),
+            RGBColor(25, 80, 200).stroke_width(2),
+        ),
+        (
+            "L_SM, mean of 50 steps",
+            trailing_mean(&sm, 50),
+            RGBColor(234, 67, 53).stroke_width(2),
+        ),
+    ];
+    for (label, values, style) in series {
+        chart
+            .draw_series(LineSeries::new(
+                xs.iter().copied().zip(values).filter(|(_, v)| *v > 0.0),
+                style,
+            ))
+            .map_err(|e| plot_error(path, e))?
+            .label(label)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], style));
     }
     legend_and_write(&mut chart, &root, SeriesLabelPosition::UpperRight, path)
 }

@@ -11,6 +11,20 @@ fn png_size(bytes: &[u8]) -> (u32, u32) {
     (w, h)
 }
 
+/// The RGB pixels of a PNG (decoded by the png crate).
+fn image_pixels(bytes: &[u8]) -> Vec<[u8; 3]> {
+    let mut dec = png::Decoder::new(std::io::Cursor::new(bytes));
+    dec.set_transformations(png::Transformations::normalize_to_color8());
+    let mut reader = dec.read_info().unwrap();
+    let mut buf = vec![0u8; reader.output_buffer_size().unwrap()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert_eq!(info.color_type, png::ColorType::Rgb);
+    buf[..info.buffer_size()]
+        .chunks(3)
+        .map(|p| [p[0], p[1], p[2]])
+        .collect()
+}
+
 #[test]
 fn heatmap_and_curves_are_pngs() {
     let r = SuccessMatrix::from_rows(&[
@@ -84,4 +98,42 @@ fn metric_bars_compare_methods_and_skip_undefined_metrics() {
     // Nothing to draw is an error naming the file.
     let e = plot_metric_bars(&[], "x", &dir.path().join("none.png")).unwrap_err();
     assert!(e.to_string().contains("none.png"), "{e}");
+}
+
+#[test]
+fn loss_curves_draw_every_task_and_refuse_nothing_to_draw() {
+    use stellar_report::{LossRow, plot_losses};
+    let row = |stage: usize, step: usize| LossRow {
+        stage,
+        task: stage,
+        step,
+        total: 2.0 / (1.0 + step as f64) + 0.05,
+        sm: 1.0 / (1.0 + step as f64) + 0.01,
+        bal: 1.0,
+        recon_lang: 0.1,
+        recon_obs: 0.1,
+        kl: 0.0,
+        components: None,
+    };
+    let rows: Vec<LossRow> = (0..3)
+        .flat_map(|s| (0..100).map(move |i| row(s, i)))
+        .collect();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("losses.png");
+    plot_losses(&rows, 100, "ER s0: training loss", &path).unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    assert_eq!(png_size(&bytes), (900, 420));
+    // The image is not blank: the curves' blue and red are there.
+    let img = image_pixels(&bytes);
+    assert!(img.iter().any(|p| p[2] > 150 && p[0] < 80), "no blue curve");
+    assert!(img.iter().any(|p| p[0] > 200 && p[1] < 100), "no red curve");
+    let nan = vec![LossRow {
+        total: f64::NAN,
+        ..row(0, 0)
+    }];
+    let e = plot_losses(&nan, 100, "x", &dir.path().join("nan.png")).unwrap_err();
+    assert!(
+        e.to_string().contains("nan.png") && e.to_string().contains("no finite"),
+        "{e}"
+    );
 }
