@@ -372,12 +372,13 @@ pub fn run_one(
             ),
         );
     }
+    let loss_log = exp.out.join(format!(
+        "losses_{}_seed{}.csv",
+        cfg.variant.slug(),
+        cfg.seed
+    ));
     let losses = if lead {
-        let path = exp.out.join(format!(
-            "losses_{}_seed{}.csv",
-            cfg.variant.slug(),
-            cfg.seed
-        ));
+        let path = &loss_log;
         // A resumed run keeps the rows before its checkpoint and takes the later steps again.
         let resume_at = resume_from.as_ref().map(|r| {
             r.manifest
@@ -386,17 +387,17 @@ pub fn run_one(
                 .map_or((r.stages.len(), 0), |t| (t.stage, t.progress.next_step))
         });
         let log = match (start, resume_at) {
-            (_, None) => LossLog::create(&path),
+            (_, None) => LossLog::create(path),
             // `from` is `run_dir(earlier out, ..)`: the earlier run's log is two levels up.
             (Start::Continue(from), Some(at)) => match from.parent().and_then(Path::parent) {
                 Some(earlier) => LossLog::continue_from(
                     &earlier.join(path.file_name().unwrap_or_default()),
-                    &path,
+                    path,
                     at,
                 ),
-                None => LossLog::create(&path),
+                None => LossLog::create(path),
             },
-            (_, Some(at)) => LossLog::resume(&path, at),
+            (_, Some(at)) => LossLog::resume(path, at),
         };
         Some(Mutex::new(log?))
     } else {
@@ -472,7 +473,7 @@ pub fn run_one(
     };
     close_run_log(run_log, bars);
     if lead {
-        plot_loss_log(&exp.out, cfg, steps_per_task, &label, bars);
+        plot_loss_log(&loss_log, steps_per_task, &label, bars);
     }
     if !lead {
         say(
@@ -665,22 +666,15 @@ fn summarized_line(label: &str, outcome: &RunOutcome, threads: usize) -> String 
 }
 
 /// Flushes and closes the run's recording; a failure (a viewer that went away) only warns.
-/// Draws `losses_<variant>_seed<seed>.png` from the run's loss log; a log that cannot be
-/// drawn is said, not an error (the run's results stand).
-fn plot_loss_log(
-    out: &Path,
-    cfg: &StellarConfig,
-    steps_per_task: usize,
-    label: &str,
-    bars: &MultiProgress,
-) {
-    let stem = format!("losses_{}_seed{}", cfg.variant.slug(), cfg.seed);
-    let drawn = read_losses(&out.join(format!("{stem}.csv"))).and_then(|rows| {
+/// Draws the loss log at `csv` as a PNG beside it; a log that cannot be drawn is said, not an
+/// error (the run's results stand).
+fn plot_loss_log(csv: &Path, steps_per_task: usize, label: &str, bars: &MultiProgress) {
+    let drawn = read_losses(csv).and_then(|rows| {
         plot_losses(
             &rows,
             steps_per_task,
             &format!("{label}: training loss"),
-            &out.join(format!("{stem}.png")),
+            &csv.with_extension("png"),
         )
     });
     if let Err(e) = drawn {
