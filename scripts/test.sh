@@ -6,4 +6,6 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/env.sh
 scripts/bootstrap.sh
-cargo test --workspace "$@"
+# --no-fail-fast: every test binary runs even when one fails, so the report names every failure;
+# cargo still exits non-zero when any test failed.
+cargo test --workspace --no-fail-fast "$@"

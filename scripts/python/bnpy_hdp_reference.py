@@ -5,13 +5,13 @@ Writes operators/knowledge/tests/bnpy_hdp_reference.json, the test vectors that
 operators/knowledge/tests/bnpy_hdp_reference.rs checks the Rust HDP against.
 
 Runs bnpy itself (GitHub bnpy/bnpy, commit ffc2242, exported without bnpy/datasets) as
-/work/shared/reference/README.md describes: a venv with that README's pins and two shims.
+operators/knowledge/tests/reference/README.md describes: a venv with that README's pins and two shims.
 
     mkdir -p ~/.cache/stellar/bnpy/src
     git -C <bnpy clone at ffc2242> archive HEAD -- . ':!bnpy/datasets' \
         | tar -x -C ~/.cache/stellar/bnpy/src
     python3 -m venv ~/.cache/stellar/bnpy/venv
-    ~/.cache/stellar/bnpy/venv/bin/pip install -r /work/shared/reference/bnpy_requirements.txt
+    ~/.cache/stellar/bnpy/venv/bin/pip install -r operators/knowledge/tests/reference/bnpy_requirements.txt
     BNPY_SRC=~/.cache/stellar/bnpy/src ~/.cache/stellar/bnpy/venv/bin/python \
         scripts/python/bnpy_hdp_reference.py operators/knowledge/tests/bnpy_hdp_reference.json
 

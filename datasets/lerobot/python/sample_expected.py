@@ -4,7 +4,7 @@ prints reference values as JSON: counts, per-episode lengths, task texts, and pe
 first and last state/action rows, column sums and timestamps. Generated once for the real
 sample into datasets/lerobot/tests/data/sample_expected.json:
 
-    python datasets/lerobot/python/sample_expected.py /work/shared/data/lerobot_v3_sample \
+    python datasets/lerobot/python/sample_expected.py datasets/lerobot/tests/data/lerobot_v3_sample \
         > datasets/lerobot/tests/data/sample_expected.json
 """
 

@@ -1,35 +1,13 @@
 //! Bad input is an error naming the file and the field, never a panic.
 
+mod common;
+use common::{open_tabular, sample};
+
 use std::path::Path;
 use std::path::PathBuf;
 
 use anyhow::Result;
 use stellar_lerobot::{LeRobotDataset, ReadOptions, VideoMode};
-
-/// Opens `root` without decoding videos: the shared sample ships without its mp4 files.
-fn open_tabular(root: impl AsRef<std::path::Path>) -> stellar_lerobot::Result<LeRobotDataset> {
-    LeRobotDataset::open_with(
-        root,
-        ReadOptions {
-            videos: VideoMode::Skip,
-            ..ReadOptions::default()
-        },
-    )
-}
-
-/// The real LeRobot v3.0 sample in the project's `shared/` folder beside the checkout
-/// (`$STELLAR_LEROBOT_SAMPLE` overrides). The manifest directory is read at run time: a shared
-/// target directory may run a test binary built in another checkout.
-fn sample() -> PathBuf {
-    std::env::var_os("STELLAR_LEROBOT_SAMPLE")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            std::env::var_os("CARGO_MANIFEST_DIR")
-                .map(PathBuf::from)
-                .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")))
-                .join("../../../shared/data/lerobot_v3_sample")
-        })
-}
 
 fn copy_dir(from: &Path, to: &Path) -> Result<()> {
     std::fs::create_dir_all(to)?;

@@ -1,6 +1,9 @@
-//! The reader on the real LeRobot v3.0 sample (`shared/data/lerobot_v3_sample` beside the checkout, or
+//! The reader on the real LeRobot v3.0 sample (`tests/data/lerobot_v3_sample`, or
 //! `$STELLAR_LEROBOT_SAMPLE`), checked against values pyarrow read from the same files
 //! (`tests/data/sample_expected.json`, made by `python/sample_expected.py`).
+
+mod common;
+use common::{open_tabular, sample};
 
 use std::path::PathBuf;
 
@@ -8,31 +11,6 @@ use anyhow::{Context, Result, bail};
 use serde_json::Value;
 use stellar_data::EpisodeSource;
 use stellar_lerobot::{LeRobotDataset, ReadOptions, Version, VideoMode};
-
-/// Opens `root` without decoding videos: the shared sample ships without its mp4 files.
-fn open_tabular(root: impl AsRef<std::path::Path>) -> stellar_lerobot::Result<LeRobotDataset> {
-    LeRobotDataset::open_with(
-        root,
-        ReadOptions {
-            videos: VideoMode::Skip,
-            ..ReadOptions::default()
-        },
-    )
-}
-
-/// The real LeRobot v3.0 sample in the project's `shared/` folder beside the checkout
-/// (`$STELLAR_LEROBOT_SAMPLE` overrides). The manifest directory is read at run time: a shared
-/// target directory may run a test binary built in another checkout.
-fn sample() -> PathBuf {
-    std::env::var_os("STELLAR_LEROBOT_SAMPLE")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            std::env::var_os("CARGO_MANIFEST_DIR")
-                .map(PathBuf::from)
-                .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")))
-                .join("../../../shared/data/lerobot_v3_sample")
-        })
-}
 
 fn expected() -> Result<Value> {
     let p = std::env::var_os("CARGO_MANIFEST_DIR")

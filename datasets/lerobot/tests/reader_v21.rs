@@ -1,6 +1,9 @@
 //! The v2.1 layout (one parquet file per episode, jsonl tables): the real v3.0 sample is
 //! rewritten as v2.1 here, and both layouts must read to the same episodes.
 
+mod common;
+use common::{open_tabular, sample};
+
 use std::fs::File;
 use std::path::Path;
 use std::path::PathBuf;
@@ -12,31 +15,6 @@ use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use serde_json::json;
 use stellar_data::Episode;
 use stellar_lerobot::{LeRobotDataset, ReadOptions, Version, VideoMode};
-
-/// Opens `root` without decoding videos: the shared sample ships without its mp4 files.
-fn open_tabular(root: impl AsRef<std::path::Path>) -> stellar_lerobot::Result<LeRobotDataset> {
-    LeRobotDataset::open_with(
-        root,
-        ReadOptions {
-            videos: VideoMode::Skip,
-            ..ReadOptions::default()
-        },
-    )
-}
-
-/// The real LeRobot v3.0 sample in the project's `shared/` folder beside the checkout
-/// (`$STELLAR_LEROBOT_SAMPLE` overrides). The manifest directory is read at run time: a shared
-/// target directory may run a test binary built in another checkout.
-fn sample() -> PathBuf {
-    std::env::var_os("STELLAR_LEROBOT_SAMPLE")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            std::env::var_os("CARGO_MANIFEST_DIR")
-                .map(PathBuf::from)
-                .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")))
-                .join("../../../shared/data/lerobot_v3_sample")
-        })
-}
 
 fn to_v21(dst: &Path) -> Result<()> {
     let v3 = open_tabular(sample())?;

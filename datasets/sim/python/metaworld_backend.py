@@ -1,6 +1,6 @@
 """Meta-World 3.1.1 backend: single-task environments, reproducible resets, fast 64x64 rendering.
 
-Facts used (measured, see /work/shared/design/BENCHMARKS.md):
+Facts used (measured, see docs/BENCHMARKS.md):
 - reproducible episodes: draw a configuration with one unfrozen reset, then freeze the random
   vector, restore it and reset again; replaying recorded actions then matches;
 - fast software rendering: `model.vis.quality.offsamples = 0` before creating the renderer and

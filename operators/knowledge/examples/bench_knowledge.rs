@@ -1,7 +1,7 @@
 //! Speed of the knowledge space against bnpy's figures on the same data.
 //!
 //! Data (no files needed): N = 3000 latents, D = 10, eight well-separated clusters (centres
-//! N(0, 3^2), noise 0.3), DiagGauss, gamma0 = 5, sF = 1e-5: what shared/reference/README.md
+//! N(0, 3^2), noise 0.3), DiagGauss, gamma0 = 5, sF = 1e-5: what operators/knowledge/tests/reference/README.md
 //! timed bnpy on. Run: `cargo run --release -p stellar-knowledge --example bench_knowledge`.
 
 #![allow(clippy::needless_range_loop)] // index arithmetic mirrors the formulas

@@ -1,5 +1,6 @@
 //! Full-batch VB from the fixed initialisation reproduces every field of
-//! `shared/reference/bnpy_dpmm_reference.json` (bnpy commit ffc2242) to 1e-9 relative.
+//! `tests/bnpy_dpmm_reference.json` (bnpy commit ffc2242; `tests/reference/README.md` says how it
+//! was made) to 1e-9 relative.
 
 #![allow(clippy::needless_range_loop)] // index arithmetic mirrors the formulas
 
@@ -14,14 +15,11 @@ use stellar_knowledge::{DpmmModel, ObsKind};
 const TOL: f64 = 1e-9;
 
 fn reference_path() -> PathBuf {
-    if let Ok(p) = std::env::var("STELLAR_SHARED") {
-        return PathBuf::from(p).join("reference/bnpy_dpmm_reference.json");
-    }
-    let manifest = std::env::var_os("CARGO_MANIFEST_DIR")
+    // Read at run time: a shared target directory may run a binary built in another checkout.
+    std::env::var_os("CARGO_MANIFEST_DIR")
         .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")));
-    let root = std::fs::canonicalize(&manifest).unwrap_or(manifest);
-    root.join("../../../shared/reference/bnpy_dpmm_reference.json")
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")))
+        .join("tests/bnpy_dpmm_reference.json")
 }
 
 /// The README's `make_data(D, K, N_per, spread = 1, amp = 0.8)`, operation for operation.

@@ -161,3 +161,29 @@ pub fn tree(root: &Path) -> Result<Vec<PathBuf>> {
     out.sort();
     Ok(out)
 }
+
+/// The real LeRobot v3.0 sample shipped in `tests/data/lerobot_v3_sample` (its README says
+/// where it came from); `$STELLAR_LEROBOT_SAMPLE` points the tests at another copy. The
+/// manifest directory is read at run time: a shared target directory may run a test binary
+/// built in another checkout.
+pub fn sample() -> PathBuf {
+    std::env::var_os("STELLAR_LEROBOT_SAMPLE")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            std::env::var_os("CARGO_MANIFEST_DIR")
+                .map(PathBuf::from)
+                .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")))
+                .join("tests/data/lerobot_v3_sample")
+        })
+}
+
+/// Opens `root` without decoding videos: the sample ships without its mp4 files.
+pub fn open_tabular(root: impl AsRef<Path>) -> stellar_lerobot::Result<LeRobotDataset> {
+    LeRobotDataset::open_with(
+        root,
+        stellar_lerobot::ReadOptions {
+            videos: stellar_lerobot::VideoMode::Skip,
+            ..stellar_lerobot::ReadOptions::default()
+        },
+    )
+}
