@@ -2,14 +2,23 @@
 //! the safety layer and the watchdog, one command per control tick, every command and event
 //! recorded.
 //!
-//! Each tick: take the newest observation (the watchdog notes it fresh); a simulator's
-//! success or end stops the episode; then by the observation's age ([`Watchdog`]): fresh, the
-//! next row of the current chunk goes out through the [`RobotSink`] (a new chunk is asked for
-//! when the current one is used up, from the newest observation); `hold_after` old, the last
-//! safe position is sent again (and the chunk dropped: it was planned for a world that moved
+//! An episode starts from the robot's first state: the safety layer is anchored at its
+//! measured positions (so the first command moves from where the robot is, within the speed
+//! and acceleration limits, not from the home pose), and without a usable first state the
+//! episode refuses to start ([`Error::Anchor`], nothing sent).
+//!
+//! Each tick: take the newest observation; the watchdog counts it fresh only when the robot's
+//! own stamp advanced (a repeated or older stamp is no observation, recorded once as
+//! [`DeployEvent::Stale`]); a malformed or non-finite state holds, is recorded
+//! ([`DeployEvent::BadState`]) and stops the episode, e-stop latched; a simulator's success or
+//! end stops the episode; then by the fresh observation's age ([`Watchdog`]): fresh, the next
+//! row of the current chunk goes out through the [`RobotSink`] (a new chunk is asked for when
+//! the current one is used up, from the newest observation); `hold_after` old, the joints
+//! come to rest and hold (and the chunk is dropped: it was planned for a world that moved
 //! on); `stop_after` old, the e-stop engages (latched) and the episode stops. A non-finite
 //! action is refused and latches the e-stop; a chunk of the wrong width is refused and stops
-//! the episode.
+//! the episode. Ticks are at least a control period apart: a late tick (a slow policy) is
+//! followed a period later, never by a burst of catch-up ticks.
 
 use std::collections::VecDeque;
 use std::path::PathBuf;
@@ -25,7 +34,7 @@ use crate::safety::SafeCommand;
 use crate::safety_config::SafetyConfig;
 use crate::sink::RobotSink;
 use crate::transport::{CommandTransport, JointCommand};
-use crate::watchdog::{Freshness, Watchdog};
+use crate::watchdog::{Arrival, Freshness, Watchdog};
 use crate::wire::STATE_TOPIC;
 
 /// The policy as a deployment drives it.
@@ -49,12 +58,33 @@ pub trait ChunkSource {
 #[derive(Clone, Debug, PartialEq, Serialize)]
 #[serde(tag = "event", rename_all = "snake_case")]
 pub enum DeployEvent {
-    /// An episode started.
+    /// An episode started, the safety layer anchored at the robot's first state.
     Start {
         /// Tick.
         tick: u64,
         /// The episode's seed.
         seed: u64,
+        /// Where the safety layer starts: the robot's measured positions (embodiment joint
+        /// order, clamped into the limits).
+        start_pose: Vec<f64>,
+    },
+    /// A state arrived whose stamp is not later than the newest counted one (a stuck or
+    /// reordered stream): it is no observation. Recorded once per run of such states.
+    Stale {
+        /// Tick.
+        tick: u64,
+        /// Its stamp.
+        stamp_ns: u64,
+        /// The newest stamp that counted.
+        last_stamp_ns: u64,
+    },
+    /// A state arrived malformed or non-finite: the joints come to rest and hold, and the
+    /// episode stops, e-stop latched.
+    BadState {
+        /// Tick.
+        tick: u64,
+        /// What was wrong with it.
+        reason: String,
     },
     /// A command went out changed: joints clamped to their position limits, cut by the
     /// velocity limit, cut by the acceleration limit.
@@ -149,7 +179,7 @@ pub struct EpisodeOutcome {
     pub refused: usize,
     /// Joint-steps clamped, cut by the velocity limit, cut by the acceleration limit.
     pub limited: [usize; 3],
-    /// Why the episode stopped early (watchdog, e-stop, refusal), if it did.
+    /// Why the episode stopped early (watchdog, bad state, e-stop, refusal), if it did.
     pub stopped: Option<String>,
 }
 
@@ -185,7 +215,8 @@ pub struct Deployment<R: Robot, C: Clock> {
     clock: C,
     joints: Vec<String>,
     state_names: Vec<String>,
-    epoch_ns: u64,
+    /// When the next tick is due (the clock's time).
+    next_tick_ns: u64,
     tick: u64,
     period_ns: u64,
 }
@@ -214,14 +245,14 @@ impl<R: Robot, C: Clock> Deployment<R, C> {
         let joints = embodiment.joints().map(|j| j.name.clone()).collect();
         let state_names = robot.state_names();
         let sink = RobotSink::new(embodiment, Recorded { robot, log })?.with_safety(&safety);
-        let epoch_ns = clock.now_ns();
+        let next_tick_ns = clock.now_ns();
         Ok(Self {
             sink,
             safety,
             clock,
             joints,
             state_names,
-            epoch_ns,
+            next_tick_ns,
             tick: 0,
             period_ns,
         })
@@ -265,8 +296,9 @@ impl<R: Robot, C: Clock> Deployment<R, C> {
     }
 
     /// Runs one episode of at most `max_steps` policy actions: see the module's doc. Errors
-    /// are the robot link's and the log's; what the safety layer refuses ends up in the
-    /// outcome and the log.
+    /// are the robot link's and the log's, and [`Error::Anchor`] when the robot's first state
+    /// is missing, malformed or out of range (nothing is sent then); what the safety layer
+    /// refuses, and a bad state later on, end up in the outcome and the log.
     pub fn run_episode(
         &mut self,
         policy: &mut dyn ChunkSource,
@@ -278,51 +310,121 @@ impl<R: Robot, C: Clock> Deployment<R, C> {
             seed,
             ..EpisodeOutcome::default()
         };
+        let first = match self.sink.transport_mut().robot.start_episode(seed) {
+            Ok(Some(o)) => o,
+            Ok(None) => {
+                return Err(Error::Anchor(
+                    "no state from the robot at the episode's start".into(),
+                ));
+            }
+            Err(Error::BadState(reason)) => {
+                return Err(Error::Anchor(format!(
+                    "the robot's first state is bad: {reason}"
+                )));
+            }
+            Err(e) => return Err(e),
+        };
+        if let Err(reason) = check_observation(&first) {
+            return Err(Error::Anchor(format!(
+                "the robot's first state is bad: {reason}"
+            )));
+        }
+        let start_pose = self.measured_pose(&first)?;
+        self.sink.anchor(&start_pose)?;
+        // The deadlines count from the first state's arrival, however long the robot took to
+        // answer.
         let now = self.clock.now_ns();
         let mut watchdog = Watchdog::new(&self.safety, now);
-        let mut latest = self.sink.transport_mut().robot.start_episode(seed)?;
-        if let Some(o) = &latest {
-            watchdog.observed(now);
-            self.record_state(now, o)?;
-        }
+        watchdog.observe(now, first.stamp_ns);
+        self.record_state(now, &first)?;
+        let mut latest = first;
         policy.reset(seed).map_err(Error::Policy)?;
         self.event(
             now,
             &DeployEvent::Start {
                 tick: self.tick,
                 seed,
+                start_pose: self.sink.last_command().to_vec(),
             },
         )?;
         let mut chunk: VecDeque<Vec<f32>> = VecDeque::new();
         let mut holding = false;
+        // States that arrived since the last fresh one without a later stamp.
+        let mut stale = 0usize;
         loop {
-            self.clock
-                .sleep_until(self.epoch_ns + self.tick * self.period_ns);
+            self.clock.sleep_until(self.next_tick_ns);
             let now = self.clock.now_ns();
             let tick = self.tick;
             let mut events = Vec::new();
             let mut sent: Option<SafeCommand> = None;
-            if let Some(o) = self.sink.transport_mut().robot.poll()? {
-                watchdog.observed(now);
-                self.record_state(now, &o)?;
-                latest = Some(o);
+            let mut bad_state = None;
+            match self.sink.transport_mut().robot.poll() {
+                Ok(Some(o)) => match check_observation(&o) {
+                    Err(reason) => bad_state = Some(reason),
+                    Ok(()) => match watchdog.observe(now, o.stamp_ns) {
+                        Arrival::Fresh => {
+                            stale = 0;
+                            self.record_state(now, &o)?;
+                            latest = o;
+                        }
+                        Arrival::Stale { last_stamp_ns } => {
+                            if stale == 0 {
+                                events.push(DeployEvent::Stale {
+                                    tick,
+                                    stamp_ns: o.stamp_ns,
+                                    last_stamp_ns,
+                                });
+                            }
+                            stale += 1;
+                        }
+                    },
+                },
+                Ok(None) => {}
+                Err(Error::BadState(reason)) => bad_state = Some(reason),
+                Err(e) => return Err(e),
             }
-            let (success, done) = latest
-                .as_ref()
-                .map_or((false, false), |o| (o.success, o.done));
-            if success {
-                out.success = true;
-                events.push(DeployEvent::Success { tick });
+            let (success, done) = (latest.success, latest.done);
+            let over;
+            if let Some(reason) = bad_state {
+                // No state to act on: come to rest and hold this tick, then stop (a robot
+                // whose state cannot be read is not one to keep driving).
+                over = false;
+                events.push(DeployEvent::BadState {
+                    tick,
+                    reason: reason.clone(),
+                });
+                match self.sink.send_hold_at(now) {
+                    Ok(c) => {
+                        out.holds += 1;
+                        sent = Some(c);
+                    }
+                    Err(e) => self.refuse(tick, e, &mut events, &mut out)?,
+                }
+                let reason = format!("bad robot state: {reason}");
+                self.sink.estop(&reason);
+                out.stopped = Some(reason);
+            } else {
+                if success {
+                    out.success = true;
+                    events.push(DeployEvent::Success { tick });
+                }
+                over = success || done || out.steps >= max_steps;
             }
-            let over = success || done || out.steps >= max_steps;
-            if !over {
+            if !over && out.stopped.is_none() {
                 match watchdog.check(now) {
                     Freshness::Stop => {
                         let age_ms = watchdog.age_ns(now) as f64 * 1e-6;
-                        let reason = format!(
+                        let mut reason = format!(
                             "watchdog: no fresh observation for {age_ms:.1} ms (stop_after_ms = {})",
                             self.safety.stop_after_ms
                         );
+                        if stale > 0
+                            && let Some(last) = watchdog.last_stamp_ns()
+                        {
+                            reason = format!(
+                                "{reason}; {stale} states arrived stamped no later than {last} ns"
+                            );
+                        }
                         self.sink.estop(&reason);
                         events.push(DeployEvent::Stop { tick, age_ms });
                         out.stopped = Some(reason);
@@ -346,10 +448,8 @@ impl<R: Robot, C: Clock> Deployment<R, C> {
                     }
                     Freshness::Fresh => {
                         holding = false;
-                        if chunk.is_empty()
-                            && let Some(o) = &latest
-                        {
-                            match policy.next_chunk(o) {
+                        if chunk.is_empty() {
+                            match policy.next_chunk(&latest) {
                                 Ok(c) if c.is_empty() => self.policy_failed(
                                     tick,
                                     "an empty chunk",
@@ -381,7 +481,7 @@ impl<R: Robot, C: Clock> Deployment<R, C> {
             observer.on_tick(&Tick {
                 tick,
                 now_ns: now,
-                observation: latest.as_ref(),
+                observation: Some(&latest),
                 joints: &self.joints,
                 command: sent.as_ref().map(|c| c.positions.as_slice()),
                 events: &events,
@@ -389,6 +489,10 @@ impl<R: Robot, C: Clock> Deployment<R, C> {
             });
             self.tick += 1;
             out.ticks += 1;
+            // The next tick a period after this one's schedule, and never sooner than a
+            // period after this one ran: a late tick (a slow policy) is not followed by a
+            // burst of catch-up ticks, each moving only a sliver of a period's step.
+            self.next_tick_ns = (self.next_tick_ns + self.period_ns).max(now + self.period_ns);
             if over || out.stopped.is_some() {
                 break;
             }
@@ -477,6 +581,25 @@ impl<R: Robot, C: Clock> Deployment<R, C> {
         log.write_event(now, &text)
     }
 
+    /// The robot's measured positions in `o`, embodiment joint order: every joint must be in
+    /// its pose.
+    fn measured_pose(&self, o: &RobotObservation) -> Result<Vec<f64>> {
+        self.joints
+            .iter()
+            .map(|name| {
+                o.pose
+                    .iter()
+                    .find(|(n, _)| n == name)
+                    .map(|&(_, v)| v)
+                    .ok_or_else(|| {
+                        Error::Anchor(format!(
+                            "the robot's first state has no position for joint `{name}`"
+                        ))
+                    })
+            })
+            .collect()
+    }
+
     fn record_state(&mut self, now: u64, o: &RobotObservation) -> Result<()> {
         let names = self.state_names.clone();
         let Some(log) = &mut self.sink.transport_mut().log else {
@@ -489,4 +612,16 @@ impl<R: Robot, C: Clock> Deployment<R, C> {
             positions: o.state.iter().map(|&v| f64::from(v)).collect(),
         })
     }
+}
+
+/// Whether an observation can be acted on: every state value and measured position finite
+/// (a robot implementation may not check; the deployment does not trust it to).
+fn check_observation(o: &RobotObservation) -> std::result::Result<(), String> {
+    if let Some(i) = o.state.iter().position(|v| !v.is_finite()) {
+        return Err(format!("state value {i} is {}", o.state[i]));
+    }
+    if let Some((name, v)) = o.pose.iter().find(|(_, v)| !v.is_finite()) {
+        return Err(format!("joint `{name}` is measured at {v}"));
+    }
+    Ok(())
 }

@@ -20,6 +20,12 @@ pub struct Joint {
     pub upper: f64,
     /// Largest speed a command may ask for, in position units per second.
     pub max_velocity: f64,
+    /// Largest acceleration a command may ask for, in position units per second squared:
+    /// the change of a joint's step between two control ticks is at most
+    /// `max_acceleration / control_rate_hz²`. Absent: the safety configuration's
+    /// `velocity_ramp_s` alone limits it ([`crate::SafetyConfig`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_acceleration: Option<f64>,
     /// Position assumed before the first command (the velocity limit starts from it);
     /// 0 clamped into the limits when absent.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -30,6 +36,18 @@ impl Joint {
     /// The start position: `home`, or 0 clamped into `[lower, upper]`.
     pub fn home_position(&self) -> f64 {
         self.home.unwrap_or(0.0).clamp(self.lower, self.upper)
+    }
+
+    /// The acceleration limit a deployment enforces on this joint: the tighter of the
+    /// embodiment's `max_acceleration` and `max_velocity / velocity_ramp_s` (a safety
+    /// configuration can only tighten the robot's own limit; a ramp of 0 adds none). `None`:
+    /// no acceleration limit.
+    pub fn acceleration_limit(&self, velocity_ramp_s: f64) -> Option<f64> {
+        let from_ramp = (velocity_ramp_s > 0.0).then(|| self.max_velocity / velocity_ramp_s);
+        match (self.max_acceleration, from_ramp) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
     }
 }
 
@@ -97,6 +115,10 @@ const G1_LEFT_LIMITS: [(f64, f64); 7] = [
 const G1_ARM_VELOCITY: f64 = 3.14;
 /// Gripper speed limit in normalised units per second (configurable default: not published).
 const G1_GRIPPER_VELOCITY: f64 = 2.0;
+/// How long a G1 joint takes at least from rest to its velocity limit, in seconds: the
+/// URDF gives no acceleration limits, so the built-in G1's are `max_velocity / 0.1 s`
+/// (31.4 rad/s² for the arms, 20 /s² for the grippers), a configurable default.
+const G1_RAMP_S: f64 = 0.1;
 
 impl Embodiment {
     /// The AgiBot G1 (Genie G1) dual-arm robot with two Omnipicker grippers.
@@ -115,6 +137,9 @@ impl Embodiment {
     ///   (configurable default; the URDF's driven finger joint `idx41_gripper_l_outer_joint1`
     ///   spans 0 to π/4 rad, which a bridge maps to). The gripper speed limit (2 /s) is a
     ///   configurable default: no published value was found.
+    /// - Acceleration limits: not in the URDF; each joint may reach its velocity limit from
+    ///   rest in no less than 0.1 s (31.4 rad/s² for the arms, 20 /s² for the grippers), a
+    ///   configurable default that `stellar sim-g1` enforces as the robot's own.
     pub fn agibot_g1() -> Self {
         let arm = |names: [&str; 7], mirror: bool| -> Vec<Joint> {
             names
@@ -132,6 +157,7 @@ impl Embodiment {
                         lower,
                         upper,
                         max_velocity: G1_ARM_VELOCITY,
+                        max_acceleration: Some(G1_ARM_VELOCITY / G1_RAMP_S),
                         home: None,
                     }
                 })
@@ -142,6 +168,7 @@ impl Embodiment {
             lower: 0.0,
             upper: 1.0,
             max_velocity: G1_GRIPPER_VELOCITY,
+            max_acceleration: Some(G1_GRIPPER_VELOCITY / G1_RAMP_S),
             home: None,
         };
         let groups = vec![
@@ -203,7 +230,7 @@ impl Embodiment {
     }
 
     /// Checks every value: finite positive rate, unique joint names, `lower <= upper`,
-    /// positive speed limits, `home` within limits, topics that are ROS names, and an action
+    /// positive speed and acceleration limits, `home` within limits, topics that are ROS names, and an action
     /// layout of known joints each at most once.
     pub fn validate(&self) -> Result<()> {
         self.validate_as("built-in")
@@ -275,6 +302,14 @@ impl Embodiment {
                             "joint `{}`: must be a positive number, got {}",
                             joint.name, joint.max_velocity
                         ),
+                    ));
+                }
+                if let Some(a) = joint.max_acceleration
+                    && !(a.is_finite() && a > 0.0)
+                {
+                    return Err(bad(
+                        field("max_acceleration"),
+                        format!("joint `{}`: must be a positive number, got {a}", joint.name),
                     ));
                 }
                 if let Some(h) = joint.home
@@ -366,6 +401,37 @@ mod tests {
             .to_string();
         assert!(
             err.contains("robots/g1.toml") && err.contains("control_rte"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    // The G1's limits are written 3.14 as in its URDF, not π.
+    #[allow(clippy::approx_constant)]
+    fn the_acceleration_limit_is_the_embodiments_and_a_ramp_only_tightens_it() {
+        let g1 = Embodiment::agibot_g1();
+        let arm = g1.joints().next().unwrap();
+        let gripper = g1.joints().last().unwrap();
+        assert_eq!(arm.max_acceleration, Some(3.14 / 0.1));
+        assert_eq!(gripper.max_acceleration, Some(2.0 / 0.1));
+        // The default ramp (0.1 s) is the G1's own limit; a longer one tightens it, a
+        // shorter one does not loosen it, 0 leaves the robot's own.
+        assert_eq!(arm.acceleration_limit(0.1), Some(3.14 / 0.1));
+        assert_eq!(arm.acceleration_limit(0.5), Some(3.14 / 0.5));
+        assert_eq!(arm.acceleration_limit(0.01), Some(3.14 / 0.1));
+        assert_eq!(arm.acceleration_limit(0.0), Some(3.14 / 0.1));
+        // A joint without its own limit: the ramp's, or none.
+        let bare = Joint {
+            max_acceleration: None,
+            ..arm.clone()
+        };
+        assert_eq!(bare.acceleration_limit(0.2), Some(3.14 / 0.2));
+        assert_eq!(bare.acceleration_limit(0.0), None);
+        let mut bad = Embodiment::agibot_g1();
+        bad.groups[2].joints[1].max_acceleration = Some(-1.0);
+        let err = bad.validate().unwrap_err().to_string();
+        assert!(
+            err.contains("groups[2].joints[1].max_acceleration"),
             "{err}"
         );
     }

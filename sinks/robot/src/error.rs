@@ -82,6 +82,16 @@ pub enum Error {
         #[source]
         source: mcap::McapError,
     },
+    /// The safety layer cannot start from the robot's state: none arrived, or it lacks a
+    /// joint, or a position is not finite or outside the joint's limits. Nothing was sent.
+    #[error(
+        "cannot start: {0} (the safety layer starts from the robot's measured positions; nothing was sent)"
+    )]
+    Anchor(String),
+    /// A state from the robot is malformed (does not decode, lacks a joint) or holds NaN or
+    /// infinity: no state to act on. A deployment holds, records the event and stops.
+    #[error("robot state: {0}")]
+    BadState(String),
     /// The transport cannot take more commands (finished, disconnected, ...).
     #[error("transport: {0}")]
     Transport(String),

@@ -1,10 +1,16 @@
 //! The safety layer between the policy and the robot: finite values only, position clamps,
 //! a per-step velocity limit against the last command, a per-step acceleration limit against
-//! the last step's change, and a latching e-stop.
+//! the last step's change, and a latching e-stop. A deployment anchors it at the robot's
+//! measured positions ([`SafetyLayer::anchor`]) before its first command, so that command
+//! moves from where the robot is, not from the embodiment's home.
 
 use crate::embodiment::Embodiment;
 use crate::error::{Error, Result};
 use crate::safety_config::SafetyConfig;
+
+/// How far outside its limits a measured position may be and still anchor the layer (then at
+/// the limit), in position units: encoder noise at a hard stop, not a robot out of range.
+pub const ANCHOR_TOLERANCE: f64 = 1e-3;
 
 /// A command that passed the safety layer, with what the layer changed.
 #[derive(Clone, Debug, PartialEq)]
@@ -55,18 +61,51 @@ impl SafetyLayer {
         }
     }
 
-    /// The layer for `embodiment` with `config`'s acceleration limit: each joint's is
-    /// `max_velocity / velocity_ramp_s` (none when the ramp is 0).
+    /// The layer for `embodiment` with its acceleration limits under `config`: each joint's
+    /// is [`crate::Joint::acceleration_limit`] (the embodiment's `max_acceleration`, tightened
+    /// by `max_velocity / velocity_ramp_s`; none when neither is set).
     pub fn with_config(embodiment: &Embodiment, config: &SafetyConfig) -> Self {
         let mut layer = Self::new(embodiment);
-        if config.velocity_ramp_s > 0.0 {
-            let dt = 1.0 / embodiment.control_rate_hz;
-            layer.max_step_change = embodiment
-                .joints()
-                .map(|j| j.max_velocity / config.velocity_ramp_s * dt * dt)
-                .collect();
-        }
+        let dt = 1.0 / embodiment.control_rate_hz;
+        layer.max_step_change = embodiment
+            .joints()
+            .map(|j| {
+                j.acceleration_limit(config.velocity_ramp_s)
+                    .map_or(f64::INFINITY, |a| a * dt * dt)
+            })
+            .collect();
         layer
+    }
+
+    /// Starts the layer from the robot's measured positions (embodiment joint order), the
+    /// joints at rest: the next command moves from there, within the velocity and
+    /// acceleration limits. Every position must be finite and within its joint's limits (up
+    /// to [`ANCHOR_TOLERANCE`], then taken at the limit); otherwise nothing changes and the
+    /// error names the joint. The e-stop is left as it is: anchoring is not a reset.
+    pub fn anchor(&mut self, measured: &[f64]) -> Result<()> {
+        if measured.len() != self.names.len() {
+            return Err(Error::Anchor(format!(
+                "{} measured positions for {} joints",
+                measured.len(),
+                self.names.len()
+            )));
+        }
+        for (i, &m) in measured.iter().enumerate() {
+            let (lo, hi) = (self.lower[i], self.upper[i]);
+            if !(m.is_finite() && lo - ANCHOR_TOLERANCE <= m && m <= hi + ANCHOR_TOLERANCE) {
+                return Err(Error::Anchor(format!(
+                    "joint `{}` is measured at {m}, outside its limits [{lo}, {hi}]",
+                    self.names[i]
+                )));
+            }
+        }
+        self.last = measured
+            .iter()
+            .enumerate()
+            .map(|(i, m)| m.clamp(self.lower[i], self.upper[i]))
+            .collect();
+        self.last_delta.iter_mut().for_each(|d| *d = 0.0);
+        Ok(())
     }
 
     /// Joint names, in order.
@@ -131,17 +170,51 @@ impl SafetyLayer {
         Ok(())
     }
 
-    /// The hold command: the last safe position again, the joints at rest (what the watchdog
-    /// sends while observations are late). Refused while e-stopped.
+    /// The hold command: each joint comes to rest as fast as its acceleration limit allows
+    /// (at once without one), then stays where it stopped (what the watchdog sends while
+    /// observations are late). Stopping at once from speed would be a jerk the acceleration
+    /// limit forbids; a joint at rest, or slower than one period's acceleration step, stops at
+    /// the last command. Refused while e-stopped.
     pub fn hold(&mut self) -> Result<SafeCommand> {
+        self.hold_within(1.0)
+    }
+
+    /// [`SafetyLayer::hold`] for a command `fraction` of a period after the last (see
+    /// [`SafetyLayer::apply_within`]): the braking step is cut to that fraction of the
+    /// velocity limit's too.
+    pub fn hold_within(&mut self, fraction: f64) -> Result<SafeCommand> {
         self.check_armed()?;
-        self.last_delta.iter_mut().for_each(|d| *d = 0.0);
-        Ok(SafeCommand {
-            positions: self.last.clone(),
+        let fraction = if fraction.is_finite() {
+            fraction.clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
+        let mut out = SafeCommand {
+            positions: Vec::with_capacity(self.last.len()),
             clamped: Vec::new(),
             rate_limited: Vec::new(),
             accel_limited: Vec::new(),
-        })
+        };
+        for i in 0..self.last.len() {
+            let d = self.last_delta[i];
+            // One braking step: the last step less what the acceleration limit allows to
+            // shed per step, never reversing (an infinite limit sheds everything).
+            let mut step = (d.abs() - self.max_step_change[i]).max(0.0).copysign(d);
+            let max_step = self.max_step[i] * fraction;
+            if step.abs() > max_step {
+                out.rate_limited.push(i);
+                step = max_step.copysign(step);
+            }
+            let position = if step == 0.0 {
+                self.last[i]
+            } else {
+                (self.last[i] + step).clamp(self.lower[i], self.upper[i])
+            };
+            self.last_delta[i] = position - self.last[i];
+            out.positions.push(position);
+        }
+        self.last.clone_from(&out.positions);
+        Ok(out)
     }
 
     /// Passes one target (embodiment joint order) through the layer: refused while e-stopped;
@@ -149,8 +222,10 @@ impl SafetyLayer {
     /// safe to keep running); otherwise clamped to the limits, then each joint's change from
     /// the last step's is cut to the acceleration limit's, then each joint's change from the
     /// last command to its per-step maximum (the velocity limit wins where the two disagree);
-    /// a step the acceleration limit would carry past a position limit stops at the limit. The result becomes the last command. `step` and
-    /// `row` only label errors.
+    /// a joint moving toward a position limit brakes in time to stop there within the
+    /// acceleration limit. Approaching a target faster than it can stop, a joint overshoots
+    /// it (within the limits; the next targets bring it back). The result becomes the last
+    /// command. `step` and `row` only label errors.
     pub fn apply(&mut self, step: u64, row: usize, target: &[f64]) -> Result<SafeCommand> {
         self.apply_within(step, row, target, 1.0)
     }
@@ -212,6 +287,31 @@ impl SafetyLayer {
                 delta = delta.clamp(lo, hi);
                 cut = true;
             }
+            // Brake for the position limit it moves toward: no step larger than one it can
+            // still stop after, braking as hard as the acceleration limit allows, at the
+            // limit (so the limit never stops it at once, a deceleration the acceleration
+            // limit forbids). From rest within the limits the cap is always reachable within
+            // the acceleration limit; never brake harder than that limit allows.
+            let a = self.max_step_change[i];
+            if a.is_finite() && delta != 0.0 {
+                let room = if delta > 0.0 {
+                    self.upper[i] - self.last[i]
+                } else {
+                    self.last[i] - self.lower[i]
+                };
+                let cap = stoppable_step(room, a);
+                if delta.abs() > cap {
+                    delta = if delta > 0.0 {
+                        cap.max(lo)
+                    } else {
+                        (-cap).min(hi)
+                    };
+                    if !out.accel_limited.contains(&i) {
+                        out.accel_limited.push(i);
+                    }
+                    cut = true;
+                }
+            }
             // The velocity limit comes last: it holds even where it brakes harder than the
             // acceleration limit allows (a tick that comes early).
             let max_step = self.max_step[i] * fraction;
@@ -231,5 +331,66 @@ impl SafetyLayer {
         }
         self.last.clone_from(&out.positions);
         Ok(out)
+    }
+}
+
+/// The largest step a joint may take toward a limit `room` away and still stop at or before
+/// it, braking by `a` of step per tick after it (steps `s`, `s - a`, `s - 2a`, ... while
+/// positive): with `n` braking steps, `(n + 1) s - a n (n + 1) / 2 <= room`.
+fn stoppable_step(room: f64, a: f64) -> f64 {
+    if room <= 0.0 {
+        return 0.0;
+    }
+    // n: the most whole braking steps of a full-size-a ladder that fit in `room`.
+    let mut n = (((1.0 + 8.0 * room / a).sqrt() - 1.0) / 2.0)
+        .floor()
+        .max(0.0);
+    if !n.is_finite() {
+        // A limit so small against the room that it cannot be computed: do not move.
+        return 0.0;
+    }
+    // The square root's rounding, either way.
+    while n > 0.0 && a * n * (n + 1.0) / 2.0 > room {
+        n -= 1.0;
+    }
+    while a * (n + 1.0) * (n + 2.0) / 2.0 <= room {
+        n += 1.0;
+    }
+    room / (n + 1.0) + a * n / 2.0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::stoppable_step;
+
+    /// The distance a step `s` and its braking steps cover (`a` less each tick).
+    fn travel(s: f64, a: f64) -> f64 {
+        let mut total = 0.0;
+        let mut step = s;
+        while step > 0.0 {
+            total += step;
+            step -= a;
+        }
+        total
+    }
+
+    #[test]
+    fn the_stoppable_step_is_the_largest_that_stops_within_the_room() {
+        for (room, a) in [
+            (0.6, 0.04),
+            (0.4, 0.04),
+            (1e-3, 0.04),
+            (2.2, 0.0349),
+            (0.05, 0.0222),
+        ] {
+            let s = stoppable_step(room, a);
+            assert!(travel(s, a) <= room * (1.0 + 1e-9), "{room} {a}: {s}");
+            assert!(
+                travel(s * 1.001 + 1e-12, a) > room,
+                "{room} {a}: {s} is not the largest"
+            );
+        }
+        assert_eq!(stoppable_step(0.0, 0.04), 0.0);
+        assert_eq!(stoppable_step(-0.1, 0.04), 0.0);
     }
 }

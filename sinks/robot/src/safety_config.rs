@@ -9,22 +9,29 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 
-/// The safety layer's settings. Position and velocity limits are the embodiment's (the G1's
-/// from its URDF, [`crate::Embodiment::agibot_g1`]); these derive the rest from them.
+/// The safety layer's settings. Position, velocity and acceleration limits are the
+/// embodiment's (the G1's position and velocity limits from its URDF, its acceleration limits
+/// a documented default, [`crate::Embodiment::agibot_g1`]); these tighten them and set the
+/// watchdog's deadlines.
 ///
 /// Defaults (the G1 at its 30 Hz control rate):
 /// - `velocity_ramp_s = 0.1`: a joint may go from rest to its velocity limit in no less than
-///   0.1 s, so its acceleration limit is `max_velocity / 0.1`: 31.4 rad/s² for the G1's arm
-///   joints (3.14 rad/s), 20 /s² for its grippers (2 /s). 0 turns the acceleration limit off.
+///   0.1 s, so its acceleration is at most `max_velocity / 0.1` (31.4 rad/s² for the G1's arm
+///   joints, 3.14 rad/s; 20 /s² for its grippers, 2 /s), and at most the embodiment's own
+///   `max_acceleration` where it gives one (the tighter applies: a configuration never
+///   loosens the robot's limit). For the built-in G1 the two agree. 0 adds no limit beyond
+///   the embodiment's.
 /// - `hold_after_ms = 100` (three control periods): no fresh observation for this long and
-///   the robot holds its last safe position (commands from the policy are not sent).
+///   the robot comes to rest and holds (commands from the policy are not sent). Fresh means
+///   the robot's own stamp advanced: a repeated or older state is no observation.
 /// - `stop_after_ms = 500`: no fresh observation for this long and the deployment stops, the
 ///   e-stop engaged (latched: nothing is sent until a reset).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SafetyConfig {
-    /// Shortest time from rest to a joint's velocity limit, in seconds (0: no acceleration
-    /// limit).
+    /// Shortest time from rest to a joint's velocity limit, in seconds: an acceleration limit
+    /// of `max_velocity / velocity_ramp_s` on every joint, beside the embodiment's own
+    /// (0: the embodiment's alone).
     pub velocity_ramp_s: f64,
     /// Hold the last safe position after this long without a fresh observation (ms).
     pub hold_after_ms: u64,

@@ -103,8 +103,9 @@ impl<T: CommandTransport> RobotSink<T> {
         self
     }
 
-    /// Enforces `config`'s acceleration limit too (see [`SafetyLayer::with_config`]); the
-    /// layer starts again from the home positions at rest.
+    /// Enforces the embodiment's acceleration limits under `config` too (see
+    /// [`SafetyLayer::with_config`]); the layer starts again from the home positions at rest
+    /// (a deployment then anchors it at the robot's measured positions).
     pub fn with_safety(mut self, config: &SafetyConfig) -> Self {
         self.safety = SafetyLayer::with_config(&self.embodiment, config);
         self
@@ -177,13 +178,38 @@ impl<T: CommandTransport> RobotSink<T> {
         self.send_checked(0, action, stamp_ns)
     }
 
-    /// Sends the hold command stamped `stamp_ns`: the last safe position again, the joints
-    /// at rest ([`SafetyLayer::hold`]). Refused while e-stopped.
+    /// Sends the hold command stamped `stamp_ns`: the joints brought to rest within the
+    /// acceleration limit and held there ([`SafetyLayer::hold_within`]). Refused while
+    /// e-stopped.
     pub fn send_hold_at(&mut self, stamp_ns: u64) -> Result<SafeCommand> {
-        let safe = self.safety.hold()?;
+        let fraction = self.fraction_at(stamp_ns);
+        let safe = self.safety.hold_within(fraction)?;
         self.send_positions(&safe.positions, stamp_ns)?;
         self.step += 1;
         Ok(safe)
+    }
+
+    /// Starts the safety layer from the robot's measured positions (embodiment joint order,
+    /// see [`SafetyLayer::anchor`]): the next command is a first step from rest there, not
+    /// from the home pose. The e-stop is left as it is.
+    pub fn anchor(&mut self, measured: &[f64]) -> Result<()> {
+        self.safety.anchor(measured)?;
+        // The robot is at rest where it was measured: the next command is a full period's
+        // step from there, whenever the last one went out.
+        self.last_stamp = None;
+        Ok(())
+    }
+
+    /// The part of a control period since the last command, at most 1 (1 for the first).
+    fn fraction_at(&self, stamp_ns: u64) -> f64 {
+        match self.last_stamp {
+            Some(last) if stamp_ns > last => {
+                ((stamp_ns - last) as f64 / self.period_ns as f64).min(1.0)
+            }
+            // A command at (or before) the last one's stamp may not move at all.
+            Some(_) => 0.0,
+            None => 1.0,
+        }
     }
 
     /// Width and finite values of one row; a non-finite value engages the e-stop.
@@ -217,12 +243,7 @@ impl<T: CommandTransport> RobotSink<T> {
             target[joint] = f64::from(value);
         }
         // A command sooner than a period after the last may move only that part as far.
-        let fraction = match self.last_stamp {
-            Some(last) if stamp_ns > last => {
-                ((stamp_ns - last) as f64 / self.period_ns as f64).min(1.0)
-            }
-            _ => 1.0,
-        };
+        let fraction = self.fraction_at(stamp_ns);
         let safe = self
             .safety
             .apply_within(self.step, row, &target, fraction)?;

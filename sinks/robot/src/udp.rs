@@ -8,10 +8,7 @@ use crate::embodiment::Embodiment;
 use crate::error::{Error, Result};
 use crate::robot::{Robot, RobotObservation};
 use crate::transport::{CommandTransport, JointCommand};
-use crate::wire::{
-    HELLO_TOPIC, MAX_DATAGRAM, STATE_TOPIC, StateLayout, command_datagram, decode_datagram,
-    encode_datagram, joint_state,
-};
+use crate::wire::{HELLO_TOPIC, MAX_DATAGRAM, StateLayout, command_datagram, encode_datagram};
 
 /// How long the first observation of an episode is waited for.
 const HELLO_WAIT: Duration = Duration::from_secs(2);
@@ -93,17 +90,11 @@ impl Robot for UdpRobot {
         loop {
             match self.socket.recv(&mut self.buf) {
                 Ok(n) => {
-                    let (topic, message) = decode_datagram(&self.buf[..n])?;
-                    if topic != STATE_TOPIC {
-                        continue;
+                    // A bad state ends the drain: the deployment stops on it, so the ones
+                    // behind it do not matter.
+                    if let Some(o) = self.layout.observation(&self.buf[..n])? {
+                        newest = Some(o);
                     }
-                    let msg = joint_state(topic, message)?;
-                    newest = Some(RobotObservation {
-                        stamp_ns: u64::try_from(msg.stamp_ns).unwrap_or(0),
-                        state: self.layout.state(&msg)?,
-                        success: false,
-                        done: false,
-                    });
                 }
                 Err(e)
                     if matches!(

@@ -11,6 +11,7 @@ use stellar_ros2::{JointState, decode_joint_state, encode_joint_state};
 
 use crate::embodiment::Embodiment;
 use crate::error::{Error, Result};
+use crate::robot::RobotObservation;
 use crate::transport::JointCommand;
 
 /// Topic of the robot's joint state.
@@ -81,6 +82,40 @@ impl StateLayout {
     /// The joint names, in state order.
     pub fn names(&self) -> &[String] {
         &self.names
+    }
+
+    /// The observation in a datagram from the robot: `None` for a datagram on another topic;
+    /// [`Error::BadState`] for one that does not decode, lacks a joint of the layout, or has
+    /// a non-finite position on any joint (the robot's state cannot be trusted then).
+    pub fn observation(&self, datagram: &[u8]) -> Result<Option<RobotObservation>> {
+        let bad = |e: Error| match e {
+            Error::Transport(m) => Error::BadState(m),
+            other => other,
+        };
+        let (topic, message) = decode_datagram(datagram).map_err(bad)?;
+        if topic != STATE_TOPIC {
+            return Ok(None);
+        }
+        let msg = joint_state(topic, message).map_err(bad)?;
+        let state = self.state(&msg).map_err(bad)?;
+        if let Some((n, v)) = msg
+            .name
+            .iter()
+            .zip(&msg.position)
+            .find(|(_, v)| !v.is_finite())
+        {
+            return Err(Error::BadState(format!(
+                "`{STATE_TOPIC}`: joint `{n}` has non-finite position {v}"
+            )));
+        }
+        Ok(Some(RobotObservation {
+            // A negative stamp is no time at all: the oldest, so it never counts as fresh.
+            stamp_ns: u64::try_from(msg.stamp_ns).unwrap_or(0),
+            state,
+            pose: msg.name.into_iter().zip(msg.position).collect(),
+            success: false,
+            done: false,
+        }))
     }
 
     /// The state vector of a joint state message; an error names a missing joint or a

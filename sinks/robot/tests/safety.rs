@@ -1,6 +1,8 @@
 #![allow(clippy::unwrap_used)]
 //! The safety layer on a two-joint embodiment with round numbers: clamping, the per-step
-//! velocity limit, NaN rejection and the e-stop, checked against hand-computed commands.
+//! velocity limit, the acceleration limit (the embodiment's, tightened by the configuration's
+//! ramp), anchoring at a measured pose, braking holds, NaN rejection and the e-stop, checked
+//! against hand-computed commands.
 
 use stellar_robot::{
     ChunkReport, Embodiment, Error, Joint, JointGroup, MemoryTransport, RobotSink, SafetyConfig,
@@ -15,6 +17,7 @@ fn two_joints() -> Embodiment {
         lower,
         upper,
         max_velocity,
+        max_acceleration: None,
         home: None,
     };
     Embodiment {
@@ -157,7 +160,7 @@ fn joints_outside_the_action_layout_hold_their_command() {
 }
 
 #[test]
-fn acceleration_limit_ramps_the_step_up_and_never_passes_a_position_limit() {
+fn acceleration_limit_ramps_the_step_up_and_brakes_in_time_for_a_position_limit() {
     // a: 2 /s at 10 Hz, ramp 0.5 s: 4 /s^2, so each step may change by 0.04 more than the last.
     let cfg = SafetyConfig {
         velocity_ramp_s: 0.5,
@@ -165,25 +168,40 @@ fn acceleration_limit_ramps_the_step_up_and_never_passes_a_position_limit() {
     };
     let mut s = SafetyLayer::with_config(&two_joints(), &cfg);
     let mut got = Vec::new();
-    for step in 0..7 {
+    for step in 0..10 {
         let c = s.apply(step, 0, &[1.0, 0.0]).unwrap();
         got.push(c.positions[0]);
-        // Ramping up: cut by the acceleration limit until the velocity limit binds.
-        if step < 4 {
+        // Ramping up, then braking for the limit: cut by the acceleration limit.
+        if step < 4 || (5..8).contains(&step) {
             assert_eq!(c.accel_limited, vec![0], "step {step}");
         }
     }
+    // Each tick's step, from rest.
+    let steps: Vec<f64> = std::iter::once(0.0)
+        .chain(got.iter().scan(0.0, |before, &p| {
+            let step = p - *before;
+            *before = p;
+            Some(step)
+        }))
+        .collect();
+    // Up to the velocity limit (0.2 a step), then down by 0.04 a step to rest at the limit 1.0:
+    // it never has to stop at once.
     assert!(
-        close(&got, &[0.04, 0.12, 0.24, 0.40, 0.60, 0.80, 1.0]),
+        close(
+            &got,
+            &[0.04, 0.12, 0.24, 0.40, 0.60, 0.76, 0.88, 0.96, 1.0, 1.0]
+        ),
         "{got:?}"
     );
-    // At 0.2 per step it cannot stop in one: the step it would carry past 1.0 stops there.
-    let c = s.apply(7, 0, &[1.0, 0.0]).unwrap();
-    assert_eq!(c.positions[0], 1.0);
-    assert_eq!(c.accel_limited, vec![0]);
+    assert!(
+        steps
+            .windows(2)
+            .all(|w| (w[1] - w[0]).abs() <= 0.04 + 1e-12),
+        "{steps:?}"
+    );
     // Holding puts the joints at rest: the next step ramps up from 0 again.
     s.hold().unwrap();
-    let c = s.apply(8, 0, &[0.0, 0.0]).unwrap();
+    let c = s.apply(10, 0, &[0.0, 0.0]).unwrap();
     assert!(close(&c.positions, &[0.96, 0.0]), "{:?}", c.positions);
 }
 
@@ -220,4 +238,124 @@ fn a_tick_that_comes_early_moves_only_that_part_of_a_period_as_far() {
         c.positions
     );
     assert_eq!(c.rate_limited, vec![0]);
+}
+
+#[test]
+fn anchoring_starts_the_layer_at_the_measured_pose_at_rest() {
+    // a: 4 /s^2 at 10 Hz (ramp 0.5 s): a first step from rest of at most 0.04.
+    let cfg = SafetyConfig {
+        velocity_ramp_s: 0.5,
+        ..SafetyConfig::default()
+    };
+    let mut s = SafetyLayer::with_config(&two_joints(), &cfg);
+    s.anchor(&[0.7, 0.3]).unwrap();
+    assert_eq!(s.last(), &[0.7, 0.3]);
+    // Toward 1.0 and back to b's measured 0.3: a moves one acceleration step from 0.7 (from
+    // home it would have been 0.04), b stays.
+    let c = s.apply(0, 0, &[1.0, 0.3]).unwrap();
+    assert!(close(&c.positions, &[0.74, 0.3]), "{:?}", c.positions);
+    assert_eq!(c.accel_limited, vec![0]);
+    // Pulled toward home from the anchor: the same one step, not a jump to home.
+    s.anchor(&[0.7, 0.3]).unwrap();
+    let c = s.apply(1, 0, &[0.0, 0.0]).unwrap();
+    assert!(close(&c.positions, &[0.66, 0.1]), "{:?}", c.positions);
+}
+
+#[test]
+fn an_anchor_outside_the_limits_or_not_finite_is_refused_naming_the_joint() {
+    let mut s = SafetyLayer::new(&two_joints());
+    for (pose, joint) in [
+        (vec![1.5, 0.0], "`a`"),
+        (vec![0.0, -0.2], "`b`"),
+        (vec![f64::NAN, 0.0], "`a`"),
+        (vec![0.0, f64::INFINITY], "`b`"),
+    ] {
+        let err = s.anchor(&pose).unwrap_err();
+        assert!(
+            matches!(err, Error::Anchor(_)) && err.to_string().contains(joint),
+            "{pose:?}: {err}"
+        );
+        assert!(err.to_string().contains("nothing was sent"), "{err}");
+        // Refused: the layer is where it was.
+        assert_eq!(s.last(), &[0.0, 0.0]);
+    }
+    assert!(
+        s.anchor(&[0.0])
+            .unwrap_err()
+            .to_string()
+            .contains("1 measured positions")
+    );
+    // Encoder noise at a hard stop anchors at the limit.
+    s.anchor(&[1.0 + 0.5e-3, 0.5]).unwrap();
+    assert_eq!(s.last(), &[1.0, 0.5]);
+}
+
+#[test]
+fn anchoring_does_not_release_the_estop() {
+    let mut sink = RobotSink::new(two_joints(), MemoryTransport::default()).unwrap();
+    sink.estop("operator pressed stop");
+    sink.anchor(&[0.5, 0.2]).unwrap();
+    assert!(sink.is_estopped());
+    assert!(matches!(
+        sink.send_step_at(&[0.5, 0.2], 0),
+        Err(Error::EStopped { .. })
+    ));
+    assert_eq!(sink.last_command(), &[0.5, 0.2]);
+}
+
+#[test]
+fn a_hold_brings_a_moving_joint_to_rest_within_the_acceleration_limit() {
+    let cfg = SafetyConfig {
+        velocity_ramp_s: 0.5,
+        ..SafetyConfig::default()
+    };
+    let mut s = SafetyLayer::with_config(&two_joints(), &cfg);
+    // a speeds up by 0.04 a step: steps 0.04, 0.08, 0.12.
+    for step in 0..3 {
+        s.apply(step, 0, &[1.0, 0.0]).unwrap();
+    }
+    assert!((s.last()[0] - 0.24).abs() < 1e-12);
+    // Holding sheds 0.04 of step per tick (0.08, 0.04, then rest), then stays.
+    let held: Vec<f64> = (0..4).map(|_| s.hold().unwrap().positions[0]).collect();
+    assert!(close(&held, &[0.32, 0.36, 0.36, 0.36]), "{held:?}");
+    // Without an acceleration limit a hold stops at once, at the last command.
+    let mut s = SafetyLayer::new(&two_joints());
+    s.apply(0, 0, &[0.2, 0.0]).unwrap();
+    assert!(close(&s.hold().unwrap().positions, &[0.2, 0.0]));
+}
+
+#[test]
+fn the_embodiments_acceleration_limit_applies_and_a_ramp_only_tightens_it() {
+    // a's own limit 1 /s^2 at 10 Hz: 0.01 of step change per tick.
+    let mut e = two_joints();
+    e.groups[0].joints[0].max_acceleration = Some(1.0);
+    let first_step = |ramp: f64, e: &Embodiment| {
+        let cfg = SafetyConfig {
+            velocity_ramp_s: ramp,
+            ..SafetyConfig::default()
+        };
+        let mut s = SafetyLayer::with_config(e, &cfg);
+        s.apply(0, 0, &[1.0, 0.0]).unwrap().positions[0]
+    };
+    // No ramp: the embodiment's limit alone; a ramp of 0.5 s (4 /s^2) is looser: still 1.
+    assert!((first_step(0.0, &e) - 0.01).abs() < 1e-12);
+    assert!((first_step(0.5, &e) - 0.01).abs() < 1e-12);
+    // A robot that may accelerate at 100 /s^2 under a 0.5 s ramp: the ramp's 4 /s^2.
+    e.groups[0].joints[0].max_acceleration = Some(100.0);
+    assert!((first_step(0.5, &e) - 0.04).abs() < 1e-12);
+    // The G1's own limit reaches the layer with no ramp at all: 31.4 / 30^2 per tick.
+    let g1 = Embodiment::agibot_g1();
+    let cfg = SafetyConfig {
+        velocity_ramp_s: 0.0,
+        ..SafetyConfig::default()
+    };
+    let mut s = SafetyLayer::with_config(&g1, &cfg);
+    let c = s.apply(0, 0, &[1.0; 16]).unwrap();
+    let a = g1.joints().next().unwrap().max_acceleration.unwrap();
+    assert!(
+        (c.positions[0] - a / 900.0).abs() < 1e-12,
+        "{:?}",
+        c.positions
+    );
+    assert_eq!(c.accel_limited.len(), 16);
 }
