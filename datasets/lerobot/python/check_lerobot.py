@@ -6,7 +6,8 @@ project's torch). Offline: every file must be under ROOT.
 
 Usage: check_lerobot.py DATASET_ROOT  -> prints a JSON report on stdout.
 
-Reported: the loader's episode and frame counts, the task table, and per episode (from the
+Reported: the loader's episode and frame counts, the task table (texts, and Stellar's
+`stellar/name` column where the table has one, as the loader's frame holds it), and per episode (from the
 episode metadata's index range, every frame fetched through `dataset[i]`): length, the task
 strings of its frames, whether frame_index / episode_index / index run as LeRobot expects, the
 first state, the last action and the first pixel of every camera in the episode's first and
@@ -35,7 +36,11 @@ def report(root, cache):
 
     ds = LeRobotDataset("stellar/check", root=root)
     meta = ds.meta
-    tasks = [str(t) for t in meta.tasks.sort_values("task_index").index]
+    by_index = meta.tasks.sort_values("task_index")
+    tasks = [str(t) for t in by_index.index]
+    names = None
+    if "stellar/name" in by_index.columns:
+        names = [None if v is None or v != v else str(v) for v in by_index["stellar/name"]]
     cams = list(meta.camera_keys)
     episodes = []
     for e in range(ds.num_episodes):
@@ -68,6 +73,7 @@ def report(root, cache):
         "num_frames": len(ds),
         "total_tasks": meta.total_tasks,
         "tasks": tasks,
+        "task_names": names,
         "episodes": episodes,
         "action_mean": stats.get("action", {}).get("mean", []).tolist() if "action" in stats else None,
         "action_count": int(stats["action"]["count"][0]) if "action" in stats else None,

@@ -25,6 +25,8 @@ pub(crate) struct Existing {
     pub(crate) info: Value,
     /// Task texts in task-index order.
     pub(crate) tasks: Vec<String>,
+    /// Task names beside `tasks` (None for a task without one).
+    pub(crate) task_names: Vec<Option<String>>,
     /// Committed episodes.
     pub(crate) episodes: usize,
     /// Committed frames.
@@ -124,6 +126,7 @@ pub(crate) fn open_existing(root: &Path, cfg: &WriterConfig) -> Result<Existing>
     let stats = load_stats(root, cfg)?;
     Ok(Existing {
         info: raw,
+        task_names: tasks.iter().map(|t| t.name.clone()).collect(),
         tasks: tasks.into_iter().map(|t| t.instruction).collect(),
         episodes: episodes.len(),
         frames,

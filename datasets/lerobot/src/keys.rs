@@ -55,6 +55,10 @@ pub const VIDEO_PATH_V30: &str =
 pub const TASK_PANDAS_INDEX: &str = "__index_level_0__";
 /// Task text column/field name (v2.x jsonl, and some v3.0 writers).
 pub const TASK: &str = "task";
+/// Stellar's own column of the v3.0 task table: the task's name (a benchmark's or a file's,
+/// e.g. `hammer-v3`, `libero_goal/open_the_middle_drawer_of_the_cabinet`), null when it has
+/// none. LeRobot's loader reads the table with it (an extra column of the pandas frame).
+pub const TASK_STELLAR_NAME: &str = "stellar/name";
 /// Task list column of the v3.0 episode table.
 pub const EPISODE_TASKS: &str = "tasks";
 /// Episode length column.

@@ -1,5 +1,6 @@
 //! Task and episode tables: `meta/tasks.parquet` + `meta/episodes/` (v3.0), or
-//! `meta/tasks.jsonl` + `meta/episodes.jsonl` (v2.x).
+//! `meta/tasks.jsonl` + `meta/episodes.jsonl` (v2.x). A v3.0 task table Stellar wrote may
+//! hold each task's name beside its text (`stellar/name`); other tables give tasks no name.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -33,6 +34,10 @@ pub struct EpisodeMeta {
     pub episode_index: usize,
     /// Task texts of the episode.
     pub tasks: Vec<String>,
+    /// Index in the task table of the episode's task: the one task with its text, or, where
+    /// several tasks share the text (two scenes with one instruction), its frames'
+    /// `task_index`. None when no task of the table has the text.
+    pub task_index: Option<usize>,
     /// Number of frames.
     pub length: usize,
     /// Chunk of the data file.
@@ -67,7 +72,10 @@ pub(crate) fn load_tasks(root: &Path, version: Version) -> Result<Vec<Task>> {
 
 fn load_tasks_parquet(path: &Path) -> Result<Vec<Task>> {
     let batches = read_columns(path, &|n| {
-        n == keys::TASK_INDEX || n == keys::TASK_PANDAS_INDEX || n == keys::TASK
+        n == keys::TASK_INDEX
+            || n == keys::TASK_PANDAS_INDEX
+            || n == keys::TASK
+            || n == keys::TASK_STELLAR_NAME
     })?;
     let mut out = Vec::new();
     for b in &batches {
@@ -85,6 +93,27 @@ fn load_tasks_parquet(path: &Path) -> Result<Vec<Task>> {
         let text = arrow::compute::cast(text, &arrow::datatypes::DataType::Utf8)
             .map_err(|e| Error::field(path, name, format!("task text is not a string: {e}")))?;
         let text = text.as_string::<i32>();
+        // Stellar's name column, where the writer kept the tasks' names.
+        let names = match b.column_by_name(keys::TASK_STELLAR_NAME) {
+            Some(c) => {
+                use arrow::datatypes::DataType;
+                if !matches!(
+                    c.data_type(),
+                    DataType::Utf8 | DataType::LargeUtf8 | DataType::Utf8View
+                ) {
+                    return Err(Error::field(
+                        path,
+                        keys::TASK_STELLAR_NAME,
+                        format!("task names must be strings, found {}", c.data_type()),
+                    ));
+                }
+                Some(arrow::compute::cast(c, &DataType::Utf8).map_err(|e| {
+                    Error::field(path, keys::TASK_STELLAR_NAME, format!("task names: {e}"))
+                })?)
+            }
+            None => None,
+        };
+        let names = names.as_ref().map(|n| n.as_string::<i32>());
         for (i, &ti) in idx.iter().enumerate() {
             if text.is_null(i) || ti < 0 {
                 return Err(Error::field(
@@ -93,10 +122,13 @@ fn load_tasks_parquet(path: &Path) -> Result<Vec<Task>> {
                     format!("row {i}: null task text or negative index"),
                 ));
             }
+            let name = names
+                .filter(|n| !n.is_null(i) && !n.value(i).trim().is_empty())
+                .map(|n| n.value(i).to_string());
             out.push(Task {
                 index: ti as usize,
                 instruction: text.value(i).to_string(),
-                name: None,
+                name,
             });
         }
     }
@@ -287,6 +319,7 @@ fn load_episodes_v3(root: &Path, video_keys: &[String]) -> Result<Vec<EpisodeMet
                     tasks: (0..task_list.len())
                         .map(|j| task_list.value(j).to_string())
                         .collect(),
+                    task_index: None,
                     length: nonneg(len[i], keys::EPISODE_LENGTH)?,
                     data_chunk: nonneg(chunk[i], keys::EP_DATA_CHUNK)?,
                     data_file: nonneg(file[i], keys::EP_DATA_FILE)?,
@@ -360,6 +393,7 @@ fn load_episodes_v2(path: &Path, chunks_size: usize) -> Result<Vec<EpisodeMeta>>
             let m = EpisodeMeta {
                 episode_index: ep,
                 tasks,
+                task_index: None,
                 length,
                 data_chunk: ep / chunks_size.max(1),
                 data_file: 0,

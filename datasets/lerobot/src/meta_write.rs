@@ -228,33 +228,47 @@ pub(crate) fn stats_json(stats: &BTreeMap<String, RunningStats>) -> Value {
     )
 }
 
-/// Writes the task table (task `i` has index `i`).
-pub(crate) fn write_tasks(path: &Path, tasks: &[String]) -> Result<()> {
+/// Writes the task table (task `i` has index `i`, text `tasks[i]`, name `names[i]`). The
+/// names are a column of their own ([`keys::TASK_STELLAR_NAME`], null for a task without one),
+/// written only when some task has a name, so a table of instructions alone is what it was.
+pub(crate) fn write_tasks(path: &Path, tasks: &[String], names: &[Option<String>]) -> Result<()> {
+    let named = names.iter().any(Option::is_some);
+    let mut columns = vec![
+        json!({"name": keys::TASK_INDEX, "field_name": keys::TASK_INDEX, "pandas_type": "int64", "numpy_type": "int64", "metadata": null}),
+    ];
+    if named {
+        columns.push(json!({"name": keys::TASK_STELLAR_NAME, "field_name": keys::TASK_STELLAR_NAME, "pandas_type": "unicode", "numpy_type": "object", "metadata": null}));
+    }
+    columns.push(json!({"name": null, "field_name": keys::TASK_PANDAS_INDEX, "pandas_type": "unicode", "numpy_type": "object", "metadata": null}));
     // pandas metadata makes `pd.read_parquet` restore the text as the index, as LeRobot
     // writes and reads it.
     let pandas = json!({
         "index_columns": [keys::TASK_PANDAS_INDEX],
         "column_indexes": [{"name": null, "field_name": null, "pandas_type": "unicode", "numpy_type": "object", "metadata": {"encoding": "UTF-8"}}],
-        "columns": [
-            {"name": keys::TASK_INDEX, "field_name": keys::TASK_INDEX, "pandas_type": "int64", "numpy_type": "int64", "metadata": null},
-            {"name": null, "field_name": keys::TASK_PANDAS_INDEX, "pandas_type": "unicode", "numpy_type": "object", "metadata": null}
-        ],
+        "columns": columns,
         "attributes": {},
         "creator": {"library": "stellar-lerobot", "version": env!("CARGO_PKG_VERSION")},
         "pandas_version": "2.3.3"
     })
     .to_string();
+    let mut fields = vec![Field::new(keys::TASK_INDEX, DataType::Int64, true)];
+    let mut cols: Vec<ArrayRef> = vec![Arc::new(Int64Array::from_iter_values(
+        0..tasks.len() as i64,
+    ))];
+    if named {
+        fields.push(Field::new(keys::TASK_STELLAR_NAME, DataType::Utf8, true));
+        cols.push(Arc::new(
+            (0..tasks.len())
+                .map(|i| names.get(i).cloned().flatten())
+                .collect::<StringArray>(),
+        ));
+    }
+    fields.push(Field::new(keys::TASK_PANDAS_INDEX, DataType::Utf8, true));
+    cols.push(Arc::new(StringArray::from_iter_values(tasks.iter())));
     let schema = Arc::new(Schema::new_with_metadata(
-        vec![
-            Field::new(keys::TASK_INDEX, DataType::Int64, true),
-            Field::new(keys::TASK_PANDAS_INDEX, DataType::Utf8, true),
-        ],
+        fields,
         [("pandas".to_string(), pandas)].into_iter().collect(),
     ));
-    let cols: Vec<ArrayRef> = vec![
-        Arc::new(Int64Array::from_iter_values(0..tasks.len() as i64)),
-        Arc::new(StringArray::from_iter_values(tasks.iter())),
-    ];
     write_parquet(path, schema, cols)
 }
 

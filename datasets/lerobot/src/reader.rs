@@ -166,7 +166,94 @@ impl LeRobotDataset {
             file_start,
         };
         ds.videos = ds.check_videos(&video_keys);
+        ds.assign_episode_tasks()?;
         Ok(ds)
+    }
+
+    /// Sets every episode's [`EpisodeMeta::task_index`]: from its text where one task has it;
+    /// where several do (tasks told apart by name), from the `task_index` of the episode's
+    /// first frame, reading that one column of the data files concerned.
+    fn assign_episode_tasks(&mut self) -> Result<()> {
+        let mut by_text: BTreeMap<&str, Vec<usize>> = BTreeMap::new();
+        for t in self.tasks.values() {
+            by_text
+                .entry(t.instruction.as_str())
+                .or_default()
+                .push(t.index);
+        }
+        let mut shared = Vec::new();
+        let mut found = Vec::with_capacity(self.episodes.len());
+        for (p, ep) in self.episodes.iter().enumerate() {
+            let candidates = ep.tasks.first().and_then(|t| by_text.get(t.as_str()));
+            found.push(match candidates.map(Vec::as_slice) {
+                Some([one]) => Some(*one),
+                Some([_, _, ..]) => {
+                    shared.push(p);
+                    None
+                }
+                _ => None,
+            });
+        }
+        // One read of the task_index column per data file holding such episodes.
+        let mut columns: BTreeMap<PathBuf, Vec<i64>> = BTreeMap::new();
+        for &p in &shared {
+            let ep = &self.episodes[p];
+            let path = self.data_file(ep)?;
+            if !columns.contains_key(&path) {
+                let mut all = Vec::new();
+                for b in crate::parquet_io::read_columns(&path, &|n| n == keys::TASK_INDEX)? {
+                    let c = column(&b, &path, keys::TASK_INDEX)?;
+                    all.extend(i64_column(c, &path, keys::TASK_INDEX, all.len())?);
+                }
+                columns.insert(path.clone(), all);
+            }
+            let row = self.row_offset(ep);
+            let ti = columns[&path].get(row).copied().ok_or_else(|| {
+                Error::format(
+                    &path,
+                    format!(
+                        "episode {} starts at row {row}, past the file's end",
+                        ep.episode_index
+                    ),
+                )
+            })?;
+            let known = usize::try_from(ti)
+                .ok()
+                .filter(|t| self.tasks.contains_key(t))
+                .ok_or_else(|| {
+                    Error::field(
+                        &path,
+                        keys::TASK_INDEX,
+                        format!(
+                            "row {row} (episode {}): task_index {ti} is not in the task table",
+                            ep.episode_index
+                        ),
+                    )
+                })?;
+            found[p] = Some(known);
+        }
+        for (ep, t) in self.episodes.iter_mut().zip(found) {
+            ep.task_index = t;
+        }
+        Ok(())
+    }
+
+    /// Positions in the episode table of `task`'s episodes: those whose task is the table's
+    /// task `task.index` when that is `task` (same text and name), else those with its text.
+    pub fn episodes_of(&self, task: &Task) -> Vec<usize> {
+        let indexed = self
+            .tasks
+            .get(&task.index)
+            .is_some_and(|t| t.instruction == task.instruction && t.name == task.name);
+        self.episodes
+            .iter()
+            .enumerate()
+            .filter(|(_, e)| match e.task_index {
+                Some(i) if indexed => i == task.index,
+                _ => e.tasks.contains(&task.instruction),
+            })
+            .map(|(p, _)| p)
+            .collect()
     }
 
     /// Dataset root folder.

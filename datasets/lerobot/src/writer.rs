@@ -152,8 +152,10 @@ pub struct LeRobotWriter {
     schema: SchemaRef,
     /// `info.json` of the next commit, counts aside (an append keeps the dataset's keys).
     info: Value,
-    /// Every task, committed or not, in task-index order.
+    /// Every task's text, committed or not, in task-index order.
     tasks: Vec<String>,
+    /// Every task's name (None for a task known by its text alone), beside `tasks`.
+    task_names: Vec<Option<String>>,
     /// Aggregated statistics of every frame, committed or not.
     stats: BTreeMap<String, RunningStats>,
     /// Episodes, frames and tasks in the last commit.
@@ -226,6 +228,7 @@ impl LeRobotWriter {
             root,
             cfg,
             tasks: Vec::new(),
+            task_names: Vec::new(),
             committed_episodes: 0,
             committed_frames: 0,
             committed_tasks: 0,
@@ -282,6 +285,7 @@ impl LeRobotWriter {
             root,
             cfg,
             tasks: existing.tasks,
+            task_names: existing.task_names,
             committed_episodes: counts.0,
             committed_frames: counts.1,
             committed_tasks: counts.2,
@@ -313,6 +317,11 @@ impl LeRobotWriter {
     /// Task texts in task-index order, including tasks of episodes not yet committed.
     pub fn tasks(&self) -> &[String] {
         &self.tasks
+    }
+
+    /// Task names beside [`tasks`](Self::tasks) (None for a task known by its text alone).
+    pub fn task_names(&self) -> &[Option<String>] {
+        &self.task_names
     }
 
     /// Episodes in the last commit (for an append: including the dataset's earlier ones).
@@ -365,12 +374,30 @@ impl LeRobotWriter {
         Ok(())
     }
 
-    /// Task index of `instruction`, adding it to the task table when new.
-    fn task_index(&mut self, instruction: &str) -> usize {
-        match self.tasks.iter().position(|t| t == instruction) {
+    /// Task index of the task with `instruction` and `name`, adding it to the task table when
+    /// new. Tasks are told apart by name: two scenes that share an instruction (LIBERO-90's)
+    /// stay two tasks. A named task is also the table's unnamed task of the same text (a
+    /// dataset written before names were kept, appended to), and a task without a name is
+    /// the first of the table's tasks with its text, named or not (a fleet upload knows the
+    /// instruction only).
+    fn task_index(&mut self, instruction: &str, name: Option<&str>) -> usize {
+        let same_text = |i: &usize| self.tasks[*i] == instruction;
+        let found = match name {
+            Some(n) => (0..self.tasks.len())
+                .filter(same_text)
+                .find(|&i| self.task_names[i].as_deref() == Some(n))
+                .or_else(|| {
+                    (0..self.tasks.len())
+                        .filter(same_text)
+                        .find(|&i| self.task_names[i].is_none())
+                }),
+            None => (0..self.tasks.len()).find(same_text),
+        };
+        match found {
             Some(i) => i,
             None => {
                 self.tasks.push(instruction.to_string());
+                self.task_names.push(name.map(str::to_string));
                 self.tasks.len() - 1
             }
         }
@@ -462,7 +489,7 @@ impl LeRobotWriter {
             self.open_data_file()?;
         }
         let index = self.committed_episodes + self.pending.len();
-        let task_index = self.task_index(&ep.task.instruction);
+        let task_index = self.task_index(&ep.task.instruction, ep.task.name.as_deref());
         let n = ep.frames.len();
         let from = self.frames;
         let mut ep_stats: BTreeMap<String, RunningStats> = self
@@ -803,7 +830,11 @@ impl LeRobotWriter {
                 self.ep_file,
             )?;
         }
-        write_tasks(&staging.join(in_meta(keys::TASKS_PARQUET)), &self.tasks)?;
+        write_tasks(
+            &staging.join(in_meta(keys::TASKS_PARQUET)),
+            &self.tasks,
+            &self.task_names,
+        )?;
         write_json(
             &staging.join(in_meta(keys::STATS_PATH)),
             &stats_json(&self.stats),

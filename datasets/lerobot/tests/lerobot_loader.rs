@@ -163,6 +163,41 @@ fn lerobot_loads_appended_and_pre_commit_datasets() -> Result<()> {
     Ok(())
 }
 
+#[test]
+fn lerobot_loads_named_tasks_and_two_tasks_of_one_instruction() -> Result<()> {
+    let py = lerobot_python()?;
+    let dir = tempfile::tempdir()?;
+    let root = dir.path().join("ds");
+    let named = |seed: usize, text: &str, name: Option<&str>, n: usize| -> Result<Episode> {
+        let mut e = episode(seed, text, n)?;
+        e.task.name = name.map(str::to_string);
+        Ok(e)
+    };
+    let scene3 = "libero_90/KITCHEN_SCENE3_turn_on_the_stove";
+    let scene9 = "libero_90/KITCHEN_SCENE9_turn_on_the_stove";
+    let stove = "turn on the stove";
+    let eps = vec![
+        named(0, stove, Some(scene3), 4)?,
+        named(1, stove, Some(scene9), 5)?,
+        named(2, HAMMER, None, 3)?,
+        named(3, stove, Some(scene3), 2)?,
+    ];
+    let mut w = LeRobotWriter::create(&root, config())?;
+    for e in &eps {
+        w.add_episode(e)?;
+    }
+    w.finish()?;
+    let view = lerobot_view(&py, &root)?;
+    // LeRobot's loader reads the table with its name column and every frame with its text.
+    assert_view(&view, &eps, &[stove, stove, HAMMER]);
+    assert_eq!(
+        view["task_names"],
+        serde_json::json!([scene3, scene9, null]),
+        "{view}"
+    );
+    Ok(())
+}
+
 /// Environment variable handing the child appender its dataset.
 const CHILD_ROOT: &str = "STELLAR_TEST_LEROBOT_CHILD_ROOT";
 
