@@ -55,6 +55,24 @@ LIBERO_TASKS = [
     ),
 ]
 
+# LIBERO-90's two "turn on the stove" scenes: one instruction, two tasks.
+LIBERO_90_SHARED = [
+    ("KITCHEN_SCENE3_turn_on_the_stove", "libero_kitchen_tabletop_manipulation",
+     "Libero_Kitchen_Tabletop_Manipulation", "turn on the stove", 47),
+    ("KITCHEN_SCENE9_turn_on_the_stove", "libero_kitchen_tabletop_manipulation",
+     "Libero_Kitchen_Tabletop_Manipulation", "turn on the stove", 47),
+]
+
+# LIBERO-Goal files with the BDDL files' wording, as the published HDF5 files carry it
+# (LIBERO's create_dataset.py writes the BDDL `(:language ...)` line, lower-cased by its
+# parser, into data@problem_info), not the benchmark's "open the middle drawer of the cabinet".
+LIBERO_GOAL_PUBLISHED = [
+    ("open_the_middle_drawer_of_the_cabinet", "libero_tabletop_manipulation",
+     "Libero_Tabletop_Manipulation", "open the middle layer of the drawer", 47),
+    ("put_the_cream_cheese_in_the_bowl", "libero_tabletop_manipulation",
+     "Libero_Tabletop_Manipulation", "put the cream cheese on the bowl", 47),
+]
+
 AGIBOT_TASKS = [
     (327, "Pickup items in the supermarket", "The robot is in front of the fruit stand.", [648642, 648649, 648650, 648660]),
     (352, "Clear the countertop waste", "The robot faces a kitchen counter.", [648544, 648564, 648570, 648571]),
@@ -149,10 +167,12 @@ def libero_env_args(env_name, problem_name, bddl, size):
     }
 
 
-def write_libero(path, task, rng, demos, lengths, size, faults=()):
-    """One LIBERO task file; returns the expected episodes."""
+def write_libero(path, task, rng, demos, lengths, size, faults=(), suite="libero_10", bddl_attr=True):
+    """One LIBERO task file; returns the expected episodes. The BDDL file lies in the folder of
+    `suite`; `bddl_attr=False` leaves out `data@bddl_file_name` (the name then comes from
+    `env_args.bddl_file`)."""
     stem, problem, env_name, instruction, sdim = task
-    bddl = f"chiliocosm/bddl_files/libero_10/{stem}.bddl"
+    bddl = f"chiliocosm/bddl_files/{suite}/{stem}.bddl"
     expected = []
     with h5py.File(path, "w") as f:
         grp = f.create_group("data")
@@ -161,7 +181,8 @@ def write_libero(path, task, rng, demos, lengths, size, faults=()):
             {"problem_name": problem, "domain_name": "robosuite", "language_instruction": instruction}
         )
         grp.attrs["macros_image_convention"] = "opengl"
-        grp.attrs["bddl_file_name"] = bddl
+        if bddl_attr:
+            grp.attrs["bddl_file_name"] = bddl
         grp.attrs["env_args"] = json.dumps(libero_env_args(env_name, problem, bddl, size))
         grp.attrs["tag"] = "libero-v1"
         total = 0
@@ -216,7 +237,7 @@ def write_libero(path, task, rng, demos, lengths, size, faults=()):
             )
         grp.attrs["num_demos"] = demos
         grp.attrs["total"] = total
-    return {"file": os.path.basename(path), "instruction": instruction, "name": stem, "episodes": expected}
+    return {"file": os.path.basename(path), "instruction": instruction, "name": f"{suite}/{stem}", "episodes": expected}
 
 
 def write_robomimic(path, rng, demos, t, size, languages=None):
@@ -482,6 +503,19 @@ def main():
         write_libero(os.path.join(libero_dir, f"{t[0]}_demo.hdf5"), t, rng, args.demos if k == 0 else max(4, args.demos // 3), lengths, args.image_size)
         for k, t in enumerate(LIBERO_TASKS)
     ]
+    shared_dir = os.path.join(out, "libero_90_shared")
+    os.makedirs(shared_dir, exist_ok=True)
+    libero_90_shared = [
+        write_libero(os.path.join(shared_dir, f"{t[0]}_demo.hdf5"), t, rng, 3, [args.frames], 16, suite="libero_90")
+        for t in LIBERO_90_SHARED
+    ]
+    goal_dir = os.path.join(out, "libero_goal_published")
+    os.makedirs(goal_dir, exist_ok=True)
+    # The second file names its BDDL file in env_args only.
+    libero_goal = [
+        write_libero(os.path.join(goal_dir, f"{t[0]}_demo.hdf5"), t, rng, 3, [args.frames], 16, suite="libero_goal", bddl_attr=k == 0)
+        for k, t in enumerate(LIBERO_GOAL_PUBLISHED)
+    ]
     robomimic_dir = os.path.join(out, "robomimic")
     os.makedirs(robomimic_dir, exist_ok=True)
     robomimic = write_robomimic(os.path.join(robomimic_dir, "lift_image.hdf5"), rng, 4, args.frames, 84)
@@ -503,7 +537,8 @@ def main():
         write_agibot(os.path.join(bad, f"agibot_{fault}"), rng, args.frames, faults=(fault,))
     write_agibot(os.path.join(bad, "agibot_short_video"), rng, 3 * args.frames, faults=("short_video",), videos=True)
     with open(os.path.join(out, "expected.json"), "w") as fh:
-        json.dump({"libero": libero, "robomimic": robomimic, "multitask": multitask, "agibot": agibot}, fh)
+        json.dump({"libero": libero, "libero_90_shared": libero_90_shared, "libero_goal_published": libero_goal,
+                   "robomimic": robomimic, "multitask": multitask, "agibot": agibot}, fh)
 
 
 if __name__ == "__main__":

@@ -14,6 +14,11 @@
 //! has one (a file of several tasks), else the file's (`problem_info`, or a
 //! `data@language_instruction` attribute), else the environment's name.
 //!
+//! A file's task is named by what identifies it best: for LIBERO, its BDDL file
+//! (`data@bddl_file_name`, else `env_args.bddl_file`), `<suite>/<stem>` when the BDDL file
+//! lies in a folder named after one of LIBERO's suites, else its stem; without one, the
+//! file's own stem less `_demo`. For robomimic, the environment's name, else the file stem.
+//!
 //! [`RobomimicLayout`] says which `obs/` datasets make the state and which are cameras;
 //! [`RobomimicLayout::libero`] names the state and cameras as LeRobot's LIBERO datasets do
 //! (`observation.state` = end-effector position, axis-angle and gripper: 8 values;
@@ -27,6 +32,32 @@ use stellar_data::{Episode, Frame, Image, Task};
 
 use crate::error::{Error, Result};
 use crate::h5::H5;
+
+/// LIBERO's benchmark suites, the folders of its BDDL files that name a task's suite.
+pub const LIBERO_SUITES: [&str; 5] = [
+    "libero_10",
+    "libero_goal",
+    "libero_spatial",
+    "libero_object",
+    "libero_90",
+];
+
+/// The task name a LIBERO BDDL path gives (`.../libero_goal/open_the_middle_drawer_of_the_cabinet.bddl`
+/// -> `libero_goal/open_the_middle_drawer_of_the_cabinet`): `<suite>/<stem>` when the file's
+/// folder is one of [`LIBERO_SUITES`], else the stem. None for a path without a stem.
+/// Either `/` or `\` separates folders (the files were written on several systems).
+pub fn libero_name_from_bddl(path: &str) -> Option<String> {
+    let parts: Vec<&str> = path.split(['/', '\\']).filter(|p| !p.is_empty()).collect();
+    let file = parts.last()?;
+    let stem = file.strip_suffix(".bddl").unwrap_or(file).trim();
+    if stem.is_empty() {
+        return None;
+    }
+    Some(match parts.len().checked_sub(2).map(|i| parts[i]) {
+        Some(suite) if LIBERO_SUITES.contains(&suite) => format!("{suite}/{stem}"),
+        _ => stem.to_string(),
+    })
+}
 
 /// robosuite's control rate when a file does not state one (`env_kwargs.control_freq`).
 pub const ROBOSUITE_CONTROL_FREQ: f32 = 20.0;
@@ -159,8 +190,9 @@ pub struct DemoFile {
     pub lengths: Vec<usize>,
     /// Each demonstration's instruction, in `demos` order.
     pub instructions: Vec<String>,
-    /// The task's name: LIBERO's file name without `_demo` (its BDDL problem), else the
-    /// environment's name.
+    /// The task's name: for LIBERO the BDDL file's (`<suite>/<stem>`, see
+    /// [`libero_name_from_bddl`]), else the file name without `_demo`; for robomimic the
+    /// environment's name, else the file stem.
     pub name: String,
     /// Frames per second.
     pub fps: f32,
@@ -317,8 +349,18 @@ pub(crate) fn inspect_open(h5: &H5, layout: &RobomimicLayout) -> Result<DemoFile
         .file_stem()
         .map(|s| s.to_string_lossy().to_string())
         .unwrap_or_default();
+    let bddl = match h5.attr_string_opt("data", "bddl_file_name")? {
+        Some(b) => Some(b),
+        None => env_args
+            .as_ref()
+            .and_then(|a| a.get("bddl_file"))
+            .and_then(Value::as_str)
+            .map(str::to_string),
+    };
     let name = if libero {
-        stem.strip_suffix("_demo").unwrap_or(&stem).to_string()
+        bddl.as_deref()
+            .and_then(libero_name_from_bddl)
+            .unwrap_or_else(|| stem.strip_suffix("_demo").unwrap_or(&stem).to_string())
     } else {
         env_name.clone().unwrap_or(stem)
     };

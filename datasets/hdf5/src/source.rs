@@ -460,9 +460,14 @@ impl Hdf5Source {
     }
 }
 
-/// The index in `tasks` of the task with `instruction`, added when new.
+/// The index in `tasks` of the task with `instruction` and `name`, added when new. Tasks are
+/// told apart by name: two files of one instruction (LIBERO-90's scenes that share one) are
+/// two tasks; tasks without a name (a file of several) by their instruction.
 fn task_index(tasks: &mut Vec<Task>, instruction: &str, name: Option<&str>) -> usize {
-    if let Some(i) = tasks.iter().position(|t| t.instruction == instruction) {
+    if let Some(i) = tasks
+        .iter()
+        .position(|t| t.instruction == instruction && t.name.as_deref() == name)
+    {
         return i;
     }
     tasks.push(Task {

@@ -70,10 +70,11 @@ fn libero_folder_is_one_task_per_file_with_problem_info_language_and_demos_in_nu
         .map(|f| f["instruction"].as_str().unwrap())
         .collect();
     assert_eq!(instructions, want_instr);
-    assert_eq!(
-        spec.tasks[0].name.as_deref(),
-        Some(want[0]["name"].as_str().unwrap())
-    );
+    // Names: `<suite>/<stem>` of data@bddl_file_name (chiliocosm/bddl_files/libero_10/...).
+    let names: Vec<Option<&str>> = spec.tasks.iter().map(|t| t.name.as_deref()).collect();
+    let want_names: Vec<Option<&str>> = want.iter().map(|f| f["name"].as_str()).collect();
+    assert_eq!(names, want_names);
+    assert!(names[0].unwrap().starts_with("libero_10/KITCHEN_SCENE3_"));
     assert_eq!(spec.fps, 20.0, "env_args.env_kwargs.control_freq");
     // LeRobot's LIBERO names: 8-d state, cameras image and wrist_image at 128x128.
     assert_eq!(spec.feature("observation.state").unwrap().shape, vec![8]);
@@ -353,4 +354,86 @@ fn agibot_folder_reads_tasks_by_id_episodes_by_id_and_holds_sparse_commands() {
             }
         }
     }
+}
+
+#[test]
+fn libero_90_files_of_one_instruction_are_two_tasks_named_by_their_bddl_files() {
+    let mut src =
+        Hdf5Source::open(&fixtures().join("libero_90_shared"), &Hdf5Config::default()).unwrap();
+    let tasks: Vec<(String, Option<String>)> = src
+        .spec()
+        .tasks
+        .iter()
+        .map(|t| (t.instruction.clone(), t.name.clone()))
+        .collect();
+    let stove = "turn on the stove".to_string();
+    assert_eq!(
+        tasks,
+        vec![
+            (
+                stove.clone(),
+                Some("libero_90/KITCHEN_SCENE3_turn_on_the_stove".into())
+            ),
+            (
+                stove,
+                Some("libero_90/KITCHEN_SCENE9_turn_on_the_stove".into())
+            ),
+        ]
+    );
+    // Each file's demonstrations carry their own file's task.
+    let n = src.spec().num_episodes;
+    assert_eq!(n, 6);
+    let by_episode: Vec<usize> = (0..n)
+        .map(|p| src.read_episode(p).unwrap().task.index)
+        .collect();
+    assert_eq!(by_episode, vec![0, 0, 0, 1, 1, 1]);
+}
+
+#[test]
+fn libero_goal_files_with_the_published_wording_are_named_by_bddl_file_or_env_args() {
+    let src = Hdf5Source::open(
+        &fixtures().join("libero_goal_published"),
+        &Hdf5Config::default(),
+    )
+    .unwrap();
+    let want = expected()["libero_goal_published"].as_array().unwrap();
+    let got: Vec<(&str, Option<&str>)> = src
+        .spec()
+        .tasks
+        .iter()
+        .map(|t| (t.instruction.as_str(), t.name.as_deref()))
+        .collect();
+    let want: Vec<(&str, Option<&str>)> = want
+        .iter()
+        .map(|f| (f["instruction"].as_str().unwrap(), f["name"].as_str()))
+        .collect();
+    assert_eq!(got, want);
+    // The second file has no data@bddl_file_name: env_args.bddl_file names it.
+    assert_eq!(
+        got[1],
+        (
+            "put the cream cheese on the bowl",
+            Some("libero_goal/put_the_cream_cheese_in_the_bowl")
+        )
+    );
+}
+
+#[test]
+fn bddl_paths_name_libero_tasks() {
+    use stellar_hdf5::robomimic::libero_name_from_bddl as name;
+    assert_eq!(
+        name("chiliocosm/bddl_files/libero_goal/turn_on_the_stove.bddl").as_deref(),
+        Some("libero_goal/turn_on_the_stove")
+    );
+    assert_eq!(
+        name("C:\\LIBERO\\bddl_files\\libero_90\\KITCHEN_SCENE3_turn_on_the_stove.bddl").as_deref(),
+        Some("libero_90/KITCHEN_SCENE3_turn_on_the_stove")
+    );
+    // A folder that is not a suite (a LIBERO-PRO variant) leaves the stem alone.
+    assert_eq!(
+        name("bddl_files/libero_goal_swap/turn_on_the_stove.bddl").as_deref(),
+        Some("turn_on_the_stove")
+    );
+    assert_eq!(name("").as_deref(), None);
+    assert_eq!(name("/").as_deref(), None);
 }
