@@ -80,6 +80,9 @@ pub struct MetricIntervals {
     pub draws: usize,
     /// Seeds (runs) behind it.
     pub seeds: usize,
+    /// What the runs' cells measure (the intervals are in its unit).
+    #[serde(default)]
+    pub measure: Measure,
 }
 
 impl MetricIntervals {
@@ -217,7 +220,12 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
 }
 
-fn intervals(point: [f64; 4], draws: Vec<[f64; 4]>, seeds: usize) -> MetricIntervals {
+fn intervals(
+    point: [f64; 4],
+    draws: Vec<[f64; 4]>,
+    seeds: usize,
+    measure: Measure,
+) -> MetricIntervals {
     let n = draws.len();
     let mut out = [Interval {
         mean: 0.0,
@@ -240,6 +248,7 @@ fn intervals(point: [f64; 4], draws: Vec<[f64; 4]>, seeds: usize) -> MetricInter
         final_sr: out[3],
         draws: n,
         seeds,
+        measure,
     }
 }
 
@@ -266,7 +275,7 @@ pub fn bootstrap_metrics(runs: &[RunSamples], draws: usize, seed: u64) -> Result
         let d = draw(runs, &mut rng);
         out.push(metrics_of(runs, &d)?);
     }
-    Ok(intervals(point(runs)?, out, runs.len()))
+    Ok(intervals(point(runs)?, out, runs.len(), runs[0].measure))
 }
 
 /// 95% intervals of the difference `a - b` of two methods' mean metrics, paired: `a[k]` and
@@ -315,5 +324,6 @@ pub fn paired_difference(
         std::array::from_fn(|k| pa[k] - pb[k]),
         out,
         a.len(),
+        a[0].measure,
     ))
 }

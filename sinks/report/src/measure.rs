@@ -38,6 +38,67 @@ impl Measure {
         }
     }
 
+    /// The titles of the four metrics' columns, each with the direction that is better: the
+    /// paper's FWT, NBT, AUC and Final SR for success rates; for action errors what the same
+    /// formulas give there: the error on a task right after learning it, the rise of error
+    /// after later tasks (forgetting), the mean error over each task's curve, the final mean
+    /// error, all lower-is-better.
+    pub fn metric_titles(self) -> [&'static str; 4] {
+        match self {
+            Measure::ActionError => [
+                "Error when learned (↓)",
+                "Forgetting: error rise (↓)",
+                "Mean error (↓)",
+                "Final error (↓)",
+            ],
+            _ => ["FWT (↑)", "NBT (↓)", "AUC (↑)", "Final SR (↑)"],
+        }
+    }
+
+    /// The four metrics' names without arrows (plot legends, paired differences).
+    pub fn metric_names(self) -> [&'static str; 4] {
+        match self {
+            Measure::ActionError => [
+                "Error when learned",
+                "Error rise",
+                "Mean error",
+                "Final error",
+            ],
+            _ => ["FWT", "NBT", "AUC", "Final SR"],
+        }
+    }
+
+    /// The four metrics' CSV column names (`fwt` ... for success rates, `error_when_learned`
+    /// ... for action errors).
+    pub fn metric_slugs(self) -> [&'static str; 4] {
+        match self {
+            Measure::ActionError => [
+                "error_when_learned",
+                "error_rise",
+                "mean_error",
+                "final_error",
+            ],
+            _ => ["fwt", "nbt", "auc", "final_sr"],
+        }
+    }
+
+    /// How a metric's value is shown: success rates in percent, errors in their own unit.
+    pub fn display_scale(self) -> f64 {
+        if self == Measure::ActionError {
+            1.0
+        } else {
+            100.0
+        }
+    }
+
+    /// The unit of displayed values (`%` for success rates, the error's own for errors).
+    pub fn display_unit(self) -> &'static str {
+        match self {
+            Measure::ActionError => "action error (MSE)",
+            _ => "%",
+        }
+    }
+
     /// The measure named `slug` ([`Measure::slug`]).
     pub fn from_slug(slug: &str) -> Option<Self> {
         [

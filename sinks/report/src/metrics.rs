@@ -22,6 +22,7 @@
 //! one final evaluation, so AUC = Final SR = the mean of the row.
 
 use crate::matrix::SuccessMatrix;
+use crate::measure::Measure;
 
 /// The four continual-learning metrics of one run, as rates in `[0, 1]` (NBT may be negative
 /// when later tasks improve earlier ones).
@@ -37,6 +38,10 @@ pub struct ClMetrics {
     pub auc: f64,
     /// Mean success over all tasks after learning the last one.
     pub final_sr: f64,
+    /// What the matrix's cells measured: success rates, or action errors (then the four are
+    /// errors, NBT a rise of error; see the module documentation).
+    #[serde(default)]
+    pub measure: Measure,
 }
 
 impl ClMetrics {
@@ -51,6 +56,7 @@ impl ClMetrics {
                 nbt: f64::NAN,
                 auc: sr,
                 final_sr: sr,
+                measure: r.measure(),
             };
         }
         let m = r.stages();
@@ -80,6 +86,7 @@ impl ClMetrics {
             nbt: nbt / mf,
             auc: auc / mf,
             final_sr,
+            measure: r.measure(),
         }
     }
 
@@ -88,12 +95,13 @@ impl ClMetrics {
         [self.fwt, self.nbt, self.auc, self.final_sr]
     }
 
-    fn from_array(a: [f64; 4]) -> Self {
+    fn from_array(a: [f64; 4], measure: Measure) -> Self {
         Self {
             fwt: a[0],
             nbt: a[1],
             auc: a[2],
             final_sr: a[3],
+            measure,
         }
     }
 }
@@ -116,11 +124,10 @@ pub struct MetricSummary {
 }
 
 impl MetricSummary {
-    /// Summarises the metrics of several seeds. `None` for an empty slice.
+    /// Summarises the metrics of several seeds (which measured the same: the first seed's
+    /// measure is the summary's). `None` for an empty slice.
     pub fn over_seeds(runs: &[ClMetrics]) -> Option<Self> {
-        if runs.is_empty() {
-            return None;
-        }
+        let measure = runs.first()?.measure;
         let n = runs.len() as f64;
         let mut mean = [0.0; 4];
         for run in runs {
@@ -138,8 +145,8 @@ impl MetricSummary {
             std.iter_mut().for_each(|s| *s = s.sqrt());
         }
         Some(Self {
-            mean: ClMetrics::from_array(mean),
-            std: ClMetrics::from_array(std),
+            mean: ClMetrics::from_array(mean, measure),
+            std: ClMetrics::from_array(std, measure),
             seeds: runs.len(),
             ci: None,
         })

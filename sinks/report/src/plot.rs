@@ -265,15 +265,18 @@ fn whisker(s: &MetricSummary, k: usize) -> (f64, f64) {
 }
 
 /// The metrics of several methods side by side: for each method a group of bars (FWT, NBT,
-/// AUC, Final SR, in percent) with whiskers: the 95% bootstrap interval where the summary has
-/// one, else one standard deviation over seeds. A metric that does not apply (NaN: FWT and NBT
-/// of the multitask bound) has no bar.
+/// AUC, Final SR, in percent; for offline action errors the same four named as errors and in
+/// the error's unit, [`crate::Measure::metric_names`]) with whiskers: the 95% bootstrap
+/// interval where the summary has one, else one standard deviation over seeds. A metric that
+/// does not apply (NaN: FWT and NBT of the multitask bound) has no bar.
 pub fn plot_metric_bars(rows: &[(String, MetricSummary)], title: &str, path: &Path) -> Result<()> {
     register_font();
     if rows.is_empty() {
         return Err(plot_error(path, "no methods to draw"));
     }
-    const METRICS: [&str; 4] = ["FWT", "NBT", "AUC", "Final SR"];
+    let measure = rows[0].1.mean.measure;
+    let scale = measure.display_scale();
+    let metrics = measure.metric_names();
     let colours = [
         RGBColor(66, 133, 244),
         RGBColor(234, 67, 53),
@@ -285,11 +288,16 @@ pub fn plot_metric_bars(rows: &[(String, MetricSummary)], title: &str, path: &Pa
     root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
     let top = rows
         .iter()
-        .flat_map(|(_, s)| (0..4).map(|k| 100.0 * whisker(s, k).1))
+        .flat_map(|(_, s)| (0..4).map(|k| scale * whisker(s, k).1))
         .filter(|v| v.is_finite())
         .fold(0.0f64, f64::max);
-    // Headroom for the legend above the tallest whisker.
-    let y_max = (top * 1.35).max(10.0);
+    // Headroom for the legend above the tallest whisker (percent: at least 10; errors: any
+    // positive range).
+    let y_max = if measure == crate::Measure::ActionError {
+        (top * 1.35).max(1e-6)
+    } else {
+        (top * 1.35).max(10.0)
+    };
     let mut chart = ChartBuilder::on(&root)
         .caption(title, ("sans-serif", 20))
         .margin(15)
@@ -314,19 +322,19 @@ pub fn plot_metric_bars(rows: &[(String, MetricSummary)], title: &str, path: &Pa
                 String::new()
             }
         })
-        .y_desc("%")
+        .y_desc(measure.display_unit())
         .draw()
         .map_err(|e| plot_error(path, e))?;
     let bar = 0.18;
-    for (k, (metric, colour)) in METRICS.iter().zip(colours).enumerate() {
+    for (k, (metric, colour)) in metrics.iter().zip(colours).enumerate() {
         let mut first = true;
         for (i, (_, s)) in rows.iter().enumerate() {
-            let mean = 100.0 * s.mean.as_array()[k];
+            let mean = scale * s.mean.as_array()[k];
             if !mean.is_finite() {
                 continue;
             }
             let (lo, hi) = whisker(s, k);
-            let (lo, hi) = (100.0 * lo, 100.0 * hi);
+            let (lo, hi) = (scale * lo, scale * hi);
             let x0 = i as f64 + 0.14 + bar * k as f64;
             let series = chart
                 .draw_series(std::iter::once(Rectangle::new(

@@ -2,50 +2,74 @@
 
 use crate::bootstrap::{Interval, MetricIntervals};
 use crate::matrix::SuccessMatrix;
+use crate::measure::Measure;
 use crate::metrics::MetricSummary;
 
-fn pct(mean: f64, std: f64, seeds: usize) -> String {
+/// A value as `measure` shows it: success rates in percent with one decimal, errors in their
+/// own unit with three.
+fn shown(measure: Measure, v: f64) -> String {
+    if measure == Measure::ActionError {
+        format!("{v:.3}")
+    } else {
+        format!("{:.1}", 100.0 * v)
+    }
+}
+
+fn cell(measure: Measure, mean: f64, std: f64, seeds: usize) -> String {
     // NaN is a metric the protocol does not define (FWT / NBT of the multitask bound).
     if mean.is_nan() {
         "n/a".into()
     } else if seeds > 1 {
-        format!("{:.1} ± {:.1}", 100.0 * mean, 100.0 * std)
+        format!("{} ± {}", shown(measure, mean), shown(measure, std))
     } else {
-        format!("{:.1}", 100.0 * mean)
+        shown(measure, mean)
     }
 }
 
-/// An interval in percent: `mean [lo, hi]`.
-fn pct_ci(i: &Interval) -> String {
+/// An interval in the measure's display unit: `mean [lo, hi]`.
+fn cell_ci(measure: Measure, i: &Interval) -> String {
     if i.mean.is_nan() {
         "n/a".into()
     } else {
         format!(
-            "{:.1} [{:.1}, {:.1}]",
-            100.0 * i.mean,
-            100.0 * i.lo,
-            100.0 * i.hi
+            "{} [{}, {}]",
+            shown(measure, i.mean),
+            shown(measure, i.lo),
+            shown(measure, i.hi)
         )
     }
 }
 
-/// A markdown table with one row per method (in percent, `mean ± std` over seeds, and where
-/// the per-episode values are known `mean [95% interval]`, bootstrapped over seeds and
-/// episodes; `n/a` where a metric is undefined, as FWT and NBT are for the multitask bound).
+/// The measure a table of `rows` shows: the first row's (success rates for no rows).
+fn rows_measure(rows: &[(String, MetricSummary)]) -> Measure {
+    rows.first()
+        .map_or(Measure::SuccessRate, |(_, s)| s.mean.measure)
+}
+
+/// A markdown table with one row per method (`mean ± std` over seeds, and where the
+/// per-episode values are known `mean [95% interval]`, bootstrapped over seeds and episodes;
+/// `n/a` where a metric is undefined, as FWT and NBT are for the multitask bound). Success
+/// rates are in percent under the paper's FWT, NBT, AUC and Final SR; offline action errors in
+/// their own unit under the names of what the same formulas give there
+/// ([`Measure::metric_titles`]: error when learned, forgetting as a rise of error, mean and
+/// final error, each lower-is-better).
 pub fn metrics_markdown(rows: &[(String, MetricSummary)]) -> String {
     let with_ci = rows.iter().any(|(_, s)| s.ci.is_some());
-    let mut out = String::from(
-        "| method | seeds | FWT (↑) | NBT (↓) | AUC (↑) | Final SR (↑) |\n|---|---|---|---|---|---|\n",
+    let measure = rows_measure(rows);
+    let mut out = format!(
+        "| method | seeds | {} |\n|---|---|---|---|---|---|\n",
+        measure.metric_titles().join(" | ")
     );
     for (name, s) in rows {
+        let m = s.mean.measure;
         let cells: Vec<String> = match &s.ci {
-            Some(ci) => ci.as_array().iter().map(pct_ci).collect(),
+            Some(ci) => ci.as_array().iter().map(|i| cell_ci(m, i)).collect(),
             None => s
                 .mean
                 .as_array()
                 .into_iter()
                 .zip(s.std.as_array())
-                .map(|(m, d)| pct(m, d, s.seeds))
+                .map(|(mean, d)| cell(m, mean, d, s.seeds))
                 .collect(),
         };
         out.push_str(&format!(
@@ -63,11 +87,17 @@ pub fn metrics_markdown(rows: &[(String, MetricSummary)]) -> String {
     out
 }
 
-/// Paired differences `a - b` of methods evaluated on the same seeds and episodes, in
-/// percent with their 95% intervals; `holds` where the interval excludes 0.
+/// Paired differences `a - b` of methods evaluated on the same seeds and episodes, with
+/// their 95% intervals (success rates in percent, errors in their unit); `*` where the
+/// interval excludes 0.
 pub fn differences_markdown(rows: &[(String, String, MetricIntervals)]) -> String {
-    let mut out =
-        String::from("| a - b | seeds | FWT | NBT | AUC | Final SR |\n|---|---|---|---|---|---|\n");
+    let measure = rows
+        .first()
+        .map_or(Measure::SuccessRate, |(_, _, d)| d.measure);
+    let mut out = format!(
+        "| a - b | seeds | {} |\n|---|---|---|---|---|---|\n",
+        measure.metric_names().join(" | ")
+    );
     for (a, b, d) in rows {
         let cells: Vec<String> = d
             .as_array()
@@ -77,7 +107,7 @@ pub fn differences_markdown(rows: &[(String, String, MetricIntervals)]) -> Strin
                     std::cmp::Ordering::Equal => "",
                     _ => " *",
                 };
-                format!("{}{mark}", pct_ci(i))
+                format!("{}{mark}", cell_ci(d.measure, i))
             })
             .collect();
         out.push_str(&format!(
@@ -94,7 +124,10 @@ pub fn differences_markdown(rows: &[(String, String, MetricIntervals)]) -> Strin
 }
 
 /// The same table as CSV, rates in `[0, 1]` with separate std columns; an undefined metric
-/// (FWT and NBT of the multitask bound) is an empty cell.
+/// (FWT and NBT of the multitask bound) is an empty cell. For action errors the file starts
+/// with `# measure: action_error` and the columns are named as errors
+/// ([`Measure::metric_slugs`]: `error_when_learned`, `error_rise`, `mean_error`,
+/// `final_error`), the values in the error's unit.
 pub fn metrics_csv(rows: &[(String, MetricSummary)]) -> String {
     let num = |v: f64| {
         if v.is_nan() {
@@ -111,8 +144,16 @@ pub fn metrics_csv(rows: &[(String, MetricSummary)]) -> String {
             num(std)
         }
     };
-    let mut out =
-        String::from("method,seeds,fwt,fwt_std,nbt,nbt_std,auc,auc_std,final_sr,final_sr_std\n");
+    let measure = rows_measure(rows);
+    let mut out = String::new();
+    if measure != Measure::SuccessRate {
+        out.push_str(&format!("# measure: {}\n", measure.slug()));
+    }
+    out.push_str("method,seeds");
+    for slug in measure.metric_slugs() {
+        out.push_str(&format!(",{slug},{slug}_std"));
+    }
+    out.push('\n');
     for (name, s) in rows {
         out.push_str(&format!(
             "{name},{},{},{},{},{},{},{},{},{}\n",

@@ -73,3 +73,107 @@ fn the_measure_survives_a_csv_round_trip() {
         .to_string();
     assert!(err.contains("R.csv") && err.contains("speed"), "{err}");
 }
+
+/// A summary of one seed's action-error matrix, with its bootstrap intervals.
+fn error_summary() -> stellar_report::MetricSummary {
+    let r = errors(&[&[1.2], &[1.6, 0.9]]);
+    let mut s = stellar_report::MetricSummary::over_seeds(&[ClMetrics::from_matrix(&r)]).unwrap();
+    assert_eq!(s.mean.measure, Measure::ActionError);
+    let samples = stellar_report::RunSamples {
+        measure: Measure::ActionError,
+        tasks: vec!["t1".into(), "t2".into()],
+        samples: vec![
+            vec![vec![1.1, 1.3], vec![]],
+            vec![vec![1.5, 1.7], vec![0.8, 1.0]],
+        ],
+        joint: false,
+    };
+    s.ci = Some(stellar_report::bootstrap_metrics(&[samples], 200, 0).unwrap());
+    s
+}
+
+#[test]
+fn offline_metrics_are_named_as_errors_with_arrows_down_in_their_own_unit() {
+    let mut s = error_summary();
+    let ci = s.ci.take().unwrap();
+    let md = stellar_report::metrics_markdown(&[("ER".into(), s)]);
+    assert!(
+        md.starts_with(
+            "| method | seeds | Error when learned (↓) | Forgetting: error rise (↓) | Mean error (↓) | Final error (↓) |"
+        ),
+        "{md}"
+    );
+    assert!(!md.contains('↑') && !md.contains("SR"), "{md}");
+    // Error when learned 1.05, rise 0.2, curve mean 1.15, final 1.25: not multiplied by 100.
+    assert!(
+        md.contains("| ER | 1 | 1.050 | 0.200 | 1.150 | 1.250 |"),
+        "{md}"
+    );
+    // With intervals: the same unit.
+    s.ci = Some(ci);
+    let md = stellar_report::metrics_markdown(&[("ER".into(), s)]);
+    assert!(md.contains("| ER | 1 | 1.050 ["), "{md}");
+    assert!(!md.contains("105.0") && !md.contains("125.0"), "{md}");
+    let csv = stellar_report::metrics_csv(&[("ER".into(), s)]);
+    assert!(
+        csv.starts_with(
+            "# measure: action_error\nmethod,seeds,error_when_learned,error_when_learned_std,error_rise,error_rise_std,mean_error,mean_error_std,final_error,final_error_std\nER,1,"
+        ),
+        "{csv}"
+    );
+    assert!(csv.trim_end().ends_with(",1.25,0"), "{csv}");
+    // Paired differences of errors: named as errors, in their unit.
+    let d = stellar_report::paired_difference(
+        &[stellar_report::RunSamples {
+            measure: Measure::ActionError,
+            tasks: vec!["t1".into()],
+            samples: vec![vec![vec![1.5, 1.5]]],
+            joint: false,
+        }],
+        &[stellar_report::RunSamples {
+            measure: Measure::ActionError,
+            tasks: vec!["t1".into()],
+            samples: vec![vec![vec![1.0, 1.0]]],
+            joint: false,
+        }],
+        50,
+        0,
+    )
+    .unwrap();
+    let diff = stellar_report::differences_markdown(&[("A".into(), "B".into(), d)]);
+    assert!(
+        diff.starts_with(
+            "| a - b | seeds | Error when learned | Error rise | Mean error | Final error |"
+        ),
+        "{diff}"
+    );
+    assert!(diff.contains("0.500 [0.500, 0.500]"), "{diff}");
+}
+
+#[test]
+fn success_metrics_keep_the_papers_names_in_percent() {
+    let r = SuccessMatrix::from_rows(&[vec![0.5, 0.0], vec![0.3, 1.0]]).unwrap();
+    let s = stellar_report::MetricSummary::over_seeds(&[ClMetrics::from_matrix(&r)]).unwrap();
+    let md = stellar_report::metrics_markdown(&[("ER".into(), s)]);
+    assert!(
+        md.starts_with("| method | seeds | FWT (↑) | NBT (↓) | AUC (↑) | Final SR (↑) |"),
+        "{md}"
+    );
+    assert!(
+        md.contains("| ER | 1 | 75.0 | 10.0 | 70.0 | 65.0 |"),
+        "{md}"
+    );
+    let csv = stellar_report::metrics_csv(&[("ER".into(), s)]);
+    assert!(
+        csv.starts_with("method,seeds,fwt,fwt_std,nbt,nbt_std,auc,auc_std,final_sr,final_sr_std\n"),
+        "{csv}"
+    );
+}
+
+#[test]
+fn the_metrics_plot_of_errors_draws() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("metrics.png");
+    stellar_report::plot_metric_bars(&[("ER".into(), error_summary())], "offline", &path).unwrap();
+    assert!(std::fs::metadata(&path).unwrap().len() > 1000);
+}
