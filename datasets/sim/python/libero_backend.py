@@ -50,15 +50,16 @@ class LiberoBackend(Backend):
         self._path = get_libero_path
         self._table = libero_tasks.load()
         bench = benchmark.get_benchmark_dict()
+        installed = libero_tasks.installed_table()
         self._suites = {}
         self._order = []
         for suite in libero_tasks.SUITES:
             b = bench[suite]()
-            got = [{"name": t.name, "instruction": t.language} for t in b.tasks]
-            if got != self._table["suites"][suite]:
+            if installed["suites"][suite] != self._table["suites"][suite]:
                 raise RuntimeError(
-                    f"the installed LIBERO's {suite} differs from libero_tasks.json: "
-                    "regenerate it with `python libero_tasks.py` in the LIBERO environment"
+                    f"the installed LIBERO's {suite} (names, instructions or BDDL language) "
+                    "differs from libero_tasks.json: regenerate it with `python libero_tasks.py` "
+                    "in the LIBERO environment"
                 )
             self._suites[suite] = b
             for i, t in enumerate(b.tasks):

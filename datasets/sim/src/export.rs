@@ -114,6 +114,15 @@ impl ExportConfig {
     }
 }
 
+/// Whether an export keeps each task's Meta-World name in the dataset's task table (the
+/// LeRobot writer's `stellar/name` column), so a run reads `hammer-v3` back as the task's name.
+/// Held back: a run on such a dataset labels R's columns and the replay buffer's records by
+/// the name, which changes the golden values of the e2e setting (`tests/golden/e2e`, made by
+/// `scripts/golden.sh`); turn it on when they are made again. Meanwhile a dataset exported
+/// without names resolves Meta-World's names through `metaworld_tasks.json` by instruction
+/// (`stellar run --tasks hammer-v3` works either way).
+const KEEP_TASK_NAMES: bool = false;
+
 /// Per-task outcome of an export.
 #[derive(Clone, Debug, Serialize)]
 pub struct TaskExport {
@@ -327,9 +336,13 @@ pub fn export_demos(
             metadata.insert("config".into(), start.config.clone());
             metadata.insert("backend".into(), json!(spec.backend));
             metadata.insert("backend_version".into(), json!(spec.backend_version));
+            let mut task = start.task.clone();
+            if !KEEP_TASK_NAMES {
+                task.name = None;
+            }
             let ep = Episode {
                 index: 0,
-                task: start.task.clone(),
+                task,
                 frames: roll.frames,
                 success: Some(true),
                 metadata,

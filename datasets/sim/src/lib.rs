@@ -20,6 +20,7 @@ pub use export::{
     export_demos, metaworld_action_names, metaworld_state_names,
 };
 pub use tasks::{
-    LIBERO_SUITES, LiberoTask, SimBackend, libero_knows, libero_task, libero_tasks,
-    metaworld_knows, resolve_libero,
+    LIBERO_SUITES, LiberoTask, SimBackend, libero_by_instruction, libero_by_name, libero_knows,
+    libero_task, libero_tasks, metaworld_by_text, metaworld_knows, metaworld_name, resolve_libero,
+    why_no_backend,
 };

@@ -36,18 +36,37 @@ fn instructions() -> &'static BTreeMap<String, String> {
     })
 }
 
-/// Whether the Meta-World backend knows `task`: by its name (`drawer-close-v3`) or, for a
-/// dataset that carries only the instruction, by the instruction the backend gives that task.
-pub fn metaworld_knows(task: &Task) -> bool {
+/// The Meta-World environment `task` is (`drawer-close-v3`): by its name or, for a dataset
+/// that carries only the instruction (one exported before names were kept), by the
+/// instruction the backend gives that environment (every one is unique).
+pub fn metaworld_name(task: &Task) -> Option<&'static str> {
     let table = instructions();
-    task.name.as_deref().is_some_and(|n| table.contains_key(n))
-        || table.values().any(|i| *i == task.instruction)
+    task.name
+        .as_deref()
+        .and_then(|n| table.get_key_value(n))
+        .or_else(|| table.iter().find(|(_, i)| **i == task.instruction))
+        .map(|(n, _)| n.as_str())
+}
+
+/// Whether the Meta-World backend knows `task` ([`metaworld_name`]).
+pub fn metaworld_knows(task: &Task) -> bool {
+    metaworld_name(task).is_some()
+}
+
+/// The Meta-World environment whose name or instruction is `text`, as `--tasks` takes it.
+pub fn metaworld_by_text(text: &str) -> Option<(&'static str, &'static str)> {
+    instructions()
+        .iter()
+        .find(|(n, i)| *n == text || *i == text)
+        .map(|(n, i)| (n.as_str(), i.as_str()))
 }
 
 #[derive(serde::Deserialize)]
 struct LiberoEntry {
     name: String,
     instruction: String,
+    #[serde(default)]
+    bddl_language: Option<String>,
 }
 
 #[derive(serde::Deserialize)]
@@ -62,8 +81,30 @@ pub struct LiberoTask {
     pub name: String,
     /// The suite (`libero_10`, ...).
     pub suite: &'static str,
-    /// The instruction, as LIBERO writes it.
+    /// The instruction, as LIBERO's benchmark derives it from the BDDL file's name (what
+    /// LIBERO's evaluation and LeRobot's LIBERO datasets use).
     pub instruction: String,
+    /// The BDDL file's own `(:language ...)` line, as LIBERO parses it: what LIBERO's
+    /// published HDF5 files carry (`data@problem_info`); differs from `instruction` for 29
+    /// tasks ("open the middle layer of the drawer" for "open the middle drawer of the
+    /// cabinet"). An alias of the task.
+    pub bddl_language: String,
+}
+
+impl LiberoTask {
+    /// LIBERO's own task name, without the suite (`open_the_middle_drawer_of_the_cabinet`).
+    pub fn bare_name(&self) -> &str {
+        self.name
+            .split_once('/')
+            .map_or(self.name.as_str(), |(_, bare)| bare)
+    }
+
+    /// Whether `text` is this task's instruction in either wording (case, spacing and a final
+    /// period aside).
+    pub fn worded(&self, text: &str) -> bool {
+        let wanted = normalize(text);
+        normalize(&self.instruction) == wanted || normalize(&self.bddl_language) == wanted
+    }
 }
 
 /// Every LIBERO task, suites in [`LIBERO_SUITES`] order, tasks in LIBERO's order.
@@ -84,6 +125,10 @@ pub fn libero_tasks() -> &'static [LiberoTask] {
                         name: format!("{suite}/{}", t.name),
                         suite,
                         instruction: t.instruction.clone(),
+                        bddl_language: t
+                            .bddl_language
+                            .clone()
+                            .unwrap_or_else(|| t.instruction.clone()),
                     })
             })
             .collect()
@@ -101,23 +146,22 @@ fn normalize(text: &str) -> String {
         .to_lowercase()
 }
 
-/// The LIBERO task `text` means, as the backend resolves it (`libero_tasks.resolve`): a full
-/// name (`libero_goal/turn_on_the_stove`), LIBERO's bare task name, or an instruction. An
-/// instruction several tasks share resolves only when exactly one of them lies outside
-/// LIBERO-90 (11 instructions name several LIBERO-90 scenes and resolve to none).
-pub fn resolve_libero(text: &str) -> Option<&'static LiberoTask> {
-    let tasks = libero_tasks();
-    if let Some(t) = tasks
+/// The LIBERO task named `name`: a full name (`libero_goal/turn_on_the_stove`) or LIBERO's
+/// bare task name (unique across the suites). A name under another folder
+/// (`libero_goal_swap/turn_on_the_stove`, a LIBERO-PRO variant) is none of them.
+pub fn libero_by_name(name: &str) -> Option<&'static LiberoTask> {
+    let name = name.trim();
+    libero_tasks()
         .iter()
-        .find(|t| t.name == text || t.name.split_once('/').is_some_and(|(_, bare)| bare == text))
-    {
-        return Some(t);
-    }
-    let wanted = normalize(text);
-    let found: Vec<&LiberoTask> = tasks
-        .iter()
-        .filter(|t| normalize(&t.instruction) == wanted)
-        .collect();
+        .find(|t| t.name == name || (!name.contains('/') && t.bare_name() == name))
+}
+
+/// The LIBERO task whose instruction is `text`, in either wording (the benchmark's or the
+/// BDDL file's, [`LiberoTask::worded`]). An instruction several tasks share resolves only
+/// when exactly one of them lies outside LIBERO-90 (11 instructions name several LIBERO-90
+/// scenes and resolve to none).
+pub fn libero_by_instruction(text: &str) -> Option<&'static LiberoTask> {
+    let found: Vec<&LiberoTask> = libero_tasks().iter().filter(|t| t.worded(text)).collect();
     match found.as_slice() {
         [one] => Some(one),
         _ => {
@@ -130,12 +174,20 @@ pub fn resolve_libero(text: &str) -> Option<&'static LiberoTask> {
     }
 }
 
-/// The LIBERO task a dataset's `task` is: by its name when it has one, else by instruction.
+/// The LIBERO task `text` means, as the backend resolves it (`libero_tasks.resolve`): a name
+/// ([`libero_by_name`]) or an instruction in either wording ([`libero_by_instruction`]).
+pub fn resolve_libero(text: &str) -> Option<&'static LiberoTask> {
+    libero_by_name(text).or_else(|| libero_by_instruction(text))
+}
+
+/// The LIBERO task a dataset's `task` is, by what identifies it best: its name (the reader
+/// names a LIBERO HDF5 file's task by its BDDL file, else by the file's stem), else its
+/// instruction in either wording.
 pub fn libero_task(task: &Task) -> Option<&'static LiberoTask> {
     task.name
         .as_deref()
-        .and_then(resolve_libero)
-        .or_else(|| resolve_libero(&task.instruction))
+        .and_then(libero_by_name)
+        .or_else(|| libero_by_instruction(&task.instruction))
 }
 
 /// Whether the LIBERO backend knows `task` unambiguously (see [`resolve_libero`]).
@@ -166,9 +218,23 @@ impl SimBackend {
 
     /// Whether this backend knows `task`.
     pub fn knows(self, task: &Task) -> bool {
+        self.task_name(task).is_some()
+    }
+
+    /// The backend's name for `task` (what a reset asks for): the Meta-World environment, or
+    /// LIBERO's `<suite>/<task>`; None when the backend does not know it.
+    pub fn task_name(self, task: &Task) -> Option<String> {
         match self {
-            SimBackend::MetaWorld => metaworld_knows(task),
-            SimBackend::Libero => libero_knows(task),
+            SimBackend::MetaWorld => metaworld_name(task).map(str::to_string),
+            SimBackend::Libero => libero_task(task).map(|t| t.name.clone()),
+        }
+    }
+
+    /// The display name of the simulator (`Meta-World`, `LIBERO`).
+    pub fn label(self) -> &'static str {
+        match self {
+            SimBackend::MetaWorld => "Meta-World",
+            SimBackend::Libero => "LIBERO",
         }
     }
 
@@ -190,6 +256,43 @@ impl SimBackend {
             .into_iter()
             .find(|b| tasks.iter().all(|t| b.knows(t)))
     }
+}
+
+/// Why no backend evaluates all of `tasks`, for a run's first lines and its report: the
+/// tasks no simulator knows, or, when each is known but not all by one simulator, which knows
+/// which. None when one backend knows them all (or there are none).
+pub fn why_no_backend(tasks: &[Task]) -> Option<String> {
+    if tasks.is_empty() || SimBackend::for_tasks(tasks).is_some() {
+        return None;
+    }
+    let label = |t: &Task| match &t.name {
+        Some(n) if *n != t.instruction => format!("`{n}` (\"{}\")", t.instruction),
+        _ => format!("\"{}\"", t.instruction),
+    };
+    let unknown: Vec<String> = tasks
+        .iter()
+        .filter(|t| !SimBackend::ALL.iter().any(|b| b.knows(t)))
+        .map(label)
+        .collect();
+    if !unknown.is_empty() {
+        return Some(format!(
+            "no simulator knows {} of the {} tasks: {}",
+            unknown.len(),
+            tasks.len(),
+            unknown.join(", ")
+        ));
+    }
+    let by: Vec<String> = SimBackend::ALL
+        .iter()
+        .map(|b| {
+            let known: Vec<String> = tasks.iter().filter(|t| b.knows(t)).map(label).collect();
+            format!("{} knows {}", b.label(), known.join(", "))
+        })
+        .collect();
+    Some(format!(
+        "no one simulator knows every task ({})",
+        by.join("; ")
+    ))
 }
 
 impl std::str::FromStr for SimBackend {
@@ -237,6 +340,77 @@ mod tests {
         // Shared by LIBERO-90 scenes only: ambiguous, so unknown.
         assert_eq!(resolve_libero("close the top drawer of the cabinet"), None);
         assert_eq!(resolve_libero("Push the puck to a goal."), None);
+    }
+
+    #[test]
+    fn published_wording_and_bddl_names_resolve() {
+        // The BDDL file's language line, as LIBERO's published HDF5 files carry it.
+        let drawer = resolve_libero("Open the middle layer of the drawer").map(|t| t.name.as_str());
+        assert_eq!(
+            drawer,
+            Some("libero_goal/open_the_middle_drawer_of_the_cabinet")
+        );
+        let bowl = libero_by_instruction(
+            "pick the akita black bowl between the plate and the ramekin and place it on the plate",
+        );
+        assert_eq!(bowl.map(|t| t.suite), Some("libero_spatial"));
+        let differing = libero_tasks()
+            .iter()
+            .filter(|t| normalize(&t.instruction) != normalize(&t.bddl_language))
+            .count();
+        assert_eq!(differing, 29, "tasks whose two wordings differ");
+        // Names: full, bare; a variant folder is not the standard task.
+        assert!(libero_by_name("libero_90/KITCHEN_SCENE3_turn_on_the_stove").is_some());
+        assert!(libero_by_name("KITCHEN_SCENE3_turn_on_the_stove").is_some());
+        assert_eq!(libero_by_name("libero_goal_swap/turn_on_the_stove"), None);
+        // A LIBERO-90 scene known by name is that scene, whatever its instruction.
+        let scene = task(
+            "turn on the stove",
+            Some("libero_90/KITCHEN_SCENE9_turn_on_the_stove"),
+        );
+        assert_eq!(
+            SimBackend::Libero.task_name(&scene).as_deref(),
+            Some("libero_90/KITCHEN_SCENE9_turn_on_the_stove")
+        );
+        // An unknown name falls back to the instruction.
+        let renamed = task("Open the middle layer of the drawer", Some("goal_task_3"));
+        assert_eq!(
+            SimBackend::Libero.task_name(&renamed).as_deref(),
+            Some("libero_goal/open_the_middle_drawer_of_the_cabinet")
+        );
+    }
+
+    #[test]
+    fn metaworld_names_resolve_by_name_or_instruction() {
+        let by_text = task("Hammer a screw on the wall.", None);
+        assert_eq!(metaworld_name(&by_text), Some("hammer-v3"));
+        assert_eq!(
+            metaworld_name(&task("x", Some("hammer-v3"))),
+            Some("hammer-v3")
+        );
+        assert_eq!(metaworld_name(&task("x", Some("hammer-v9"))), None);
+        assert_eq!(
+            metaworld_by_text("hammer-v3"),
+            Some(("hammer-v3", "Hammer a screw on the wall."))
+        );
+    }
+
+    #[test]
+    fn why_no_backend_names_the_unknown_tasks() {
+        let mw = task("Push the puck to a goal.", None);
+        let odd = task("fold the towel", Some("towel"));
+        let lb = task("turn on the stove", None);
+        assert_eq!(why_no_backend(std::slice::from_ref(&mw)), None);
+        let why = why_no_backend(&[mw.clone(), odd]).unwrap();
+        assert!(
+            why.contains("no simulator knows 1 of the 2 tasks: `towel` (\"fold the towel\")"),
+            "{why}"
+        );
+        let mixed = why_no_backend(&[mw, lb]).unwrap();
+        assert!(
+            mixed.contains("Meta-World knows") && mixed.contains("LIBERO knows"),
+            "{mixed}"
+        );
     }
 
     #[test]
