@@ -30,6 +30,8 @@ pub fn metaworld_embodiment() -> Embodiment {
         upper: 1.0,
         // A change over the whole range in one step: never cut.
         max_velocity: 2.0 * METAWORLD_RATE_HZ,
+        // Displacements, not positions: no acceleration to limit.
+        max_acceleration: None,
         home: None,
     };
     let joints: Vec<Joint> = ["dx", "dy", "dz", "gripper"].map(joint).into();
@@ -115,6 +117,8 @@ impl MetaWorldRobot {
         let o = RobotObservation {
             stamp_ns: self.step,
             state,
+            // Where the safety layer starts is set at the episode's start (`start_episode`).
+            pose: Vec::new(),
             success,
             done,
         };
@@ -153,11 +157,14 @@ impl Robot for MetaWorldRobot {
                 stellar_robot::Error::Transport(format!("Meta-World reset of {task}: {e}"))
             })?;
         self.pending = None;
-        Ok(Some(self.observation(
-            start.observation.state,
-            false,
-            false,
-        )))
+        let mut first = self.observation(start.observation.state, false, false);
+        // The commands are end-effector displacements: an episode starts at rest, the zero
+        // displacement, which is where the safety layer starts from.
+        first.pose = metaworld_embodiment()
+            .joints()
+            .map(|j| (j.name.clone(), 0.0))
+            .collect();
+        Ok(Some(first))
     }
 
     fn poll(&mut self) -> stellar_robot::Result<Option<RobotObservation>> {

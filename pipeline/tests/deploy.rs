@@ -12,8 +12,12 @@
 //!   learns them (16-d state and action, offline evaluation: the held-out action error beats
 //!   the mean action's); `stellar sim-g1` serves the G1 over UDP and `stellar deploy` drives
 //!   it with the learned policy through the safety layer: every command the robot received is
-//!   in the deploy log and within the G1's limits; a G1 whose state stream stalls is held,
-//!   then stopped, by the watchdog.
+//!   in the deploy log and within the G1's limits; a G1 started away from home is driven from
+//!   where it is, no joint faster than its limit on any tick, the first included (checked here
+//!   from the robot's record, beside the robot's own speed and acceleration checks); a G1
+//!   whose state stream stalls is held, then stopped, by the watchdog; one whose state turns
+//!   NaN is held and the run ends with its summary; one that never answers is refused before
+//!   anything is sent.
 //! - A bad `--safety` file is an error naming the file and the field.
 #![allow(clippy::unwrap_used)]
 
@@ -487,6 +491,55 @@ fn learner_config(dir: &Path) -> PathBuf {
     config
 }
 
+/// A start pose well away from home on every joint: arms at 70% of one limit or the other,
+/// grippers at 0.8.
+fn away_from_home(g1: &Embodiment) -> Vec<(String, f64)> {
+    g1.joints()
+        .enumerate()
+        .map(|(i, j)| {
+            let p = if j.lower >= 0.0 {
+                0.8
+            } else if i % 2 == 0 {
+                0.7 * j.upper
+            } else {
+                0.7 * j.lower
+            };
+            (j.name.clone(), p)
+        })
+        .collect()
+}
+
+/// The commands of a `sim-g1 --record`, one entry per tick (stamp), in embodiment joint order.
+fn ticks_of(rec: &serde_json::Value, g1: &Embodiment) -> Vec<(u64, Vec<f64>)> {
+    let mut ticks: BTreeMap<u64, BTreeMap<String, f64>> = BTreeMap::new();
+    for c in rec["commands"].as_array().unwrap() {
+        let tick = ticks.entry(c["stamp_ns"].as_u64().unwrap()).or_default();
+        for (n, p) in c["names"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .zip(c["positions"].as_array().unwrap())
+        {
+            tick.insert(n.as_str().unwrap().to_string(), p.as_f64().unwrap());
+        }
+    }
+    ticks
+        .into_iter()
+        .map(|(stamp, m)| (stamp, g1.joints().map(|j| m[&j.name]).collect()))
+        .collect()
+}
+
+/// The deploy log's events, decoded from their `std_msgs/String` JSON.
+fn deploy_events(path: &Path) -> Vec<serde_json::Value> {
+    let bytes = std::fs::read(path).unwrap();
+    mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.channel.topic == stellar_robot::EVENT_TOPIC)
+        .map(|m| serde_json::from_str(&stellar_ros2::decode_string(&m.data).unwrap()).unwrap())
+        .collect()
+}
+
 /// Starts `stellar sim-g1` on a free port; returns the process and its address.
 fn sim_g1(args: &[&str]) -> (Child, String) {
     let mut child = stellar()
@@ -620,6 +673,116 @@ fn a_policy_learned_on_the_g1_drives_it_within_its_limits_and_is_stopped_when_it
     // The policy moved the arms off home (it learned the demonstrations' direction).
     assert!(last.iter().take(14).any(|v| v.abs() > 0.01), "{last:?}");
     assert!(out.join("deploy.rrd").is_file());
+
+    // Started away from home: every joint's step on every tick, the first from the start
+    // pose included, within its speed limit; the robot's own checks (position, speed,
+    // acceleration) found nothing either.
+    let start = away_from_home(&g1);
+    let pose: Vec<String> = start.iter().map(|(n, p)| format!("{n}={p}")).collect();
+    let record = dir.path().join("away.json");
+    let (sim, addr) = sim_g1(&["--start-pose", &pose.join(","), "--record", &s(&record)]);
+    let out = dir.path().join("deploy-away");
+    let (text, t) = deploy_g1(&checkpoint, &addr, 40, &safety, &out);
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    stop(sim);
+    assert_eq!(t["steps"], 40, "{text}");
+    assert_eq!(t["refused"], 0, "{text}");
+    assert!(t["stopped"].as_array().unwrap().is_empty(), "{text}");
+    let rec: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&record).unwrap()).unwrap();
+    assert!(
+        rec["violations"].as_array().unwrap().is_empty(),
+        "{}",
+        rec["violations"]
+    );
+    let ticks = ticks_of(&rec, &g1);
+    assert_eq!(ticks.len(), 40);
+    let period = 1.0 / g1.control_rate_hz;
+    let joints: Vec<_> = g1.joints().collect();
+    let mut before: Vec<f64> = start.iter().map(|(_, p)| *p).collect();
+    let mut before_ns: Option<u64> = None;
+    for (stamp, positions) in &ticks {
+        // Over the time since the last command, at most a period (the first: a period from
+        // rest at the start pose).
+        let dt = before_ns.map_or(period, |b| ((stamp - b) as f64 * 1e-9).min(period));
+        for (j, joint) in joints.iter().enumerate() {
+            let speed = (positions[j] - before[j]).abs() / dt;
+            assert!(
+                speed <= joint.max_velocity * (1.0 + 1e-6),
+                "tick at {stamp} ns, `{}`: {speed} rad/s, limit {}",
+                joint.name,
+                joint.max_velocity
+            );
+        }
+        before.clone_from(positions);
+        before_ns = Some(*stamp);
+    }
+    // The first command moved from the start pose, one acceleration step at most: not toward
+    // home in one jump.
+    let first = &ticks[0].1;
+    for (j, joint) in joints.iter().enumerate() {
+        let step = (first[j] - start[j].1).abs();
+        assert!(
+            step <= joint.max_acceleration.unwrap() * period * period * (1.0 + 1e-6),
+            "`{}`: first step {step}",
+            joint.name
+        );
+    }
+
+    // A G1 whose state turns NaN after 10 ticks: held once, the event logged, the run ended
+    // cleanly with its summary.
+    let record = dir.path().join("nan.json");
+    let (sim, addr) = sim_g1(&[
+        "--fault",
+        "nan",
+        "--fault-after",
+        "10",
+        "--record",
+        &s(&record),
+    ]);
+    let out = dir.path().join("deploy-nan");
+    let (text, t) = deploy_g1(&checkpoint, &addr, 1000, &safety, &out);
+    stop(sim);
+    let stopped = t["stopped"][0].as_str().unwrap_or_default();
+    assert!(
+        stopped.contains("bad robot state") && stopped.contains("NaN"),
+        "{text}"
+    );
+    assert_eq!(t["holds"], 1, "{text}");
+    assert!((9..1000).contains(&t["steps"].as_u64().unwrap()), "{text}");
+    let events = deploy_events(&out.join("deploy.mcap"));
+    assert_eq!(
+        events.iter().filter(|e| e["event"] == "bad_state").count(),
+        1,
+        "{events:?}"
+    );
+    let rec: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&record).unwrap()).unwrap();
+    assert!(
+        rec["violations"].as_array().unwrap().is_empty(),
+        "{}",
+        rec["violations"]
+    );
+
+    // A G1 that never answers: refused before anything is sent, naming the robot.
+    let record = dir.path().join("silent.json");
+    let (sim, addr) = sim_g1(&["--stall-after", "0", "--record", &s(&record)]);
+    let refused = stellar()
+        .args(["deploy", "--checkpoint", &s(&checkpoint), "--robot", "g1"])
+        .args(["--connect", &addr, "--task", INSTRUCTION])
+        .args(["--out", &s(&dir.path().join("deploy-silent"))])
+        .output()
+        .unwrap();
+    stop(sim);
+    assert!(!refused.status.success());
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        err.contains(&addr) && err.contains("cannot start") && err.contains("no state"),
+        "{err}"
+    );
+    let rec: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&record).unwrap()).unwrap();
+    assert!(rec["commands"].as_array().unwrap().is_empty(), "{rec}");
 
     // A G1 whose state stream stalls after 15 ticks: held, then stopped, by the watchdog.
     let safety = dir.path().join("stall.toml");

@@ -373,7 +373,11 @@ fn deploy_g1(
     )?;
     let max_steps = args.max_steps.unwrap_or(G1_STEPS);
     let mut policy = PolicyChunks::new(checkpoint, task)?;
-    let outcome = deployment.run_episode(&mut policy, 0, max_steps, &mut view)?;
+    // A refusal to start (no first state to anchor the safety layer at) is an error naming
+    // the robot; a bad state later ends the episode, and the summary says why.
+    let outcome = deployment
+        .run_episode(&mut policy, 0, max_steps, &mut view)
+        .map_err(|e| anyhow::anyhow!("the G1 at {}: {e}", args.connect))?;
     drop(policy);
     deployment.finish()?;
     view.close();

@@ -1,12 +1,14 @@
 //! `stellar sim-g1`: the kinematic G1 (`stellar_robot::SimG1`) behind a UDP socket, the robot
-//! `stellar deploy --robot g1` drives in tests and demos. It runs until SIGINT / SIGTERM, then
-//! writes what it received (`--record`).
+//! `stellar deploy --robot g1` drives in tests and demos. It checks every command it receives,
+//! the first included, against the embodiment's position, speed and acceleration limits; it
+//! can start away from home (`--start-pose`) and fail its state stream (`--stall-after`,
+//! `--fault`). It runs until SIGINT / SIGTERM, then writes what it received (`--record`).
 
 use std::net::UdpSocket;
 use std::path::PathBuf;
 
 use serde::Serialize;
-use stellar_robot::{Embodiment, JointCommand, SimG1};
+use stellar_robot::{Embodiment, JointCommand, SimG1, StateFault};
 
 /// Arguments of `stellar sim-g1`.
 #[derive(Debug, clap::Args)]
@@ -17,10 +19,22 @@ pub struct SimG1Args {
     /// The embodiment (TOML; default the built-in G1).
     #[arg(long)]
     pub embodiment: Option<PathBuf>,
+    /// Start at rest at this pose instead of home: `NAME=VALUE` pairs separated by commas
+    /// (joints not named start at home), e.g. `idx21_arm_l_joint1=0.8,left_gripper=0.5`.
+    #[arg(long, value_name = "NAME=VALUE,...")]
+    pub start_pose: Option<String>,
     /// Stop publishing the joint state after this many control ticks (a stalled
     /// observation stream); commands are still applied.
     #[arg(long)]
     pub stall_after: Option<u64>,
+    /// Fail the state stream after `--fault-after` control ticks: `stall` (no state),
+    /// `freeze` (the last state again, same stamp), `nan` (a NaN position), `garbled` (a
+    /// datagram that does not decode); commands are still applied.
+    #[arg(long, requires = "fault_after", conflicts_with = "stall_after")]
+    pub fault: Option<StateFault>,
+    /// When `--fault` begins, in control ticks.
+    #[arg(long, requires = "fault")]
+    pub fault_after: Option<u64>,
     /// On exit, write every command received, every limit a command broke and the final
     /// joint positions here (JSON).
     #[arg(long)]
@@ -62,8 +76,14 @@ pub fn run(args: &SimG1Args) -> anyhow::Result<()> {
         None => Embodiment::agibot_g1(),
     };
     let mut sim = SimG1::new(embodiment)?;
+    if let Some(pose) = &args.start_pose {
+        sim = sim.start_at(&SimG1::parse_pose(pose)?)?;
+    }
     if let Some(n) = args.stall_after {
         sim = sim.stall_after(n);
+    }
+    if let (Some(fault), Some(n)) = (args.fault, args.fault_after) {
+        sim = sim.fault_after(n, fault);
     }
     let socket = UdpSocket::bind(&args.bind)
         .map_err(|e| anyhow::anyhow!("{}: binding the UDP socket: {e}", args.bind))?;
