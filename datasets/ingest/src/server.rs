@@ -7,8 +7,15 @@
 //! | `POST /v1/tasks/close` | `{"tasks": [instructions], "end": bool}`: closes tasks / ends the stream, in the dataset's closing record |
 //! | `GET /v1/status` | per robot, per task, the learner |
 //!
-//! Every route needs `Authorization: Bearer <token>` of a robot in the tokens file; without it
-//! the answer is `401` and nothing is written.
+//! Every request is authenticated before its body is read: without `Authorization: Bearer
+//! <token>` of a robot or an operator in the tokens file the answer is `401` whatever the body,
+//! and nothing is read or written. Then the role: robots upload and read (their own status,
+//! their uploads); only operators close tasks and end the stream (`403` for a robot), and
+//! operators do not upload. Then the size: a `Content-Length` over the endpoint's limit is a
+//! `413` before any of the body is read. Uploads at once and the bytes they buffer together are
+//! bounded ([`HttpLimits`](crate::HttpLimits)): past either the answer is a `503` with
+//! `Retry-After`. A body that does not arrive in time is a `408`. Every refusal is logged with
+//! who sent it, the reason and the size.
 
 use std::sync::mpsc::Sender;
 use std::sync::{Arc, Mutex};
@@ -17,21 +24,27 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use axum::Json;
 use axum::Router;
 use axum::body::Body;
-use axum::extract::{DefaultBodyLimit, Path as UrlPath, State};
-use axum::http::{HeaderMap, StatusCode, header};
+use axum::extract::{Extension, Path as UrlPath, Request, State};
+use axum::http::{HeaderMap, Method, StatusCode, header};
+use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use serde::{Deserialize, Serialize};
-use stellar_mcap::{RecordingLayout, read_recording};
-use tokio::sync::watch;
+use stellar_mcap::{RecordingLayout, RecordingLimits, read_recording_bytes_with};
+use tokio::sync::{Semaphore, watch};
 
 use crate::embodiment::Embodiment;
+use crate::http::{Budget, HttpLimits, RETRY_AFTER_SECS, read_body};
+use crate::log;
 use crate::registry::{EpisodeState, Registry};
 use crate::spool::{Spool, SpoolEntry, content_id};
 use crate::status::LearnerHook;
 use crate::stream::StreamRecord;
-use crate::tokens::TokenStore;
-use crate::writer::Command;
+use crate::tokens::{Principal, Role, TokenStore};
+use crate::writer::{Command, episode_of};
+
+/// Largest body of the endpoints other than uploads (a close request is a few hundred bytes).
+const CONTROL_BODY_LIMIT: usize = 64 << 10;
 
 /// A refused request: the status and a message naming the problem (sent as
 /// `{"error": message}`).
@@ -63,6 +76,12 @@ impl IntoResponse for Rejection {
             r.headers_mut().insert(
                 header::WWW_AUTHENTICATE,
                 header::HeaderValue::from_static("Bearer"),
+            );
+        }
+        if self.status == StatusCode::SERVICE_UNAVAILABLE {
+            r.headers_mut().insert(
+                header::RETRY_AFTER,
+                header::HeaderValue::from(RETRY_AFTER_SECS),
             );
         }
         r
@@ -114,6 +133,12 @@ pub(crate) struct App {
     pub queue: Mutex<Option<Sender<Command>>>,
     pub learner: LearnerHook,
     pub max_upload_bytes: usize,
+    pub limits: RecordingLimits,
+    pub http: HttpLimits,
+    /// One permit per upload being received or validated.
+    pub upload_slots: Arc<Semaphore>,
+    /// The bytes upload bodies hold in memory, all together.
+    pub buffered: Arc<Budget>,
 }
 
 fn now_ms() -> u64 {
@@ -127,20 +152,18 @@ impl App {
         self.registry.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    fn robot(&self, headers: &HeaderMap) -> Result<String, Rejection> {
-        let auth = headers
-            .get(header::AUTHORIZATION)
-            .and_then(|v| v.to_str().ok());
-        self.tokens.authenticate(auth).ok_or_else(|| {
-            Rejection::new(
-                StatusCode::UNAUTHORIZED,
-                if auth.is_none() {
-                    "missing `Authorization: Bearer <token>`"
-                } else {
-                    "the bearer token is not one of the tokens file's robots"
-                },
-            )
-        })
+    /// A refusal: logged with who sent the request (`-` when no one authenticated), the reason
+    /// and the size, then answered.
+    fn refuse(
+        &self,
+        who: Option<&Principal>,
+        status: StatusCode,
+        message: impl Into<String>,
+        size: Option<u64>,
+    ) -> Response {
+        let rejection = Rejection::new(status, message);
+        log_refusal(who, &rejection, size);
+        rejection.into_response()
     }
 
     fn send(&self, cmd: Command) -> Result<(), Rejection> {
@@ -163,45 +186,29 @@ impl App {
         }
     }
 
-    /// Validates and spools one new upload (blocking: file I/O and MCAP decoding).
+    /// Validates and spools one new upload (blocking: MCAP decoding and file I/O). The
+    /// recording is read from memory under the configured limits; only a valid one touches the
+    /// disk.
     fn accept(&self, id: &str, robot: &str, bytes: &[u8]) -> Result<String, Rejection> {
         self.writer_down()?;
-        let internal = |e: crate::Error| {
-            Rejection::new(
-                StatusCode::INTERNAL_SERVER_ERROR,
-                format!("upload {id}: {e}"),
-            )
-        };
-        let staged = self.spool.stage(id, bytes).map_err(internal)?;
-        let result = self.accept_staged(id, robot, bytes.len() as u64, &staged);
-        if result.is_err() {
-            self.spool.discard(&staged);
-        }
-        result
-    }
-
-    fn accept_staged(
-        &self,
-        id: &str,
-        robot: &str,
-        size: u64,
-        staged: &std::path::Path,
-    ) -> Result<String, Rejection> {
-        let unprocessable = |m: String| {
-            let m = m.replace(&staged.display().to_string(), &format!("upload {id}"));
-            Rejection::new(StatusCode::UNPROCESSABLE_ENTITY, m)
-        };
-        let rec = read_recording(staged, &self.layout).map_err(|e| unprocessable(e.to_string()))?;
+        let unprocessable = |m: String| Rejection::new(StatusCode::UNPROCESSABLE_ENTITY, m);
+        let name = format!("upload {id}");
+        let rec = read_recording_bytes_with(
+            std::path::Path::new(&name),
+            bytes,
+            &self.layout,
+            &self.limits,
+        )
+        .map_err(|e| unprocessable(e.to_string()))?;
         let task = rec.instruction.clone();
-        rec.clone()
-            .into_episode(
-                0,
-                stellar_data::Task {
-                    index: 0,
-                    instruction: task.clone(),
-                    name: None,
-                },
-            )
+        let claims = crate::writer::owned_claims(&rec);
+        if !claims.is_empty() {
+            // Not a refusal: the service writes these keys itself, the upload's are dropped.
+            log::warn(format_args!(
+                "upload {id} from robot {robot}: metadata claims {claims:?}, keys the service owns; dropped"
+            ));
+        }
+        episode_of(rec.clone(), 0, 0, robot, id)
             .validate()
             .map_err(|e| unprocessable(format!("upload {id}: {e}")))?;
         {
@@ -219,21 +226,35 @@ impl App {
             }
             reg.task_mut(&task).pending += 1;
         }
-        let entry = SpoolEntry {
-            id: id.to_string(),
-            robot: robot.to_string(),
-            bytes: size,
-            received_ms: now_ms(),
-            task: task.clone(),
+        let internal = |e: crate::Error| {
+            Rejection::new(
+                StatusCode::INTERNAL_SERVER_ERROR,
+                format!("upload {id}: {e}"),
+            )
         };
-        if let Err(e) = self.spool.commit(staged, &entry) {
+        let undo_pending = || {
             let mut reg = self.registry();
             let c = reg.task_mut(&task);
             c.pending = c.pending.saturating_sub(1);
-            return Err(Rejection::new(
-                StatusCode::INTERNAL_SERVER_ERROR,
-                format!("upload {id}: {e}"),
-            ));
+        };
+        let entry = SpoolEntry {
+            id: id.to_string(),
+            robot: robot.to_string(),
+            bytes: bytes.len() as u64,
+            received_ms: now_ms(),
+            task: task.clone(),
+        };
+        let staged = match self.spool.stage(id, bytes) {
+            Ok(s) => s,
+            Err(e) => {
+                undo_pending();
+                return Err(internal(e));
+            }
+        };
+        if let Err(e) = self.spool.commit(&staged, &entry) {
+            self.spool.discard(&staged);
+            undo_pending();
+            return Err(internal(e));
         }
         {
             let mut reg = self.registry();
@@ -241,15 +262,113 @@ impl App {
                 .insert(id.to_string(), EpisodeState::Spooled { task: task.clone() });
             let r = reg.robot_mut(robot);
             r.episodes += 1;
-            r.bytes += size;
+            r.bytes += entry.bytes;
             r.last_upload_ms = Some(entry.received_ms);
         }
         // Durable from here on: a failed hand-over is appended at the next start.
         if let Err(e) = self.send(Command::Append(entry)) {
-            tracing::warn!("upload {id} spooled, not queued: {}", e.message);
+            log::warn(format_args!(
+                "upload {id} spooled, not queued: {}",
+                e.message
+            ));
         }
         Ok(task)
     }
+}
+
+/// Logs a refusal: status, who (`robot r1`, `operator alice`, `-`), size, reason.
+fn log_refusal(who: Option<&Principal>, rejection: &Rejection, size: Option<u64>) {
+    let who = who.map_or_else(|| "-".to_string(), ToString::to_string);
+    let size = size.map_or_else(|| "-".to_string(), |s| s.to_string());
+    log::warn(format_args!(
+        "refused {} from {who} (size {size}): {}",
+        rejection.status.as_u16(),
+        rejection.message
+    ));
+}
+
+/// The request's `Content-Length`, when it has a valid one.
+fn content_length(headers: &HeaderMap) -> Option<u64> {
+    headers
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.trim().parse().ok())
+}
+
+/// What a request asks to do, for the role check and the body limit.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Action {
+    Upload,
+    Close,
+    Read,
+}
+
+impl Action {
+    fn of(method: &Method, path: &str) -> Self {
+        match (method, path.trim_end_matches('/')) {
+            (&Method::POST, "/v1/episodes") => Action::Upload,
+            (&Method::POST, "/v1/tasks/close") => Action::Close,
+            _ => Action::Read,
+        }
+    }
+
+    /// Why `role` may not do this, if it may not.
+    fn refuses(self, role: Role) -> Option<&'static str> {
+        match (self, role) {
+            (Action::Close, Role::Robot) => Some(
+                "only an operator token may close tasks or end the stream (robots upload and read their status)",
+            ),
+            (Action::Upload, Role::Operator) => Some(
+                "operators do not upload episodes: an upload is stored as its robot's, so it needs that robot's token",
+            ),
+            _ => None,
+        }
+    }
+}
+
+/// Runs before every handler, before any of the body is read: authenticates (401), checks the
+/// role (403) and the declared size (413), and hands the handler who it is.
+async fn gate(State(app): Shared, mut req: Request, next: Next) -> Response {
+    let size = content_length(req.headers());
+    let auth = req.headers().get(header::AUTHORIZATION);
+    let principal = match auth.map(|v| v.to_str()) {
+        None => None,
+        Some(Err(_)) => None,
+        Some(Ok(value)) => app.tokens.authenticate(Some(value)),
+    };
+    let Some(principal) = principal else {
+        let why = if auth.is_none() {
+            "missing `Authorization: Bearer <token>`"
+        } else {
+            "the bearer token is not one of the tokens file's robots or operators"
+        };
+        return app.refuse(None, StatusCode::UNAUTHORIZED, why, size);
+    };
+    let action = Action::of(req.method(), req.uri().path());
+    if let Some(why) = action.refuses(principal.role) {
+        return app.refuse(Some(&principal), StatusCode::FORBIDDEN, why, size);
+    }
+    let limit = match action {
+        Action::Upload => app.max_upload_bytes,
+        Action::Close | Action::Read => CONTROL_BODY_LIMIT,
+    };
+    if let Some(n) = size
+        && n > limit as u64
+    {
+        if action == Action::Upload {
+            app.registry().robot_mut(&principal.id).rejected += 1;
+        }
+        return app.refuse(
+            Some(&principal),
+            StatusCode::PAYLOAD_TOO_LARGE,
+            format!(
+                "the body is {n} bytes (Content-Length), more than the {limit} this endpoint takes"
+            ),
+            size,
+        );
+    }
+    req.extensions_mut().insert(principal);
+    next.run(req).await
 }
 
 type Shared = State<Arc<App>>;
@@ -266,33 +385,59 @@ fn receipt(status: StatusCode, id: String, task: String, duplicate: bool) -> Res
         .into_response()
 }
 
-async fn upload(State(app): Shared, headers: HeaderMap, body: Body) -> Response {
-    let robot = match app.robot(&headers) {
-        Ok(r) => r,
-        Err(e) => return e.into_response(),
+async fn upload(
+    State(app): Shared,
+    Extension(who): Extension<Principal>,
+    headers: HeaderMap,
+    body: Body,
+) -> Response {
+    let robot = who.id.clone();
+    let declared = content_length(&headers);
+    let refuse = |status: StatusCode, message: String, size: Option<u64>| {
+        app.registry().robot_mut(&robot).rejected += 1;
+        app.refuse(Some(&who), status, message, size)
     };
-    let bytes = match axum::body::to_bytes(body, app.max_upload_bytes).await {
+    // Both bounds are taken before the body is read, and held until the upload is settled.
+    let Ok(slot) = Arc::clone(&app.upload_slots).try_acquire_owned() else {
+        return refuse(
+            StatusCode::SERVICE_UNAVAILABLE,
+            format!(
+                "{} uploads are in progress, the most the service takes at once (max_concurrent_uploads); retry later",
+                app.http.max_concurrent_uploads
+            ),
+            declared,
+        );
+    };
+    let declared_bytes = declared.map_or(0, |n| n as usize);
+    let Some(mut reservation) = app.buffered.reserve(declared_bytes) else {
+        return refuse(
+            StatusCode::SERVICE_UNAVAILABLE,
+            format!(
+                "the uploads in progress hold the {} bytes the service buffers at most (max_buffered_bytes); retry later",
+                app.buffered.max()
+            ),
+            declared,
+        );
+    };
+    let bytes = match read_body(
+        body,
+        app.max_upload_bytes,
+        Some(&mut reservation),
+        &app.http,
+    )
+    .await
+    {
         Ok(b) => b,
-        Err(e) => {
-            app.registry().robot_mut(&robot).rejected += 1;
-            return Rejection::new(
-                StatusCode::PAYLOAD_TOO_LARGE,
-                format!(
-                    "the upload could not be read whole (at most {} bytes): {e}",
-                    app.max_upload_bytes
-                ),
-            )
-            .into_response();
-        }
+        Err((status, message)) => return refuse(status, format!("upload: {message}"), declared),
     };
     if bytes.is_empty() {
-        app.registry().robot_mut(&robot).rejected += 1;
-        return Rejection::new(
+        return refuse(
             StatusCode::BAD_REQUEST,
-            "empty upload: the body must be one MCAP recording",
-        )
-        .into_response();
+            "empty upload: the body must be one MCAP recording".into(),
+            Some(0),
+        );
     }
+    let size = Some(bytes.len() as u64);
     let id = content_id(&bytes);
     let publish = loop {
         let wait = {
@@ -314,7 +459,10 @@ async fn upload(State(app): Shared, headers: HeaderMap, body: Body) -> Response 
         let mut rx = wait;
         let outcome = rx.wait_for(Option::is_some).await.map(|o| o.clone());
         match outcome {
-            Ok(Some(Err(rejection))) => return rejection.into_response(),
+            Ok(Some(Err(rejection))) => {
+                log_refusal(Some(&who), &rejection, size);
+                return rejection.into_response();
+            }
             Ok(_) => {}
             Err(_) => {
                 // Its handler went away without an outcome (it cannot, short of a panic):
@@ -332,6 +480,8 @@ async fn upload(State(app): Shared, headers: HeaderMap, body: Body) -> Response 
     let worker = Arc::clone(&app);
     let (id2, robot2) = (id.clone(), robot.clone());
     let result = tokio::task::spawn_blocking(move || {
+        // Held until the upload is settled: the bytes stay counted while they are in memory.
+        let _held = (slot, reservation);
         let result = worker.accept(&id2, &robot2, &bytes);
         if result.is_err() {
             let mut reg = worker.registry();
@@ -351,16 +501,17 @@ async fn upload(State(app): Shared, headers: HeaderMap, body: Body) -> Response 
     match result {
         Ok(task) => receipt(StatusCode::CREATED, id, task, false),
         Err(e) => {
-            tracing::info!(robot, "upload refused: {}", e.message);
+            log_refusal(Some(&who), &e, size);
             e.into_response()
         }
     }
 }
 
-async fn episode(State(app): Shared, headers: HeaderMap, UrlPath(id): UrlPath<String>) -> Response {
-    if let Err(e) = app.robot(&headers) {
-        return e.into_response();
-    }
+async fn episode(
+    State(app): Shared,
+    Extension(who): Extension<Principal>,
+    UrlPath(id): UrlPath<String>,
+) -> Response {
     let state = app.registry().episodes.get(&id).cloned();
     let info = match state {
         Some(EpisodeState::Spooled { task }) => EpisodeInfo {
@@ -376,27 +527,47 @@ async fn episode(State(app): Shared, headers: HeaderMap, UrlPath(id): UrlPath<St
             episode_index: Some(index),
         },
         Some(EpisodeState::InFlight(_)) | None => {
-            return Rejection::new(StatusCode::NOT_FOUND, format!("no accepted upload {id}"))
-                .into_response();
+            let shown: String = id.chars().take(64).collect();
+            return app.refuse(
+                Some(&who),
+                StatusCode::NOT_FOUND,
+                format!("no accepted upload {shown}"),
+                None,
+            );
         }
     };
     Json(info).into_response()
 }
 
-async fn close(State(app): Shared, headers: HeaderMap, body: axum::body::Bytes) -> Response {
-    if let Err(e) = app.robot(&headers) {
-        return e.into_response();
-    }
+async fn close(
+    State(app): Shared,
+    Extension(who): Extension<Principal>,
+    headers: HeaderMap,
+    body: Body,
+) -> Response {
+    let declared = content_length(&headers);
+    let body = match read_body(body, CONTROL_BODY_LIMIT, None, &app.http).await {
+        Ok(b) => b,
+        Err((status, message)) => {
+            return app.refuse(
+                Some(&who),
+                status,
+                format!("close request: {message}"),
+                declared,
+            );
+        }
+    };
     let req: CloseRequest = match serde_json::from_slice(&body) {
         Ok(r) => r,
         Err(e) => {
-            return Rejection::new(
+            return app.refuse(
+                Some(&who),
                 StatusCode::BAD_REQUEST,
                 format!(
                     "close request: expected {{\"tasks\": [instructions], \"end\": bool}}: {e}"
                 ),
-            )
-            .into_response();
+                declared,
+            );
         }
     };
     if let Err(e) = app.writer_down() {
@@ -409,11 +580,10 @@ async fn close(State(app): Shared, headers: HeaderMap, body: axum::body::Bytes) 
                 Some(c) if c.appended + c.pending > 0 => {}
                 _ => {
                     let known: Vec<&String> = reg.tasks.keys().collect();
-                    return Rejection::new(
-                        StatusCode::NOT_FOUND,
-                        format!("close request: task `{t}` has no episodes (tasks: {known:?})"),
-                    )
-                    .into_response();
+                    let message =
+                        format!("close request: task `{t}` has no episodes (tasks: {known:?})");
+                    drop(reg);
+                    return app.refuse(Some(&who), StatusCode::NOT_FOUND, message, declared);
                 }
             }
         }
@@ -422,6 +592,11 @@ async fn close(State(app): Shared, headers: HeaderMap, body: axum::body::Bytes) 
         }
         reg.ended |= req.end;
     }
+    log::info(format_args!(
+        "{who} closes tasks {:?}{}",
+        req.tasks,
+        if req.end { " and ends the stream" } else { "" }
+    ));
     let (tx, rx) = tokio::sync::oneshot::channel();
     if let Err(e) = app.send(Command::Close {
         tasks: req.tasks,
@@ -441,23 +616,40 @@ async fn close(State(app): Shared, headers: HeaderMap, body: axum::body::Bytes) 
     }
 }
 
-async fn status(State(app): Shared, headers: HeaderMap) -> Response {
-    if let Err(e) = app.robot(&headers) {
-        return e.into_response();
-    }
+async fn status(State(app): Shared, Extension(who): Extension<Principal>) -> Response {
     let mut report = app.registry().report();
+    // A robot sees the tasks and its own counters, not the rest of the fleet.
+    if who.role == Role::Robot {
+        report.robots.retain(|id, _| *id == who.id);
+    }
     report.learner = app.learner.get();
     Json(report).into_response()
 }
 
+/// Anything else, once authenticated.
+async fn not_found(
+    State(app): Shared,
+    Extension(who): Extension<Principal>,
+    req: Request,
+) -> Response {
+    let path: String = req.uri().path().chars().take(128).collect();
+    app.refuse(
+        Some(&who),
+        StatusCode::NOT_FOUND,
+        format!("no such endpoint: {} {path:?}", req.method()),
+        None,
+    )
+}
+
 /// The service's routes.
 pub(crate) fn router(app: Arc<App>) -> Router {
-    let limit = app.max_upload_bytes;
+    // The gate wraps every route and the fallback, so nothing is reached unauthenticated.
     Router::new()
         .route("/v1/episodes", post(upload))
         .route("/v1/episodes/{id}", get(episode))
         .route("/v1/tasks/close", post(close))
         .route("/v1/status", get(status))
-        .layer(DefaultBodyLimit::max(limit))
+        .fallback(not_found)
+        .layer(middleware::from_fn_with_state(Arc::clone(&app), gate))
         .with_state(app)
 }

@@ -9,11 +9,13 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use stellar_lerobot::{LeRobotDataset, LeRobotWriter};
-use stellar_mcap::{RecordingLayout, read_recording};
+use stellar_mcap::{RecordingLayout, RecordingLimits, read_recording_with};
 
 use crate::embodiment::Embodiment;
 use crate::error::{Error, Result, io};
+use crate::http::{Budget, HttpLimits, serve_connections};
 use crate::ledger::Ledger;
+use crate::log;
 use crate::registry::{EpisodeState, Registry};
 use crate::server::{App, router};
 use crate::spool::Spool;
@@ -45,8 +47,14 @@ pub struct IngestConfig {
     /// Frames per second of a new dataset; an existing one keeps its own (a different value
     /// here is an error).
     pub fps: Option<u32>,
-    /// Largest upload accepted, in bytes.
+    /// Largest upload accepted, in bytes (a larger `Content-Length` is a 413 before the body
+    /// is read).
     pub max_upload_bytes: usize,
+    /// What one recording may hold (duration, frames, gaps, topics, sizes, instruction,
+    /// metadata); a recording over them is a 422 naming the limit.
+    pub limits: RecordingLimits,
+    /// Timeouts and the bounds on uploads in progress.
+    pub http: HttpLimits,
 }
 
 impl IngestConfig {
@@ -96,6 +104,12 @@ impl IngestService {
         if cfg.episodes_per_task == Some(0) {
             return Err(Error::Config {
                 flag: "--episodes-per-task",
+                message: "must be at least 1".into(),
+            });
+        }
+        if cfg.http.max_concurrent_uploads == 0 {
+            return Err(Error::Config {
+                flag: "--max-concurrent-uploads",
                 message: "must be at least 1".into(),
             });
         }
@@ -180,7 +194,8 @@ impl IngestService {
                 continue;
             }
             if entry.task.is_empty() || registry.embodiment.is_none() {
-                let rec = read_recording(&spool.recording_path(&entry.id), &layout)?;
+                let rec =
+                    read_recording_with(&spool.recording_path(&entry.id), &layout, &cfg.limits)?;
                 entry.task = rec.instruction.clone();
                 if registry.embodiment.is_none() {
                     registry.embodiment = Some(Embodiment::of_recording(&rec, fps));
@@ -210,6 +225,7 @@ impl IngestService {
             dataset: cfg.dataset.clone(),
             spool: Arc::clone(&spool),
             layout: layout.clone(),
+            limits: cfg.limits.clone(),
             registry: Arc::clone(&registry),
             writer,
             ledger,
@@ -236,6 +252,10 @@ impl IngestService {
             queue: Mutex::new(Some(tx)),
             learner: LearnerHook::default(),
             max_upload_bytes: cfg.max_upload_bytes,
+            limits: cfg.limits.clone(),
+            upload_slots: Arc::new(tokio::sync::Semaphore::new(cfg.http.max_concurrent_uploads)),
+            buffered: Budget::new(cfg.http.max_buffered_bytes),
+            http: cfg.http.clone(),
         });
         Ok(Self {
             app,
@@ -280,8 +300,9 @@ impl IngestService {
         r
     }
 
-    /// Answers requests until `shutdown` completes, then lets the writer append what is queued
-    /// and stops.
+    /// Answers requests until `shutdown` completes, then stops accepting, lets the requests in
+    /// progress finish (at most [`HttpLimits::shutdown_grace`]), lets the writer append what is
+    /// queued and stops.
     pub async fn serve(
         mut self,
         shutdown: impl Future<Output = ()> + Send + 'static,
@@ -293,16 +314,37 @@ impl IngestService {
         )
         .map_err(io("using the listening socket", Path::new("--bind")))?;
         let app = router(Arc::clone(&self.app));
+        let limits = self.app.http.clone();
         match self.tls.clone() {
             None => {
-                axum::serve(listener, app)
-                    .with_graceful_shutdown(shutdown)
-                    .await
-                    .map_err(io("serving HTTP", Path::new("--bind")))?;
+                serve_connections(
+                    listener,
+                    |tcp| async move { Some(tcp) },
+                    app,
+                    limits,
+                    shutdown,
+                )
+                .await;
             }
-            Some(acceptor) => serve_tls(listener, acceptor, app, shutdown).await,
+            Some(acceptor) => {
+                let accept = move |tcp: tokio::net::TcpStream| {
+                    let acceptor = acceptor.clone();
+                    async move {
+                        match acceptor.accept(tcp).await {
+                            Ok(tls) => Some(tls),
+                            Err(e) => {
+                                tracing::debug!("TLS handshake failed: {e}");
+                                None
+                            }
+                        }
+                    }
+                };
+                serve_connections(listener, accept, app, limits, shutdown).await;
+            }
         }
+        // The std listener this one was cloned from still holds the port: close it too.
         self.stop();
+        log::info(format_args!("stopped"));
         Ok(())
     }
 
@@ -335,50 +377,5 @@ impl IngestService {
 impl Drop for IngestService {
     fn drop(&mut self) {
         self.stop();
-    }
-}
-
-/// Accepts TLS connections until `shutdown`; each connection is served on a task of its own,
-/// so a slow handshake holds up nobody else.
-async fn serve_tls(
-    listener: tokio::net::TcpListener,
-    acceptor: tokio_rustls::TlsAcceptor,
-    app: axum::Router,
-    shutdown: impl Future<Output = ()> + Send + 'static,
-) {
-    tokio::pin!(shutdown);
-    loop {
-        let (tcp, peer) = tokio::select! {
-            () = &mut shutdown => break,
-            accepted = listener.accept() => match accepted {
-                Ok(a) => a,
-                Err(e) => {
-                    tracing::warn!("accepting a connection: {e}");
-                    continue;
-                }
-            },
-        };
-        let (acceptor, app) = (acceptor.clone(), app.clone());
-        tokio::spawn(async move {
-            let tls =
-                match tokio::time::timeout(Duration::from_secs(10), acceptor.accept(tcp)).await {
-                    Ok(Ok(s)) => s,
-                    Ok(Err(e)) => {
-                        tracing::debug!(%peer, "TLS handshake failed: {e}");
-                        return;
-                    }
-                    Err(_) => {
-                        tracing::debug!(%peer, "TLS handshake timed out");
-                        return;
-                    }
-                };
-            let service = hyper_util::service::TowerToHyperService::new(app);
-            if let Err(e) = hyper::server::conn::http1::Builder::new()
-                .serve_connection(hyper_util::rt::TokioIo::new(tls), service)
-                .await
-            {
-                tracing::debug!(%peer, "connection: {e}");
-            }
-        });
     }
 }

@@ -12,9 +12,9 @@ use std::path::PathBuf;
 use std::sync::mpsc::Receiver;
 use std::sync::{Arc, Mutex};
 
-use stellar_data::Task;
+use stellar_data::{Episode, Task};
 use stellar_lerobot::LeRobotWriter;
-use stellar_mcap::{RecordingLayout, read_recording};
+use stellar_mcap::{Recording, RecordingLayout, RecordingLimits, read_recording_with};
 
 use crate::error::{Error, Result};
 use crate::ledger::{LEDGER_FILE, Ledger, LedgerEntry};
@@ -39,6 +39,9 @@ pub(crate) struct DatasetWriter {
     pub dataset: PathBuf,
     pub spool: Arc<Spool>,
     pub layout: RecordingLayout,
+    /// The limits the upload was accepted under (a looser default would refuse nothing the
+    /// service accepted, a tighter one would stop the writer on an accepted upload).
+    pub limits: RecordingLimits,
     pub registry: Arc<Mutex<Registry>>,
     /// Open on an existing dataset; created with the first episode otherwise.
     pub writer: Option<LeRobotWriter>,
@@ -177,7 +180,7 @@ impl DatasetWriter {
     /// Reads a spooled upload and adds it to the writer (not yet committed).
     fn add(&mut self, entry: &SpoolEntry) -> Result<LedgerEntry> {
         let path = self.spool.recording_path(&entry.id);
-        let rec = read_recording(&path, &self.layout)?;
+        let rec = read_recording_with(&path, &self.layout, &self.limits)?;
         if self.writer.is_none() {
             let emb = self.registry().embodiment.clone().ok_or_else(|| {
                 Error::WriterStopped("no embodiment known for a new dataset".into())
@@ -200,14 +203,7 @@ impl DatasetWriter {
             .position(|t| *t == instruction)
             .unwrap_or(writer.tasks().len());
         let index = writer.committed_episodes() + writer.pending_episodes();
-        let episode = rec.into_episode(
-            index,
-            Task {
-                index: task_index,
-                instruction: instruction.clone(),
-                name: None,
-            },
-        );
+        let episode = episode_of(rec, index, task_index, &entry.robot, &entry.id);
         let index = writer.add_episode(&episode)?;
         Ok(LedgerEntry {
             id: entry.id.clone(),
@@ -218,4 +214,61 @@ impl DatasetWriter {
             received_ms: entry.received_ms,
         })
     }
+}
+
+/// Episode metadata keys the service writes itself; an upload's own values for them (a key of
+/// any MCAP metadata record, or a record of that name) are dropped, so a robot cannot claim to
+/// be another or point `source` anywhere.
+pub(crate) const OWNED_KEYS: [&str; 2] = ["robot", "source"];
+
+/// The claims an upload's metadata makes on [`OWNED_KEYS`], as `record.key` (a record named
+/// like an owned key as `record`).
+pub(crate) fn owned_claims(rec: &Recording) -> Vec<String> {
+    let mut claims = Vec::new();
+    for (name, record) in &rec.metadata {
+        if OWNED_KEYS.contains(&name.as_str()) {
+            claims.push(name.clone());
+        }
+        for key in record.keys() {
+            if OWNED_KEYS.contains(&key.as_str()) {
+                claims.push(format!("{name}.{key}"));
+            }
+        }
+    }
+    claims
+}
+
+/// The episode an accepted upload becomes: the recording's frames and metadata, less its
+/// claims on [`OWNED_KEYS`], with `robot` (the robot whose token uploaded it) and `source`
+/// (the upload's content id; not the server's spool path, which says nothing to a reader of
+/// the dataset and changes with the deployment) written by the service.
+pub(crate) fn episode_of(
+    mut rec: Recording,
+    index: usize,
+    task_index: usize,
+    robot: &str,
+    id: &str,
+) -> Episode {
+    rec.metadata
+        .retain(|name, _| !OWNED_KEYS.contains(&name.as_str()));
+    for record in rec.metadata.values_mut() {
+        record.retain(|key, _| !OWNED_KEYS.contains(&key.as_str()));
+    }
+    let instruction = rec.instruction.clone();
+    let mut episode = rec.into_episode(
+        index,
+        Task {
+            index: task_index,
+            instruction,
+            name: None,
+        },
+    );
+    episode
+        .metadata
+        .insert("robot".into(), serde_json::Value::String(robot.to_string()));
+    episode.metadata.insert(
+        "source".into(),
+        serde_json::Value::String(format!("stellar-ingest upload {id}")),
+    );
+    episode
 }

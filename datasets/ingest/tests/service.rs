@@ -11,8 +11,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use stellar_ingest::tokens::hash_token;
-use stellar_ingest::{IngestConfig, IngestService, TlsFiles, check_bind};
-use stellar_mcap::{InstructionSource, RecordingLayout};
+use stellar_ingest::{HttpLimits, IngestConfig, IngestService, TlsFiles, check_bind};
+use stellar_mcap::{InstructionSource, RecordingLayout, RecordingLimits};
 
 fn files_under(dir: &Path) -> Vec<PathBuf> {
     let mut out = Vec::new();
@@ -49,6 +49,8 @@ fn config(dir: &Path, tls: Option<TlsFiles>) -> IngestConfig {
         },
         fps: Some(20),
         max_upload_bytes: 1 << 20,
+        limits: RecordingLimits::default(),
+        http: HttpLimits::default(),
     }
 }
 
@@ -145,16 +147,20 @@ fn https_with_a_self_signed_certificate_authenticates_and_refuses_bad_uploads() 
     // The tokens file is read again when it changes: robot r2 can now upload, r1 cannot.
     std::fs::write(
         &tokens,
-        format!("[robots]\nrobot-2 = \"{}\"\n", hash_token("secret-2")),
+        format!(
+            "[robots]\nrobot-2 = \"{}\"\n[operators]\nops = \"{}\"\n",
+            hash_token("secret-2"),
+            hash_token("secret-ops")
+        ),
     )
     .unwrap();
     assert_eq!(post(Some("secret-1"), b"x").0, 401);
     assert_eq!(post(Some("secret-2"), b"x").0, 422);
 
-    // Status: per robot, what it did.
+    // Status: per robot, what it did (the whole fleet, for an operator).
     let mut resp = agent
         .get(url("/v1/status"))
-        .header("Authorization", "Bearer secret-2")
+        .header("Authorization", "Bearer secret-ops")
         .call()
         .unwrap();
     assert_eq!(resp.status().as_u16(), 200);

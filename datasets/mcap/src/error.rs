@@ -71,6 +71,19 @@ pub enum Error {
         /// What is wrong.
         message: String,
     },
+    /// The recording exceeds one of the reader's [`RecordingLimits`](crate::RecordingLimits)
+    /// (named by its field), or its timing cannot be resampled (a gap, a clock going
+    /// backwards). Nothing sized from the recording was allocated past the limit.
+    #[error("{}: over the limit `{limit}`: {message}", path.display())]
+    Limit {
+        /// The recording.
+        path: PathBuf,
+        /// The limit's field in [`RecordingLimits`](crate::RecordingLimits)
+        /// (`max_gap_ns`, ...), or `monotonic_clock` for log times going backwards.
+        limit: &'static str,
+        /// What exceeds it, with the topic and the log time where they apply.
+        message: String,
+    },
     /// The reader's layout is invalid.
     #[error("recording layout: field `{field}`: {message}")]
     Layout {

@@ -17,13 +17,17 @@
 //!
 //! Malformed input (truncated file, unknown schema, NaN values, a wrong dimension, a missing
 //! topic, an undecodable image) is an [`Error`] naming the file, and where it applies the topic
-//! and field.
+//! and field. A recording over its [`RecordingLimits`] (duration, frames, a gap between samples,
+//! a clock going backwards, topics, record and decompressed sizes, instruction length and
+//! metadata size) is an [`Error::Limit`] naming the limit, found before anything sized from the
+//! recording is allocated.
 //!
 //! [`Episode`]: stellar_data::Episode
 
 mod camera;
 mod error;
 mod layout;
+mod limits;
 mod reader;
 mod resample;
 mod source;
@@ -31,8 +35,10 @@ mod source;
 // The CDR codec is the workspace's one, in stellar-ros2; these names stay for existing callers.
 pub use error::{Error, Result};
 pub use layout::{CameraTopic, InstructionSource, RecordingLayout};
+pub use limits::RecordingLimits;
 pub use reader::{
     JOINT_STATE_SCHEMA, Recording, STRING_SCHEMA, read_recording, read_recording_bytes,
+    read_recording_bytes_with, read_recording_with,
 };
 pub use source::McapSource;
 pub use stellar_ros2::{

@@ -10,7 +10,10 @@ use std::path::{Path, PathBuf};
 
 use mcap::records::{MessageHeader, Metadata};
 use stellar_data::EpisodeSource;
-use stellar_mcap::{Error, InstructionSource, McapSource, RecordingLayout, read_recording};
+use stellar_mcap::{
+    Error, InstructionSource, McapSource, RecordingLayout, RecordingLimits, read_recording,
+    read_recording_with,
+};
 use stellar_ros2::{JOINT_STATE_DEFINITION, encode_joint_state};
 
 const MS: u64 = 1_000_000;
@@ -338,4 +341,289 @@ fn changing_joint_names_within_a_topic_is_an_error() {
     r.finish();
     let e = err_of(&path, layout(by_topic()));
     assert!(e.contains("field `name`") && e.contains("j9"), "{e}");
+}
+
+/// The limit a recording is refused for, checking that the error names the file and the limit.
+fn limit_of(path: &Path, limits: &RecordingLimits) -> (&'static str, String) {
+    match read_recording_with(path, &layout(by_topic()), limits) {
+        Err(e @ Error::Limit { limit, .. }) => {
+            let text = e.to_string();
+            assert!(
+                text.contains(&path.display().to_string()) && text.contains(limit),
+                "{text}"
+            );
+            (limit, text)
+        }
+        other => panic!("expected a limit error, got {other:?}"),
+    }
+}
+
+/// State and commands at `times` (ns), one joint each.
+fn write_times(path: &Path, times: &[u64]) {
+    let mut r = Rec::create(path);
+    r.text("/task", times[0], "Open the drawer.");
+    for (k, &t) in times.iter().enumerate() {
+        r.joints("/s", t, &["j1"], &[k as f64]);
+        r.joints("/a", t, &["cmd"], &[k as f64]);
+    }
+    r.finish();
+}
+
+/// Now, as a robot's wall clock has it (2023-11-14).
+const NOW: u64 = 1_700_000_000_000_000_000;
+
+#[test]
+fn a_clock_jump_from_1970_is_refused_before_the_grid_is_built() {
+    // The 20 KB upload: each topic's first sample at 1970, the rest now. Resampled it
+    // would be a 408 GB grid; it is refused for its gap, naming the topic and the log times.
+    let (_d, path) = tmp("jump.mcap");
+    let mut times = vec![0];
+    times.extend((0..200).map(|k| NOW + k * 50 * MS));
+    write_times(&path, &times);
+    let (limit, text) = limit_of(&path, &RecordingLimits::default());
+    assert_eq!(limit, "max_gap_ns", "{text}");
+    assert!(
+        text.contains("between samples 0 and 1") && text.contains(&format!("{NOW} ns")),
+        "{text}"
+    );
+    // Two samples a topic, 1970 and now (no median gap to exceed): without the absolute gap
+    // limit the duration refuses it; without that, the frame count; all before allocating.
+    write_times(&path, &[0, NOW]);
+    let mut limits = RecordingLimits {
+        max_gap_ns: u64::MAX,
+        ..RecordingLimits::default()
+    };
+    assert_eq!(limit_of(&path, &limits).0, "max_duration_ns");
+    limits.max_duration_ns = u64::MAX;
+    assert_eq!(limit_of(&path, &limits).0, "max_frames");
+}
+
+#[test]
+fn forty_samples_over_an_hour_are_refused() {
+    // 40 samples spread over an hour became 108,001 interpolated frames at 30 Hz.
+    let (_d, path) = tmp("sparse.mcap");
+    let times: Vec<u64> = (0..40).map(|k| T0 + k * 90_000 * MS).collect();
+    write_times(&path, &times);
+    let (limit, text) = limit_of(&path, &RecordingLimits::default());
+    assert_eq!(limit, "max_gap_ns", "{text}");
+    assert!(
+        text.contains("topic `/a`") || text.contains("topic `/s`"),
+        "{text}"
+    );
+}
+
+#[test]
+fn a_gap_of_ten_median_periods_is_refused_under_a_second() {
+    let (_d, path) = tmp("holed.mcap");
+    // 100 Hz for a second, with 150 ms missing after sample 49.
+    let times: Vec<u64> = (0..100u64)
+        .map(|k| T0 + k * 10 * MS + if k >= 50 { 140 * MS } else { 0 })
+        .collect();
+    write_times(&path, &times);
+    let (limit, text) = limit_of(&path, &RecordingLimits::default());
+    assert_eq!(limit, "max_gap_periods", "{text}");
+    assert!(text.contains("between samples 49 and 50"), "{text}");
+    // Nine periods missing is not a gap.
+    let times: Vec<u64> = (0..100u64)
+        .map(|k| T0 + k * 10 * MS + if k >= 50 { 90 * MS } else { 0 })
+        .collect();
+    write_times(&path, &times);
+    assert!(read_recording(&path, &layout(by_topic())).is_ok());
+}
+
+#[test]
+fn a_clock_going_backwards_is_refused() {
+    let (_d, path) = tmp("backwards.mcap");
+    let mut r = Rec::create(&path);
+    r.text("/task", T0, "Open the drawer.");
+    for t in [T0, T0 + 10 * MS, T0 + 20 * MS, T0 + 5 * MS, T0 + 30 * MS] {
+        r.joints("/s", t, &["j1"], &[0.0]);
+        r.joints("/a", t, &["cmd"], &[0.0]);
+    }
+    r.finish();
+    let (limit, text) = limit_of(&path, &RecordingLimits::default());
+    assert_eq!(limit, "monotonic_clock", "{text}");
+    assert!(text.contains("went back 0.015 s"), "{text}");
+}
+
+#[test]
+fn frames_values_topics_joints_and_records_are_bounded() {
+    let (_d, path) = tmp("ep.mcap");
+    write_signals(&path, Some("Open the drawer."));
+    // The file as it is reads (20 frames, 3 values each, 3 topics, 2 joints).
+    let defaults = RecordingLimits::default();
+    assert_eq!(
+        read_recording_with(&path, &layout(by_topic()), &defaults)
+            .unwrap()
+            .frames
+            .len(),
+        20
+    );
+    for (limits, expected) in [
+        (
+            RecordingLimits {
+                max_frames: 19,
+                ..defaults.clone()
+            },
+            "max_frames",
+        ),
+        (
+            RecordingLimits {
+                max_grid_values: 59,
+                ..defaults.clone()
+            },
+            "max_grid_values",
+        ),
+        (
+            RecordingLimits {
+                max_topics: 2,
+                ..defaults.clone()
+            },
+            "max_topics",
+        ),
+        (
+            RecordingLimits {
+                max_joints: 1,
+                ..defaults.clone()
+            },
+            "max_joints",
+        ),
+        (
+            RecordingLimits {
+                max_record_bytes: 40,
+                ..defaults.clone()
+            },
+            "max_record_bytes",
+        ),
+        (
+            RecordingLimits {
+                max_duration_ns: 900 * MS,
+                ..defaults.clone()
+            },
+            "max_duration_ns",
+        ),
+    ] {
+        assert_eq!(limit_of(&path, &limits).0, expected);
+    }
+}
+
+#[test]
+fn a_record_claiming_a_huge_length_is_refused_without_allocating_it() {
+    // The magic, then a record header claiming 1 TiB: the reader must not size a buffer by it.
+    let mut bytes = b"\x89MCAP0\r\n".to_vec();
+    bytes.push(0x05);
+    bytes.extend((1u64 << 40).to_le_bytes());
+    bytes.extend([0; 64]);
+    let e = stellar_mcap::read_recording_bytes(Path::new("huge.mcap"), &bytes, &layout(by_topic()))
+        .unwrap_err();
+    assert!(
+        matches!(
+            e,
+            Error::Limit {
+                limit: "max_record_bytes",
+                ..
+            }
+        ),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_small_compressed_file_cannot_expand_past_the_decompressed_limit() {
+    let (_d, path) = tmp("bomb.mcap");
+    let mut r = Rec::create(&path);
+    r.text("/task", T0, "Open the drawer.");
+    // 3,000 messages of 100 joints, all zero: 5 MB of records, which zstd makes a few dozen
+    // kilobytes.
+    let names: Vec<String> = (0..100).map(|j| format!("joint{j}")).collect();
+    let names: Vec<&str> = names.iter().map(String::as_str).collect();
+    for k in 0..3_000u64 {
+        r.joints("/s", T0 + k * MS, &names, &[0.0; 100]);
+        r.joints("/a", T0 + k * MS, &["cmd"], &[0.0]);
+    }
+    r.finish();
+    let size = std::fs::metadata(&path).unwrap().len();
+    let limits = RecordingLimits {
+        max_decompressed_bytes: 1_000_000,
+        ..RecordingLimits::default()
+    };
+    assert!(size < limits.max_decompressed_bytes / 4, "{size} bytes");
+    let (limit, text) = limit_of(&path, &limits);
+    assert_eq!(limit, "max_decompressed_bytes", "{text}");
+    // A file larger than the limit is refused before it is read.
+    let limits = RecordingLimits {
+        max_decompressed_bytes: size - 1,
+        ..RecordingLimits::default()
+    };
+    let (_, text) = limit_of(&path, &limits);
+    assert!(
+        text.contains(&format!("the file is {size} bytes")),
+        "{text}"
+    );
+}
+
+#[test]
+fn instructions_are_bounded_and_one_printable_line() {
+    let (_d, path) = tmp("task.mcap");
+    let long = "a".repeat(513);
+    write_signals(&path, Some(&long));
+    let (limit, text) = limit_of(&path, &RecordingLimits::default());
+    assert_eq!(limit, "max_instruction_chars", "{text}");
+    assert!(
+        text.contains("513 characters") && !text.contains(&long),
+        "{text}"
+    );
+    // 512 characters (multi-byte ones count once) pass.
+    let fits = "é".repeat(512);
+    write_signals(&path, Some(&fits));
+    assert_eq!(
+        read_recording(&path, &layout(by_topic()))
+            .unwrap()
+            .instruction,
+        fits
+    );
+    for bad in [
+        "Open\nthe drawer.",
+        "Open the drawer.\u{1b}[2J",
+        "tab\there",
+    ] {
+        write_signals(&path, Some(bad));
+        let e = err_of(&path, layout(by_topic()));
+        assert!(e.contains("control character"), "{e}");
+    }
+}
+
+#[test]
+fn metadata_records_are_bounded() {
+    let (_d, path) = tmp("meta.mcap");
+    let mut r = Rec::create(&path);
+    r.task("Open the drawer.");
+    r.w.write_metadata(&Metadata {
+        name: "notes".into(),
+        metadata: BTreeMap::from([("text".to_string(), "x".repeat(70_000))]),
+    })
+    .unwrap();
+    for k in 0..5u64 {
+        r.joints("/s", T0 + k * 50 * MS, &["j1"], &[0.0]);
+        r.joints("/a", T0 + k * 50 * MS, &["cmd"], &[0.0]);
+    }
+    r.finish();
+    let e = read_recording_with(&path, &layout(by_metadata()), &RecordingLimits::default())
+        .unwrap_err();
+    assert!(
+        matches!(
+            e,
+            Error::Limit {
+                limit: "max_metadata_bytes",
+                ..
+            }
+        ),
+        "{e}"
+    );
+    let roomy = RecordingLimits {
+        max_metadata_bytes: 100_000,
+        ..RecordingLimits::default()
+    };
+    let rec = read_recording_with(&path, &layout(by_metadata()), &roomy).unwrap();
+    assert_eq!(rec.metadata["notes"]["text"].len(), 70_000);
 }
