@@ -22,6 +22,9 @@ use common::sha256sum;
 const TASKS: [&str; 3] = ["reach-v3", "drawer-close-v3", "button-press-topdown-v3"];
 const ROBOTS: usize = 4;
 const EPISODES: usize = 4;
+/// The operator's token (`[operators] ops`): it reads the whole fleet's status and ends the
+/// stream, which a robot's token may not.
+const OPS: &str = "ops-token";
 
 /// A learner small enough for a test, evaluated on 2 rollouts per task.
 fn learner_config(d: &Path) -> std::path::PathBuf {
@@ -73,7 +76,7 @@ fn agent() -> ureq::Agent {
 fn status(port: u16) -> Option<serde_json::Value> {
     let mut resp = agent()
         .get(format!("http://127.0.0.1:{port}/v1/status"))
-        .header("Authorization", "Bearer token-1")
+        .header("Authorization", format!("Bearer {OPS}"))
         .call()
         .ok()?;
     serde_json::from_str(&resp.body_mut().read_to_string().ok()?).ok()
@@ -93,6 +96,10 @@ fn four_robots_three_tasks_duplicates_and_a_server_restart() {
         ));
         robots.push(format!("sim-{i}={token}"));
     }
+    tokens.push_str(&format!(
+        "[operators]\nops = \"sha256:{}\"\n",
+        sha256sum(OPS.as_bytes())
+    ));
     std::fs::write(d.join("tokens.toml"), tokens).unwrap();
     let port = std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
@@ -166,13 +173,18 @@ fn four_robots_three_tasks_duplicates_and_a_server_restart() {
         assert_eq!(st["robots"][format!("sim-{i}")]["episodes"], 3, "{st}");
     }
 
-    // No more tasks: the learner ends once it has learned them, and the service with it.
-    let resp = agent()
-        .post(format!("http://127.0.0.1:{port}/v1/tasks/close"))
-        .header("Authorization", "Bearer token-1")
-        .send(r#"{"end": true}"#)
-        .unwrap();
-    assert_eq!(resp.status(), 200);
+    // No more tasks: the learner ends once it has learned them, and the service with it. A
+    // robot may not say so; the operator may.
+    let close = |token: &str| {
+        agent()
+            .post(format!("http://127.0.0.1:{port}/v1/tasks/close"))
+            .header("Authorization", format!("Bearer {token}"))
+            .send(r#"{"end": true}"#)
+            .unwrap()
+            .status()
+    };
+    assert_eq!(close("token-1"), 403);
+    assert_eq!(close(OPS), 200);
     let started = Instant::now();
     let ended = loop {
         if let Some(status) = server.try_wait().unwrap() {

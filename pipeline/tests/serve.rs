@@ -112,6 +112,9 @@ fn unknown_schema() -> Vec<u8> {
     out.into_inner()
 }
 
+/// The operator's token every tokens file here lists (`[operators] ops`).
+const OPS: &str = "tok-ops";
+
 fn write_tokens(path: &Path, robots: &[(&str, &str)]) {
     let mut text = String::from("[robots]\n");
     for (id, token) in robots {
@@ -120,6 +123,10 @@ fn write_tokens(path: &Path, robots: &[(&str, &str)]) {
             sha256sum(token.as_bytes())
         ));
     }
+    text.push_str(&format!(
+        "[operators]\nops = \"sha256:{}\"\n",
+        sha256sum(OPS.as_bytes())
+    ));
     std::fs::write(path, text).unwrap();
 }
 
@@ -128,6 +135,8 @@ struct Server {
     child: Child,
     base: String,
     lines: Arc<std::sync::Mutex<Vec<String>>>,
+    /// What it wrote to standard error (its log), drained so that it never blocks on a pipe.
+    log: Arc<std::sync::Mutex<Vec<String>>>,
 }
 
 impl Server {
@@ -163,7 +172,31 @@ impl Server {
                 keep.lock().unwrap().push(l);
             }
         });
-        Self { child, base, lines }
+        let log = Arc::new(std::sync::Mutex::new(Vec::new()));
+        let keep = Arc::clone(&log);
+        let err = BufReader::new(child.stderr.take().unwrap());
+        std::thread::spawn(move || {
+            for l in err.lines().map_while(Result::ok) {
+                keep.lock().unwrap().push(l);
+            }
+        });
+        Self {
+            child,
+            base,
+            lines,
+            log,
+        }
+    }
+
+    /// The log lines so far that contain every one of `parts`.
+    fn logged(&self, parts: &[&str]) -> Vec<String> {
+        self.log
+            .lock()
+            .unwrap()
+            .iter()
+            .filter(|l| parts.iter().all(|p| l.contains(p)))
+            .cloned()
+            .collect()
     }
 
     fn first_line(&self) -> String {
@@ -454,7 +487,7 @@ fn uploads_duplicates_auth_bad_input_and_closing() {
     let id4 = body["id"].as_str().unwrap().to_string();
     let mut resp = a
         .post(format!("{base}/v1/tasks/close"))
-        .header("Authorization", "Bearer tok-1")
+        .header("Authorization", format!("Bearer {OPS}"))
         .send(format!("{{\"tasks\": [\"{towel}\"], \"end\": true}}").as_bytes())
         .unwrap();
     assert_eq!(resp.status().as_u16(), 200);
@@ -466,7 +499,7 @@ fn uploads_duplicates_auth_bad_input_and_closing() {
     // Closing an unknown task names it.
     let mut resp = a
         .post(format!("{base}/v1/tasks/close"))
-        .header("Authorization", "Bearer tok-1")
+        .header("Authorization", format!("Bearer {OPS}"))
         .send(&b"{\"tasks\": [\"Juggle.\"]}"[..])
         .unwrap();
     assert_eq!(resp.status().as_u16(), 404);
@@ -477,7 +510,7 @@ fn uploads_duplicates_auth_bad_input_and_closing() {
             .contains("`Juggle.`")
     );
 
-    let (code, status) = get(&a, &base, "tok-2", "/v1/status");
+    let (code, status) = get(&a, &base, OPS, "/v1/status");
     assert_eq!(code, 200);
     assert_eq!(status["dataset_episodes"], 3, "{status}");
     assert_eq!(status["robots"]["r1"]["episodes"], 2, "{status}");
@@ -713,4 +746,201 @@ fn concurrent_identical_and_different_uploads() {
     got.sort_by(|a, b| a.1.len().cmp(&b.1.len()).then(a.0.cmp(&b.0)));
     want.sort_by(|a, b| a.1.len().cmp(&b.1.len()).then(a.0.cmp(&b.0)));
     assert_eq!(got, want);
+}
+
+/// A recording with the given stamps (ns) on both topics, through the robot sink's MCAP log;
+/// `meta` goes into the `task` record beside the instruction.
+fn record_at(
+    dir: &Path,
+    name: &str,
+    instruction: &str,
+    stamps: &[u64],
+    meta: &[(&str, &str)],
+) -> Vec<u8> {
+    let path = dir.join(name);
+    let mut log = McapLog::create(&path).unwrap();
+    for (k, &stamp_ns) in stamps.iter().enumerate() {
+        for (topic, names) in [
+            ("/joint_states", &STATE[..]),
+            ("/joint_command", &ACTION[..]),
+        ] {
+            log.send(&JointCommand {
+                topic: topic.into(),
+                stamp_ns,
+                names: names.iter().map(|n| n.to_string()).collect(),
+                positions: vec![k as f64 * 0.01; names.len()],
+            })
+            .unwrap();
+        }
+    }
+    let mut task = BTreeMap::from([("instruction".to_string(), instruction.to_string())]);
+    for (k, v) in meta {
+        task.insert(k.to_string(), v.to_string());
+    }
+    log.write_metadata("task", task).unwrap();
+    log.finish().unwrap();
+    std::fs::read(&path).unwrap()
+}
+
+#[test]
+fn abusive_uploads_and_clients_are_refused_and_the_service_stays_up() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    write_tokens(&d.join("tokens.toml"), &[("r1", "tok-1"), ("r2", "tok-2")]);
+    let server = start(d, &[], &[]);
+    let (a, base) = (agent(), server.base.clone());
+    let good = |n: usize| {
+        let stamps: Vec<u64> = (0..20 + n as u64).map(|k| T0 + k * PERIOD_NS).collect();
+        record_at(
+            d,
+            &format!("good-{n}.mcap"),
+            "Open the drawer.",
+            &stamps,
+            &[],
+        )
+    };
+    let still_up = |n: usize| {
+        let (code, body) = upload(&a, &base, Some("tok-2"), &good(n));
+        assert_eq!(code, 201, "{body}");
+        body["id"].as_str().unwrap().to_string()
+    };
+
+    // The clock jump: each topic's first sample at 1970, the rest now. It made the
+    // resampler ask for a 408 GB grid and killed the process; now a 422 naming the limit.
+    let mut stamps = vec![0];
+    stamps.extend((0..300).map(|k| T0 + k * PERIOD_NS));
+    let jump = record_at(d, "jump.mcap", "Open the drawer.", &stamps, &[]);
+    assert!(jump.len() < 40_000, "{} bytes", jump.len());
+    let (code, body) = upload(&a, &base, Some("tok-1"), &jump);
+    assert_eq!(code, 422, "{body}");
+    let msg = body["error"].as_str().unwrap();
+    assert!(
+        msg.contains("max_gap_ns") && msg.contains("/joint_"),
+        "{msg}"
+    );
+    still_up(0);
+
+    // 40 samples spread over an hour (108,001 interpolated frames at 30 Hz): a 422.
+    let stamps: Vec<u64> = (0..40).map(|k| T0 + k * 90_000_000_000).collect();
+    let sparse = record_at(d, "sparse.mcap", "Open the drawer.", &stamps, &[]);
+    let (code, body) = upload(&a, &base, Some("tok-1"), &sparse);
+    assert_eq!(code, 422, "{body}");
+    assert!(
+        body["error"].as_str().unwrap().contains("max_gap_ns"),
+        "{body}"
+    );
+
+    // A 100,000-character task.
+    let stamps: Vec<u64> = (0..20).map(|k| T0 + k * PERIOD_NS).collect();
+    let long = record_at(d, "long.mcap", &"a".repeat(100_000), &stamps, &[]);
+    let (code, body) = upload(&a, &base, Some("tok-1"), &long);
+    assert_eq!(code, 422, "{body}");
+    assert!(
+        body["error"]
+            .as_str()
+            .unwrap()
+            .contains("max_instruction_chars"),
+        "{body}"
+    );
+    let id1 = still_up(1);
+
+    // A robot ending the stream: 403, and new tasks still come in.
+    let resp = a
+        .post(format!("{base}/v1/tasks/close"))
+        .header("Authorization", "Bearer tok-1")
+        .send(&b"{\"end\": true}"[..])
+        .unwrap();
+    assert_eq!(resp.status().as_u16(), 403);
+    let stamps: Vec<u64> = (0..25).map(|k| T0 + k * PERIOD_NS).collect();
+    let towel = record_at(d, "towel.mcap", "Fold the towel.", &stamps, &[]);
+    let (code, body) = upload(&a, &base, Some("tok-1"), &towel);
+    assert_eq!(code, 201, "{body}");
+
+    // A spoofed robot in the metadata: the episode is r1's, its source the service's.
+    let stamps: Vec<u64> = (0..26).map(|k| T0 + k * PERIOD_NS).collect();
+    let spoof = record_at(
+        d,
+        "spoof.mcap",
+        "Fold the towel.",
+        &stamps,
+        &[("robot", "r2"), ("source", "/elsewhere")],
+    );
+    let (code, body) = upload(&a, &base, Some("tok-1"), &spoof);
+    assert_eq!(code, 201, "{body}");
+    let spoof_id = body["id"].as_str().unwrap().to_string();
+    let spoof_index = wait_appended(&a, &base, "tok-1", &spoof_id);
+    wait_appended(&a, &base, "tok-1", &id1);
+
+    // The tokens file deleted: every token is refused (and said so in the log) until it is
+    // back; the service keeps answering.
+    let tokens = d.join("tokens.toml");
+    let saved = std::fs::read(&tokens).unwrap();
+    std::fs::remove_file(&tokens).unwrap();
+    for token in ["tok-1", OPS] {
+        let (code, _) = get(&a, &base, token, "/v1/status");
+        assert_eq!(code, 401, "{token}");
+    }
+    std::fs::write(&tokens, &saved).unwrap();
+    let (code, status) = get(&a, &base, OPS, "/v1/status");
+    assert_eq!(code, 200, "{status}");
+    // A robot reads its own counters only.
+    let (_, own) = get(&a, &base, "tok-1", "/v1/status");
+    assert_eq!(
+        own["robots"]
+            .as_object()
+            .unwrap()
+            .keys()
+            .collect::<Vec<_>>(),
+        ["r1"],
+        "{own}"
+    );
+    assert_eq!(status["robots"]["r1"]["rejected"], 3, "{status}");
+    assert_eq!(status["ended"], false, "{status}");
+    // The operator ends it.
+    let resp = a
+        .post(format!("{base}/v1/tasks/close"))
+        .header("Authorization", format!("bearer {OPS}"))
+        .send(&b"{\"end\": true}"[..])
+        .unwrap();
+    assert_eq!(resp.status().as_u16(), 200);
+
+    // Every refusal is in the log with who sent it, the reason and the size.
+    assert_eq!(
+        server
+            .logged(&[
+                "refused 422 from robot r1",
+                &format!("(size {})", jump.len()),
+                "max_gap_ns"
+            ])
+            .len(),
+        1,
+        "{:?}",
+        server.log.lock().unwrap()
+    );
+    assert_eq!(
+        server
+            .logged(&["refused 403 from robot r1", "operator"])
+            .len(),
+        1
+    );
+    assert_eq!(server.logged(&["refused 401 from -"]).len(), 2);
+    assert_eq!(server.logged(&["tokens file", "cannot be read"]).len(), 1);
+    assert_eq!(
+        server
+            .logged(&["claims", "task.robot", "task.source"])
+            .len(),
+        1
+    );
+    server.stop();
+
+    let ds = LeRobotDataset::open(&d.join("dataset")).unwrap();
+    let meta = &ds.episodes()[spoof_index].metadata;
+    assert_eq!(meta["robot"], "r1", "{meta:?}");
+    assert_eq!(meta["source"], format!("stellar-ingest upload {spoof_id}"));
+    assert!(
+        !serde_json::to_string(meta).unwrap().contains("/elsewhere"),
+        "{meta:?}"
+    );
+    // Only the good uploads are in the dataset.
+    assert_eq!(ds.episodes().len(), 4);
 }

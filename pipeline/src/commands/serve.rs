@@ -13,8 +13,10 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use stellar_ingest::{IngestConfig, IngestService, LearnerHook, LearnerStatus, TlsFiles};
-use stellar_mcap::{InstructionSource, RecordingLayout};
+use stellar_ingest::{
+    HttpLimits, IngestConfig, IngestService, LearnerHook, LearnerStatus, TlsFiles,
+};
+use stellar_mcap::{InstructionSource, RecordingLayout, RecordingLimits};
 
 use crate::checkpoint::{KNOWLEDGE, LATEST, MANIFEST, Manifest, run_dir};
 use crate::commands::run::{config_origin, parse_variant, print_results, stop_on_signals};
@@ -28,8 +30,9 @@ pub struct ServeArgs {
     /// absent; then --fps is needed).
     #[arg(long)]
     pub dataset: PathBuf,
-    /// Robot tokens: a TOML `[robots]` table of robot id = "sha256:<hex of the token's
-    /// SHA-256>"; read again whenever it changes.
+    /// Tokens: a TOML `[robots]` table (robots upload) and an `[operators]` table (operators
+    /// close tasks and end the stream) of id = "sha256:<hex of the token's SHA-256>"; read
+    /// again whenever it changes, and a deleted file refuses every token.
     #[arg(long)]
     pub tokens: PathBuf,
     /// Address to listen on (port 0: any free port, printed at start). Plain HTTP only on
@@ -65,6 +68,16 @@ pub struct ServeArgs {
     /// Largest upload accepted, in MiB.
     #[arg(long, default_value_t = 256)]
     pub max_upload_mb: usize,
+    /// Uploads received at once; more are answered 503 with Retry-After.
+    #[arg(long, default_value_t = HttpLimits::default().max_concurrent_uploads)]
+    pub max_concurrent_uploads: usize,
+    /// Bytes all uploads in progress may hold in memory together, in MiB; past it, 503 with
+    /// Retry-After.
+    #[arg(long, default_value_t = HttpLimits::default().max_buffered_bytes >> 20)]
+    pub max_buffered_mb: usize,
+    /// Longest recording accepted, in seconds (longer ones are refused, 422).
+    #[arg(long, default_value_t = RecordingLimits::default().max_duration_ns / 1_000_000_000)]
+    pub max_episode_seconds: u64,
     /// Run the ingestion service only, no learner.
     #[arg(long)]
     pub ingest_only: bool,
@@ -127,6 +140,15 @@ impl ServeArgs {
             },
             fps: self.fps,
             max_upload_bytes: self.max_upload_mb.saturating_mul(1 << 20),
+            limits: RecordingLimits {
+                max_duration_ns: self.max_episode_seconds.saturating_mul(1_000_000_000),
+                ..RecordingLimits::default()
+            },
+            http: HttpLimits {
+                max_concurrent_uploads: self.max_concurrent_uploads,
+                max_buffered_bytes: self.max_buffered_mb.saturating_mul(1 << 20),
+                ..HttpLimits::default()
+            },
         }
     }
 }
