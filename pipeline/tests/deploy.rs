@@ -354,21 +354,31 @@ fn learn_from_the_fleet(dir: &Path) -> (PathBuf, Vec<stellar_data::Episode>) {
     (dir.join("run/checkpoints/t_stellar_seed0"), episodes)
 }
 
-/// Uploads `files` to a `stellar serve` of `root` (one robot, its token stored hashed by
-/// coreutils' `sha256sum`) whose learner follows the dataset (state-only 16-d G1, evaluated
-/// offline on held-out episodes); once the task is in, ends the stream and waits for the
-/// learner to finish (the service stops with it).
+/// Uploads `files` to a `stellar serve` of `root` (one robot and one operator, their tokens
+/// stored hashed by coreutils' `sha256sum`) whose learner follows the dataset (state-only
+/// 16-d G1, evaluated offline on held-out episodes); once the task is in, the operator ends
+/// the stream and the test waits for the learner to finish (the service stops with it).
 fn upload_to_fleet_service(dir: &Path, root: &Path, g1: &Embodiment, files: &[PathBuf]) {
-    let token = "g1-token";
-    let hashed = Command::new("sh")
-        .args(["-c", &format!("printf %s {token} | sha256sum | cut -c1-64")])
-        .output()
-        .unwrap();
-    let hex = String::from_utf8(hashed.stdout).unwrap();
+    // The robot uploads; only an operator ends the stream.
+    let (token, operator) = ("g1-token", "ops-token");
+    let hash = |secret: &str| {
+        let hashed = Command::new("sh")
+            .args([
+                "-c",
+                &format!("printf %s {secret} | sha256sum | cut -c1-64"),
+            ])
+            .output()
+            .unwrap();
+        String::from_utf8(hashed.stdout).unwrap().trim().to_string()
+    };
     let tokens = dir.join("tokens.toml");
     std::fs::write(
         &tokens,
-        format!("[robots]\nsim-g1 = \"sha256:{}\"\n", hex.trim()),
+        format!(
+            "[robots]\nsim-g1 = \"sha256:{}\"\n[operators]\nops = \"sha256:{}\"\n",
+            hash(token),
+            hash(operator)
+        ),
     )
     .unwrap();
     let mut child = stellar()
@@ -418,7 +428,7 @@ fn upload_to_fleet_service(dir: &Path, root: &Path, g1: &Embodiment, files: &[Pa
     // No more tasks: the learner ends once it has learned this one, and the service with it.
     let resp = agent
         .post(format!("{base}/v1/tasks/close"))
-        .header("Authorization", format!("Bearer {token}"))
+        .header("Authorization", format!("Bearer {operator}"))
         .send(r#"{"end": true}"#)
         .unwrap();
     assert_eq!(resp.status(), 200);
