@@ -933,7 +933,7 @@ fn abusive_uploads_and_clients_are_refused_and_the_service_stays_up() {
     );
     server.stop();
 
-    let ds = LeRobotDataset::open(&d.join("dataset")).unwrap();
+    let ds = LeRobotDataset::open(d.join("dataset")).unwrap();
     let meta = &ds.episodes()[spoof_index].metadata;
     assert_eq!(meta["robot"], "r1", "{meta:?}");
     assert_eq!(meta["source"], format!("stellar-ingest upload {spoof_id}"));

@@ -65,19 +65,9 @@ pub struct ServeArgs {
     /// of the recording's `task` metadata record.
     #[arg(long)]
     pub instruction_topic: Option<String>,
-    /// Largest upload accepted, in MiB.
-    #[arg(long, default_value_t = 256)]
-    pub max_upload_mb: usize,
-    /// Uploads received at once; more are answered 503 with Retry-After.
-    #[arg(long, default_value_t = HttpLimits::default().max_concurrent_uploads)]
-    pub max_concurrent_uploads: usize,
-    /// Bytes all uploads in progress may hold in memory together, in MiB; past it, 503 with
-    /// Retry-After.
-    #[arg(long, default_value_t = HttpLimits::default().max_buffered_bytes >> 20)]
-    pub max_buffered_mb: usize,
-    /// Longest recording accepted, in seconds (longer ones are refused, 422).
-    #[arg(long, default_value_t = RecordingLimits::default().max_duration_ns / 1_000_000_000)]
-    pub max_episode_seconds: u64,
+    /// What a client may send and hold (sizes, uploads at once, episode length).
+    #[command(flatten)]
+    pub limits: Box<ServeLimitArgs>,
     /// Run the ingestion service only, no learner.
     #[arg(long)]
     pub ingest_only: bool,
@@ -106,6 +96,25 @@ pub struct ServeArgs {
     /// Learner: Rerun recording (`.rrd` path, viewer URL or `none`); default `<out>/stellar.rrd`.
     #[arg(long, value_name = "PATH_OR_URL")]
     pub rerun: Option<String>,
+}
+
+/// `stellar serve`'s bounds on what clients send (boxed in [`ServeArgs`]: the command enum
+/// stays small).
+#[derive(Debug, clap::Args)]
+pub struct ServeLimitArgs {
+    /// Largest upload accepted, in MiB.
+    #[arg(long, default_value_t = 256)]
+    pub max_upload_mb: usize,
+    /// Uploads received at once; more are answered 503 with Retry-After.
+    #[arg(long, default_value_t = HttpLimits::default().max_concurrent_uploads)]
+    pub max_concurrent_uploads: usize,
+    /// Bytes all uploads in progress may hold in memory together, in MiB; past it, 503 with
+    /// Retry-After.
+    #[arg(long, default_value_t = HttpLimits::default().max_buffered_bytes >> 20)]
+    pub max_buffered_mb: usize,
+    /// Longest recording accepted, in seconds (longer ones are refused, 422).
+    #[arg(long, default_value_t = RecordingLimits::default().max_duration_ns / 1_000_000_000)]
+    pub max_episode_seconds: u64,
 }
 
 impl ServeArgs {
@@ -139,14 +148,17 @@ impl ServeArgs {
                 cameras: Vec::new(),
             },
             fps: self.fps,
-            max_upload_bytes: self.max_upload_mb.saturating_mul(1 << 20),
+            max_upload_bytes: self.limits.max_upload_mb.saturating_mul(1 << 20),
             limits: RecordingLimits {
-                max_duration_ns: self.max_episode_seconds.saturating_mul(1_000_000_000),
+                max_duration_ns: self
+                    .limits
+                    .max_episode_seconds
+                    .saturating_mul(1_000_000_000),
                 ..RecordingLimits::default()
             },
             http: HttpLimits {
-                max_concurrent_uploads: self.max_concurrent_uploads,
-                max_buffered_bytes: self.max_buffered_mb.saturating_mul(1 << 20),
+                max_concurrent_uploads: self.limits.max_concurrent_uploads,
+                max_buffered_bytes: self.limits.max_buffered_mb.saturating_mul(1 << 20),
                 ..HttpLimits::default()
             },
         }
