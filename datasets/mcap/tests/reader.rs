@@ -627,3 +627,33 @@ fn metadata_records_are_bounded() {
     let rec = read_recording_with(&path, &layout(by_metadata()), &roomy).unwrap();
     assert_eq!(rec.metadata["notes"]["text"].len(), 70_000);
 }
+
+#[test]
+fn mutated_compressed_recordings_are_errors_never_panics_or_huge_allocations() {
+    // Every 5th byte of a zstd-chunked recording set to 0x00, 0x7f and 0xff: lengths, log
+    // times, counts and compressed data all get hit. A panic fails the test; an allocation
+    // sized from a corrupt field would abort the process.
+    let (_d, path) = tmp("ep.mcap");
+    write_signals(&path, Some("Open the drawer."));
+    let bytes = std::fs::read(&path).unwrap();
+    let l = layout(by_topic());
+    let (mut ok, mut errors) = (0, 0);
+    for pos in (0..bytes.len()).step_by(5) {
+        for value in [0x00, 0x7f, 0xff] {
+            let mut b = bytes.clone();
+            b[pos] = value;
+            let outcome = std::panic::catch_unwind(|| {
+                stellar_mcap::read_recording_bytes(Path::new("mutated.mcap"), &b, &l)
+            });
+            match outcome {
+                Ok(Ok(_)) => ok += 1,
+                Ok(Err(e)) => {
+                    assert!(e.to_string().contains("mutated.mcap"), "{e}");
+                    errors += 1;
+                }
+                Err(_) => panic!("reader panicked with byte {pos} set to {value:#04x}"),
+            }
+        }
+    }
+    assert!(errors > 0 && ok > 0, "{ok} read, {errors} refused");
+}
