@@ -47,12 +47,11 @@ pub fn task_split(
     limit: Option<usize>,
     holdout: Option<f64>,
 ) -> anyhow::Result<(Vec<usize>, Vec<usize>)> {
+    // By the task's index where the dataset tells tasks apart by name (two scenes with one
+    // instruction), else by its text.
     let mut learn: Vec<usize> = ds
-        .episodes()
-        .iter()
-        .enumerate()
-        .filter(|(_, m)| m.tasks.contains(&task.instruction))
-        .map(|(p, _)| p)
+        .episodes_of(task)
+        .into_iter()
         .take(limit.unwrap_or(usize::MAX))
         .collect();
     let Some(fraction) = holdout else {
@@ -210,11 +209,7 @@ impl FollowDataset {
                 FeedPoll::Pending
             });
         };
-        let arrived = ds
-            .episodes()
-            .iter()
-            .filter(|m| m.tasks.contains(&task.instruction))
-            .count();
+        let arrived = ds.episodes_of(task).len();
         let by_count = self.episodes_per_task.is_some_and(|n| arrived >= n);
         let closed = record.closed.contains(&task.instruction);
         Ok(if (by_count || closed) && arrived > 0 {

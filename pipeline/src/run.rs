@@ -78,9 +78,24 @@ pub struct RunResult {
     pub records: Vec<TaskRecord>,
     /// Wall time of the run.
     pub seconds: f64,
+    /// Why `--eval auto` evaluated offline (the tasks no simulator knows), when it did.
+    pub eval_note: Option<String>,
 }
 
-/// The tasks to learn, in order, from the dataset's task table.
+/// Whether `wanted` (a name or an instruction) means `task` through a simulator's task table:
+/// a Meta-World environment's name or instruction, or a LIBERO task's name or either wording
+/// of its instruction, naming the same simulator task as `task` does. So a dataset that kept
+/// only instructions (exported or imported before names were stored) takes names too.
+fn means_by_simulator(task: &Task, wanted: &str) -> bool {
+    let metaworld = stellar_sim::metaworld_by_text(wanted)
+        .is_some_and(|(n, _)| stellar_sim::metaworld_name(task) == Some(n));
+    metaworld
+        || stellar_sim::resolve_libero(wanted)
+            .is_some_and(|l| stellar_sim::libero_task(task).is_some_and(|t| t.name == l.name))
+}
+
+/// The tasks to learn, in order, from the dataset's task table: each of `wanted` is a task's
+/// name or instruction, or names the same simulator task as one ([`means_by_simulator`]).
 pub fn select_tasks(all: &[Task], wanted: &[String], dataset: &Path) -> anyhow::Result<Vec<Task>> {
     if wanted.is_empty() {
         return Ok(all.to_vec());
@@ -88,19 +103,26 @@ pub fn select_tasks(all: &[Task], wanted: &[String], dataset: &Path) -> anyhow::
     wanted
         .iter()
         .map(|w| {
-            all.iter()
-                .find(|t| t.name.as_deref() == Some(w.as_str()) || t.instruction == *w)
-                .cloned()
-                .ok_or_else(|| {
-                    anyhow::anyhow!(
-                        "{}: unknown task `{w}` (the dataset has: {})",
-                        dataset.display(),
-                        all.iter()
-                            .map(|t| t.name.clone().unwrap_or_else(|| t.instruction.clone()))
-                            .collect::<Vec<_>>()
-                            .join(", ")
-                    )
-                })
+            let exact = all
+                .iter()
+                .find(|t| t.name.as_deref() == Some(w.as_str()) || t.instruction == *w);
+            let through_simulator = || {
+                let mut found = all.iter().filter(|t| means_by_simulator(t, w));
+                match (found.next(), found.next()) {
+                    (Some(one), None) => Some(one),
+                    _ => None,
+                }
+            };
+            exact.or_else(through_simulator).cloned().ok_or_else(|| {
+                anyhow::anyhow!(
+                    "{}: unknown task `{w}` (the dataset has: {})",
+                    dataset.display(),
+                    all.iter()
+                        .map(|t| t.name.clone().unwrap_or_else(|| t.instruction.clone()))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
+            })
         })
         .collect()
 }
@@ -222,7 +244,11 @@ pub fn run_one(
     } else {
         tasks
     };
-    let (mode, measure) = evaluation(cfg, decided_on);
+    let (mode, measure) = evaluation(cfg, decided_on)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", exp.dataset.display()))?;
+    let eval_note = (cfg.eval.mode == EvalMode::Auto && mode == EvalMode::Offline)
+        .then(|| stellar_sim::why_no_backend(decided_on))
+        .flatten();
     if exp.follow.is_some() && exp.cluster.processes() > 1 && cfg.eval.mode == EvalMode::Auto {
         // `auto` looks at the tasks there when each process starts, which can differ.
         anyhow::bail!(
@@ -310,6 +336,7 @@ pub fn run_one(
         .map(|r| r.stages.clone())
         .unwrap_or_default();
     let backend = sim_backend(decided_on);
+    let names = Arc::new(SimTaskNames::new(backend, decided_on));
     let mut sim = backend.config();
     sim.cameras = cameras;
     sim.image_size = image_size;
@@ -340,7 +367,11 @@ pub fn run_one(
                         message: format!("{e:#}"),
                     })
                 };
-                Some(Box::new(SimScorer::new(start, episodes, spec, workers)) as Box<dyn Scorer>)
+                let scorer = SimScorer::new(start, episodes, spec, workers);
+                Some(Box::new(NamedForSimulator {
+                    inner: scorer,
+                    names: names.clone(),
+                }) as Box<dyn Scorer>)
             })
         }
         EvalMode::Offline => {
@@ -366,9 +397,12 @@ pub fn run_one(
         say(
             bars,
             format!(
-                "{label}: evaluation: {} ({}{evaluated_in})",
+                "{label}: evaluation: {} ({}{evaluated_in}){}",
                 mode.slug(),
-                measure.label()
+                measure.label(),
+                eval_note
+                    .as_ref()
+                    .map_or(String::new(), |n| format!(": {n}"))
             ),
         );
     }
@@ -570,16 +604,19 @@ pub fn run_one(
         metrics,
         records,
         seconds: started.elapsed().as_secs_f64(),
+        eval_note,
     }))
 }
 
 /// How a run of `cfg` on `tasks` is evaluated, `auto` resolved: closed loop when a simulator
 /// backend knows every task ([`SimBackend::for_tasks`]: Meta-World by environment name or by
-/// the instruction it gives the task, which is what a LeRobot dataset carries,
-/// `datasets/sim/python/metaworld_tasks.json`; else LIBERO by task name or instruction,
-/// `datasets/sim/python/libero_tasks.json`), else offline on held-out episodes; and what R
-/// then measures. An open stream (`--follow`) decides on the tasks there at its start.
-pub fn evaluation(cfg: &StellarConfig, tasks: &[Task]) -> (EvalMode, Measure) {
+/// the instruction it gives the task, `datasets/sim/python/metaworld_tasks.json`; else LIBERO
+/// by task name or either wording of its instruction, `datasets/sim/python/libero_tasks.json`),
+/// else offline on held-out episodes ([`stellar_sim::why_no_backend`] says why, and the run
+/// prints it); and what R then measures. `sim` on tasks no one simulator knows is an error
+/// naming them. An open stream (`--follow`) decides on the tasks there at its start (none yet:
+/// `sim` is Meta-World's).
+pub fn evaluation(cfg: &StellarConfig, tasks: &[Task]) -> anyhow::Result<(EvalMode, Measure)> {
     let mode = match cfg.eval.mode {
         EvalMode::Auto => {
             if SimBackend::for_tasks(tasks).is_some() {
@@ -588,6 +625,15 @@ pub fn evaluation(cfg: &StellarConfig, tasks: &[Task]) -> (EvalMode, Measure) {
                 EvalMode::Offline
             }
         }
+        EvalMode::Sim => {
+            if let Some(why) = stellar_sim::why_no_backend(tasks) {
+                anyhow::bail!(
+                    "--eval sim: {why}; evaluate offline (--eval offline) or give tasks one \
+                     simulator knows by name or instruction"
+                );
+            }
+            EvalMode::Sim
+        }
         m => m,
     };
     let measure = match mode {
@@ -595,14 +641,67 @@ pub fn evaluation(cfg: &StellarConfig, tasks: &[Task]) -> (EvalMode, Measure) {
         EvalMode::Offline => Measure::ActionError,
         EvalMode::None => Measure::NotEvaluated,
     };
-    (mode, measure)
+    Ok((mode, measure))
 }
 
 /// The simulator that evaluates a run on `tasks` closed loop: the backend that knows every
-/// task, else Meta-World (an open stream with no task yet, or `--eval sim` on tasks no backend
-/// knows, which then fails at the first reset naming the task).
+/// task, else Meta-World (an open stream with no task yet).
 pub fn sim_backend(tasks: &[Task]) -> SimBackend {
     SimBackend::for_tasks(tasks).unwrap_or(SimBackend::MetaWorld)
+}
+
+/// The simulator's name for each task of a run (LIBERO's `<suite>/<task>` for a task known by
+/// its BDDL file's wording, Meta-World's environment for one known by its instruction), so a
+/// reset asks for exactly the task the run decided on.
+#[derive(Debug)]
+pub struct SimTaskNames {
+    backend: SimBackend,
+    known: Vec<(Task, String)>,
+}
+
+impl SimTaskNames {
+    /// The names `backend` gives `tasks` (those it knows).
+    pub fn new(backend: SimBackend, tasks: &[Task]) -> Self {
+        Self {
+            backend,
+            known: tasks
+                .iter()
+                .filter_map(|t| backend.task_name(t).map(|n| (t.clone(), n)))
+                .collect(),
+        }
+    }
+
+    /// `task` with its simulator name (unchanged when the simulator does not know it: its
+    /// reset then fails naming it).
+    pub fn named(&self, task: &Task) -> Task {
+        let name = self
+            .known
+            .iter()
+            .find(|(t, _)| t == task)
+            .map(|(_, n)| n.clone())
+            .or_else(|| self.backend.task_name(task));
+        Task {
+            name: name.or_else(|| task.name.clone()),
+            ..task.clone()
+        }
+    }
+}
+
+/// A closed-loop scorer that asks the simulator for each task by the simulator's own name
+/// ([`SimTaskNames`]); the policy sees the same instruction and index.
+struct NamedForSimulator<S> {
+    inner: S,
+    names: Arc<SimTaskNames>,
+}
+
+impl<S: Scorer> Scorer for NamedForSimulator<S> {
+    fn score(
+        &mut self,
+        policy: &mut dyn stellar_eval::ChunkPolicy,
+        task: &Task,
+    ) -> stellar_eval::Result<stellar_eval::Score> {
+        self.inner.score(policy, &self.names.named(task))
+    }
 }
 
 /// Opens the run's recording; a target that cannot be opened is reported and the run goes on
@@ -855,10 +954,18 @@ pub fn report_markdown(results: &[RunResult], table: &[(String, MetricSummary)])
         Measure::SuccessRate => {}
         Measure::ActionError => out.push_str(
             "R holds offline action errors (mean squared error of the policy's chunks on each \
-             task's held-out episodes; lower is better): FWT, AUC and Final SR are mean errors, \
-             NBT is the mean rise of error after later tasks (positive: forgetting).\n\n",
+             task's held-out episodes; lower is better). In place of the success metrics: the \
+             error on each task right after learning it (in place of FWT), the mean rise of \
+             error after later tasks (forgetting, in place of NBT; positive: forgotten), the \
+             mean error over each task's curve (in place of AUC) and the final mean error (in \
+             place of Final SR), all in the cells' unit.\n\n",
         ),
         Measure::NotEvaluated => out.push_str("Not evaluated (`--eval none`).\n\n"),
+    }
+    if let Some(note) = results.iter().find_map(|r| r.eval_note.as_deref()) {
+        out.push_str(&format!(
+            "Evaluated offline, not in a simulator (`--eval auto`): {note}.\n\n"
+        ));
     }
     out.push_str(&metrics_markdown(table));
     let mut groups: Vec<(String, Vec<RunSamples>)> = Vec::new();
@@ -930,4 +1037,90 @@ pub fn timing_markdown(results: &[RunResult]) -> String {
         ));
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn task(index: usize, instruction: &str, name: Option<&str>) -> Task {
+        Task {
+            index,
+            instruction: instruction.into(),
+            name: name.map(str::to_string),
+        }
+    }
+
+    #[test]
+    fn tasks_are_selected_by_name_instruction_or_the_simulators_name() {
+        // As `stellar export` writes them: instructions only.
+        let all = vec![
+            task(0, "Hammer a screw on the wall.", None),
+            task(1, "Bypass a wall and push a puck to a goal.", None),
+            task(2, "open the middle layer of the drawer", None),
+        ];
+        let want = |w: &[&str]| {
+            let w: Vec<String> = w.iter().map(|s| s.to_string()).collect();
+            select_tasks(&all, &w, Path::new("data"))
+                .map(|t| t.iter().map(|t| t.index).collect::<Vec<_>>())
+        };
+        assert_eq!(want(&["push-wall-v3", "hammer-v3"]).unwrap(), vec![1, 0]);
+        assert_eq!(want(&["Hammer a screw on the wall."]).unwrap(), vec![0]);
+        // LIBERO's name, or its benchmark wording, for a task stored by its BDDL wording.
+        assert_eq!(
+            want(&["libero_goal/open_the_middle_drawer_of_the_cabinet"]).unwrap(),
+            vec![2]
+        );
+        assert_eq!(
+            want(&["open the middle drawer of the cabinet"]).unwrap(),
+            vec![2]
+        );
+        let err = want(&["reach-v3"]).unwrap_err().to_string();
+        assert!(err.contains("unknown task `reach-v3`"), "{err}");
+    }
+
+    #[test]
+    fn sim_on_unknown_tasks_is_an_error_and_auto_goes_offline() {
+        let mut cfg = StellarConfig::preset("cpu-small").unwrap();
+        let tasks = vec![
+            task(0, "Hammer a screw on the wall.", None),
+            task(1, "fold the towel", Some("towel")),
+        ];
+        cfg.eval.mode = EvalMode::Sim;
+        let err = evaluation(&cfg, &tasks).unwrap_err().to_string();
+        assert!(
+            err.contains("no simulator knows 1 of the 2 tasks: `towel` (\"fold the towel\")"),
+            "{err}"
+        );
+        cfg.eval.mode = EvalMode::Auto;
+        assert_eq!(
+            evaluation(&cfg, &tasks).unwrap(),
+            (EvalMode::Offline, Measure::ActionError)
+        );
+        // An open stream with no task yet: Meta-World's, as before.
+        cfg.eval.mode = EvalMode::Sim;
+        assert_eq!(
+            evaluation(&cfg, &[]).unwrap(),
+            (EvalMode::Sim, Measure::SuccessRate)
+        );
+    }
+
+    #[test]
+    fn the_simulator_is_asked_for_its_own_name_of_each_task() {
+        let stored = task(
+            3,
+            "Open the middle layer of the drawer.",
+            Some("goal_file_3"),
+        );
+        let names = SimTaskNames::new(SimBackend::Libero, std::slice::from_ref(&stored));
+        let asked = names.named(&stored);
+        assert_eq!(
+            asked.name.as_deref(),
+            Some("libero_goal/open_the_middle_drawer_of_the_cabinet")
+        );
+        assert_eq!((asked.index, &asked.instruction), (3, &stored.instruction));
+        let mw = task(0, "Hammer a screw on the wall.", None);
+        let names = SimTaskNames::new(SimBackend::MetaWorld, std::slice::from_ref(&mw));
+        assert_eq!(names.named(&mw).name.as_deref(), Some("hammer-v3"));
+    }
 }

@@ -116,10 +116,29 @@ fn an_agibot_world_folder_with_cameras_trains_through_stellar_run_and_imports_to
     std::fs::write(&config, CONFIG).unwrap();
     let data = dir.path().join("agibot");
     let out = dir.path().join("out");
-    let o = run_er(&data, &config, &out, "offline");
+    // `auto` evaluates offline and says why, in the run's lines and in the report.
+    let o = run_er(&data, &config, &out, "auto");
     let log = text(&o);
     assert!(o.status.success(), "{log}");
     assert_offline_report(&out, &log);
+    let why =
+        "no simulator knows 2 of the 2 tasks: `task_327` (\"Pickup items in the supermarket\")";
+    assert!(log.contains(why), "{log}");
+    let report = std::fs::read_to_string(out.join("metrics.md")).unwrap();
+    assert!(report.contains(why), "{report}");
+    // Offline metrics are named as errors, lower is better, in the error's unit.
+    assert!(report.contains("Final error (↓)"), "{report}");
+    assert!(!report.contains("Final SR (↑)") && !report.contains("AUC (↑)"), "{report}");
+    let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    assert!(
+        csv.starts_with("# measure: action_error\nmethod,seeds,error_when_learned,"),
+        "{csv}"
+    );
+    // `sim` on tasks no simulator knows is an error listing them, before any training.
+    let o = run_er(&data, &config, &dir.path().join("sim"), "sim");
+    let log = text(&o);
+    assert!(!o.status.success(), "{log}");
+    assert!(log.contains("--eval sim") && log.contains(why), "{log}");
 
     // `stellar import` writes the same episodes: G1 joint names, the values h5py wrote.
     let imported = dir.path().join("agibot_lerobot");
@@ -253,4 +272,88 @@ fn a_bad_hdf5_file_fails_the_import_naming_the_file_and_path_and_leaves_no_folde
         "{log}"
     );
     assert!(!out.exists(), "the failed import left {}", out.display());
+}
+
+#[test]
+fn libero_files_import_as_one_task_each_named_by_their_bddl_file_and_resolve_to_libero() {
+    let dir = tempfile::tempdir().unwrap();
+    write_fixtures(dir.path());
+    // LIBERO-90's two "turn on the stove" scenes: two tasks, each with its own episodes.
+    let shared = dir.path().join("shared");
+    let o = stellar(&[
+        "import",
+        &dir.path().join("libero_90_shared").display().to_string(),
+        "--out",
+        &shared.display().to_string(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let ds = LeRobotDataset::open(&shared).unwrap();
+    let tasks = ds.spec().tasks.clone();
+    let names: Vec<Option<&str>> = tasks.iter().map(|t| t.name.as_deref()).collect();
+    assert_eq!(
+        names,
+        vec![
+            Some("libero_90/KITCHEN_SCENE3_turn_on_the_stove"),
+            Some("libero_90/KITCHEN_SCENE9_turn_on_the_stove")
+        ]
+    );
+    assert!(tasks.iter().all(|t| t.instruction == "turn on the stove"));
+    assert_eq!(ds.episodes_of(&tasks[0]), vec![0, 1, 2]);
+    assert_eq!(ds.episodes_of(&tasks[1]), vec![3, 4, 5]);
+    assert_eq!(
+        ds.read_episode(4).unwrap().task.name.as_deref(),
+        Some("libero_90/KITCHEN_SCENE9_turn_on_the_stove")
+    );
+    // Each resolves to its own scene, not to LIBERO-Goal's "turn on the stove".
+    let backend = stellar_sim::SimBackend::for_tasks(&tasks);
+    assert_eq!(backend, Some(stellar_sim::SimBackend::Libero));
+    let sim_names: Vec<Option<String>> = tasks
+        .iter()
+        .map(|t| stellar_sim::SimBackend::Libero.task_name(t))
+        .collect();
+    assert_eq!(
+        sim_names,
+        names
+            .iter()
+            .map(|n| n.map(str::to_string))
+            .collect::<Vec<_>>()
+    );
+
+    // LIBERO-Goal with the published (BDDL) wording: named, and known to LIBERO.
+    let goal = dir.path().join("goal");
+    let o = stellar(&[
+        "import",
+        &dir.path()
+            .join("libero_goal_published")
+            .display()
+            .to_string(),
+        "--out",
+        &goal.display().to_string(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let tasks = LeRobotDataset::open(&goal).unwrap().spec().tasks.clone();
+    assert_eq!(
+        tasks[0].name.as_deref(),
+        Some("libero_goal/open_the_middle_drawer_of_the_cabinet")
+    );
+    assert_eq!(tasks[0].instruction, "open the middle layer of the drawer");
+    assert_eq!(
+        stellar_sim::SimBackend::for_tasks(&tasks),
+        Some(stellar_sim::SimBackend::Libero)
+    );
+    // Without the names (a dataset imported before they were kept), the BDDL wording alone
+    // still resolves.
+    let unnamed: Vec<stellar_data::Task> = tasks
+        .iter()
+        .map(|t| stellar_data::Task {
+            name: None,
+            ..t.clone()
+        })
+        .collect();
+    assert_eq!(
+        stellar_sim::SimBackend::Libero
+            .task_name(&unnamed[1])
+            .as_deref(),
+        Some("libero_goal/put_the_cream_cheese_in_the_bowl")
+    );
 }
