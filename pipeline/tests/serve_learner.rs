@@ -85,7 +85,12 @@ fn the_served_learner_learns_uploaded_tasks_as_a_batch_run_does() {
 
     std::fs::write(
         d.join("tokens.toml"),
-        format!("[robots]\nsim-1 = \"sha256:{}\"\n", sha256sum(b"tok")),
+        // The operator's token ends the stream (a robot's may not).
+        format!(
+            "[robots]\nsim-1 = \"sha256:{}\"\n[operators]\nops = \"sha256:{}\"\n",
+            sha256sum(b"tok"),
+            sha256sum(b"ops-token")
+        ),
     )
     .unwrap();
     let served = d.join("served");
@@ -185,7 +190,7 @@ fn the_served_learner_learns_uploaded_tasks_as_a_batch_run_does() {
     // End the stream: the learner finishes, and `stellar serve` with it.
     let mut resp = agent
         .post(format!("{base}/v1/tasks/close"))
-        .header("Authorization", "Bearer tok")
+        .header("Authorization", "Bearer ops-token")
         .send(&b"{\"end\": true}"[..])
         .unwrap();
     assert_eq!(

@@ -4,10 +4,8 @@ mod common;
 use common::{open_tabular, sample};
 
 use std::path::Path;
-use std::path::PathBuf;
 
 use anyhow::Result;
-use stellar_lerobot::{LeRobotDataset, ReadOptions, VideoMode};
 
 fn copy_dir(from: &Path, to: &Path) -> Result<()> {
     std::fs::create_dir_all(to)?;

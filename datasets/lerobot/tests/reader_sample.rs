@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use serde_json::Value;
 use stellar_data::EpisodeSource;
-use stellar_lerobot::{LeRobotDataset, ReadOptions, Version, VideoMode};
+use stellar_lerobot::{LeRobotDataset, Version};
 
 fn expected() -> Result<Value> {
     let p = std::env::var_os("CARGO_MANIFEST_DIR")

@@ -6,7 +6,6 @@ use common::{open_tabular, sample};
 
 use std::fs::File;
 use std::path::Path;
-use std::path::PathBuf;
 
 use anyhow::Result;
 use arrow::array::RecordBatch;
@@ -14,7 +13,7 @@ use parquet::arrow::ArrowWriter;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use serde_json::json;
 use stellar_data::Episode;
-use stellar_lerobot::{LeRobotDataset, ReadOptions, Version, VideoMode};
+use stellar_lerobot::Version;
 
 fn to_v21(dst: &Path) -> Result<()> {
     let v3 = open_tabular(sample())?;
