@@ -128,7 +128,10 @@ fn an_agibot_world_folder_with_cameras_trains_through_stellar_run_and_imports_to
     assert!(report.contains(why), "{report}");
     // Offline metrics are named as errors, lower is better, in the error's unit.
     assert!(report.contains("Final error (↓)"), "{report}");
-    assert!(!report.contains("Final SR (↑)") && !report.contains("AUC (↑)"), "{report}");
+    assert!(
+        !report.contains("Final SR (↑)") && !report.contains("AUC (↑)"),
+        "{report}"
+    );
     let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
     assert!(
         csv.starts_with("# measure: action_error\nmethod,seeds,error_when_learned,"),
