@@ -8,6 +8,11 @@
 #
 #   scripts/golden.sh [STELLAR_BINARY] [OUT_DIR]     (default: the debug build, tests/golden)
 #   GOLDEN_SETTINGS=e2e scripts/golden.sh ...        (only some settings; default "e2e demo")
+#   GOLDEN_VARIANTS=t_stellar ...                    (the e2e setting's variants; default all three)
+#
+# The e2e setting runs pinned to CPU-independent numerics (scripts/portable-numerics.sh), so its
+# values reproduce bit for bit on any x86-64 CPU; the demo setting runs as `stellar demo` does,
+# on the CPU's own kernels, so its values hold for the CPU that made them (tests/golden/README.md).
 #
 # Check a build against the committed values:
 #   scripts/golden.sh "$CARGO_TARGET_DIR/debug/stellar" /tmp/golden-new
@@ -58,12 +63,13 @@ k_know = 64
 episodes_per_task = 1
 max_steps = 20
 TOML
-if [[ " $SETTINGS " == *" e2e "* ]]; then
+if [[ " $SETTINGS " == *" e2e "* ]]; then (
+  source scripts/portable-numerics.sh
   "$BIN" export --tasks hammer-v3,push-wall-v3 --episodes-per-task 2 --out "$WORK/cw2"
-  "$BIN" run --dataset "$WORK/cw2" --config "$WORK/tiny.toml" --variants t_stellar,ts_stellar,er \
-    --seeds 0 --out "$WORK/e2e" --rerun none
+  "$BIN" run --dataset "$WORK/cw2" --config "$WORK/tiny.toml" \
+    --variants "${GOLDEN_VARIANTS:-t_stellar,ts_stellar,er}" --seeds 0 --out "$WORK/e2e" --rerun none
   keep "$WORK/e2e" e2e
-fi
+) fi
 
 # 2. The demo (`stellar demo`): 3 CW10 tasks, 50 state-only demos each, cw10-cpu, T-Stellar and ER.
 if [[ " $SETTINGS " == *" demo "* ]]; then

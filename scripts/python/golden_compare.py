@@ -1,6 +1,8 @@
 """Compares a golden folder made by scripts/golden.sh with the committed one.
 
-    python scripts/python/golden_compare.py tests/golden NEW_DIR [SETTING...]
+    python scripts/python/golden_compare.py tests/golden NEW_DIR [SETTING...] [--variants V,...]
+
+With --variants, only those variants' files are compared (a run of part of a setting).
 
 R (every CSV) and the checkpoints' tensor digests (policy weights, replay buffer) must be
 identical; the final memoVB state must agree to 1e-12 relative in every number (the
@@ -37,23 +39,42 @@ def close(a, b, path, out):
 
 
 def main():
-    gold, new = pathlib.Path(sys.argv[1]), pathlib.Path(sys.argv[2])
-    settings = sys.argv[3:] or sorted(p.name for p in gold.iterdir() if p.is_dir())
+    args = sys.argv[1:]
+    variants = None
+    if "--variants" in args:
+        i = args.index("--variants")
+        variants = args[i + 1].split(",")
+        del args[i : i + 2]
+    gold, new = pathlib.Path(args[0]), pathlib.Path(args[1])
+    settings = args[2:] or sorted(p.name for p in gold.iterdir() if p.is_dir())
+
+    def wanted(rel):
+        # R_<variant>_seed<s>.csv, or a file under <variant>_seed<s>/
+        if variants is None:
+            return True
+        head = rel.parts[1] if len(rel.parts) > 1 else rel.parts[0]
+        return any(head.startswith(f"{v}_seed") or head.startswith(f"R_{v}_seed") for v in variants)
     bad = 0
     for setting in settings:
         for csv in sorted((gold / setting).glob("R_*.csv")):
+            if not wanted(csv.relative_to(gold)):
+                continue
             other = new / setting / csv.name
             ok = other.is_file() and other.read_text() == csv.read_text()
             print(f"{'ok  ' if ok else 'DIFF'} {setting}/{csv.name}")
             bad += not ok
         for digest in sorted((gold / setting).glob("*/task_*/tensors.sha256")):
             rel = digest.relative_to(gold)
+            if not wanted(rel):
+                continue
             other = new / rel
             ok = other.is_file() and other.read_text() == digest.read_text()
             print(f"{'ok  ' if ok else 'DIFF'} {rel}")
             bad += not ok
         for state in sorted((gold / setting).glob("*/knowledge.final.json.gz")):
             rel = state.relative_to(gold)
+            if not wanted(rel):
+                continue
             other = new / rel
             diffs = []
             if not other.is_file():

@@ -165,7 +165,7 @@ fn the_check_finds_what_it_looks_for() {
     let old = r#"                .join("../../../shared/data/lerobot_v3_sample")"#;
     assert_eq!(escapes(&root, rust, old).len(), 2, "literal and climb");
     assert_eq!(
-        escapes(&root, rust, r#".join("../../other/x")"#).len(),
+        escapes(&root, rust, r#".join("../../../other/x")"#).len(),
         1,
         "three folders up from a crate two deep"
     );
