@@ -31,7 +31,10 @@ fn make_and_compare(env: &[(&str, &str)], variants: Option<&str>) -> usize {
         .arg(out.path())
         .env("GOLDEN_SETTINGS", "e2e")
         .envs(env.iter().copied())
-        .env("GOLDEN_VARIANTS", variants.unwrap_or("t_stellar,ts_stellar,er"))
+        .env(
+            "GOLDEN_VARIANTS",
+            variants.unwrap_or("t_stellar,ts_stellar,er"),
+        )
         .output()
         .unwrap();
     assert!(

@@ -28,7 +28,13 @@ fn repo_root() -> PathBuf {
 /// The files of the repository, relative to its root.
 fn repo_files(root: &Path) -> Result<Vec<PathBuf>> {
     let out = Command::new("git")
-        .args(["ls-files", "-z", "--cached", "--others", "--exclude-standard"])
+        .args([
+            "ls-files",
+            "-z",
+            "--cached",
+            "--others",
+            "--exclude-standard",
+        ])
         .current_dir(root)
         .output()
         .context("running git ls-files (the check lists the repository's files with git)")?;

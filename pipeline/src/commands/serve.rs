@@ -77,7 +77,7 @@ pub struct ServeArgs {
     /// Learner: shipped preset when no --config is given.
     #[arg(long, default_value = "cpu-small")]
     pub preset: String,
-    /// Learner: variants (er, wo_vae, wo_ks, t_stellar); default the configuration's.
+    /// Learner: variants (er, wo_vae, wo_ks, t_stellar, ts_stellar); default the configuration's.
     #[arg(long, value_delimiter = ',', value_parser = parse_variant)]
     pub variants: Vec<Variant>,
     /// Learner: seeds, comma separated; default the configuration's.
