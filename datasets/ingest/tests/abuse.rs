@@ -15,16 +15,17 @@
 //! The service answers other clients during and after each case.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+use common::{Running, start};
+
 use std::collections::BTreeMap;
 use std::io::{BufWriter, Read, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::path::Path;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use stellar_ingest::tokens::hash_token;
-use stellar_ingest::{HttpLimits, IngestConfig, IngestService};
+use stellar_ingest::{HttpLimits, IngestConfig};
 use stellar_mcap::{InstructionSource, RecordingLayout, RecordingLimits};
 
 const MS: u64 = 1_000_000;
@@ -72,48 +73,6 @@ fn quick() -> HttpLimits {
         body_idle_timeout: Duration::from_secs(1),
         shutdown_grace: Duration::from_secs(1),
         ..HttpLimits::default()
-    }
-}
-
-struct Running {
-    addr: SocketAddr,
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-impl Running {
-    fn url(&self, path: &str) -> String {
-        format!("http://{}{path}", self.addr)
-    }
-
-    /// Stops the service; how long it took.
-    fn stop(mut self) -> Duration {
-        let started = Instant::now();
-        self.stop.store(true, Ordering::SeqCst);
-        self.thread.take().unwrap().join().unwrap();
-        started.elapsed()
-    }
-}
-
-impl Drop for Running {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            t.join().unwrap();
-        }
-    }
-}
-
-fn start(cfg: IngestConfig) -> Running {
-    let service = IngestService::open(cfg).unwrap();
-    let addr = service.local_addr().unwrap();
-    let stop = Arc::new(AtomicBool::new(false));
-    let s = Arc::clone(&stop);
-    let thread = std::thread::spawn(move || service.run_until(s).unwrap());
-    Running {
-        addr,
-        stop,
-        thread: Some(thread),
     }
 }
 

@@ -5,10 +5,11 @@
 //! `pipeline/tests/serve.rs` (written by the robot sink's MCAP log).
 #![allow(clippy::unwrap_used)]
 
-use std::net::SocketAddr;
+mod common;
+use common::start;
+
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 use stellar_ingest::tokens::hash_token;
 use stellar_ingest::{HttpLimits, IngestConfig, IngestService, TlsFiles, check_bind};
@@ -51,34 +52,6 @@ fn config(dir: &Path, tls: Option<TlsFiles>) -> IngestConfig {
         max_upload_bytes: 1 << 20,
         limits: RecordingLimits::default(),
         http: HttpLimits::default(),
-    }
-}
-
-struct Running {
-    addr: SocketAddr,
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-impl Drop for Running {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            t.join().unwrap();
-        }
-    }
-}
-
-fn start(cfg: IngestConfig) -> Running {
-    let service = IngestService::open(cfg).unwrap();
-    let addr = service.local_addr().unwrap();
-    let stop = Arc::new(AtomicBool::new(false));
-    let s = Arc::clone(&stop);
-    let thread = std::thread::spawn(move || service.run_until(s).unwrap());
-    Running {
-        addr,
-        stop,
-        thread: Some(thread),
     }
 }
 
