@@ -26,7 +26,7 @@ use std::time::{Duration, Instant};
 
 use stellar_ingest::tokens::hash_token;
 use stellar_ingest::{HttpLimits, IngestConfig};
-use stellar_mcap::{InstructionSource, RecordingLayout, RecordingLimits};
+use stellar_mcap::RecordingLimits;
 
 const MS: u64 = 1_000_000;
 const T0: u64 = 1_700_000_000_000_000_000;
@@ -49,16 +49,7 @@ fn config(dir: &Path, http: HttpLimits) -> IngestConfig {
         bind: "127.0.0.1:0".parse().unwrap(),
         tls: None,
         episodes_per_task: None,
-        layout: RecordingLayout {
-            state_topics: vec!["/joint_states".into()],
-            action_topics: vec!["/joint_command".into()],
-            instruction: InstructionSource::Metadata {
-                name: "task".into(),
-                key: "instruction".into(),
-            },
-            rate_hz: 20.0,
-            cameras: Vec::new(),
-        },
+        layout: common::joint_state_layout(),
         fps: Some(20),
         max_upload_bytes: 1 << 20,
         limits: RecordingLimits::default(),

@@ -13,7 +13,7 @@ use std::sync::Arc;
 
 use stellar_ingest::tokens::hash_token;
 use stellar_ingest::{HttpLimits, IngestConfig, IngestService, TlsFiles, check_bind};
-use stellar_mcap::{InstructionSource, RecordingLayout, RecordingLimits};
+use stellar_mcap::RecordingLimits;
 
 fn files_under(dir: &Path) -> Vec<PathBuf> {
     let mut out = Vec::new();
@@ -38,16 +38,7 @@ fn config(dir: &Path, tls: Option<TlsFiles>) -> IngestConfig {
         bind: "127.0.0.1:0".parse().unwrap(),
         tls,
         episodes_per_task: Some(2),
-        layout: RecordingLayout {
-            state_topics: vec!["/joint_states".into()],
-            action_topics: vec!["/joint_command".into()],
-            instruction: InstructionSource::Metadata {
-                name: "task".into(),
-                key: "instruction".into(),
-            },
-            rate_hz: 20.0,
-            cameras: Vec::new(),
-        },
+        layout: common::joint_state_layout(),
         fps: Some(20),
         max_upload_bytes: 1 << 20,
         limits: RecordingLimits::default(),

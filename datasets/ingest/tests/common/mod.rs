@@ -8,6 +8,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use stellar_ingest::{IngestConfig, IngestService};
+use stellar_mcap::{InstructionSource, RecordingLayout};
 
 /// A running service; dropping it stops the service and joins its thread.
 pub struct Running {
@@ -50,5 +51,20 @@ pub fn start(cfg: IngestConfig) -> Running {
         addr,
         stop,
         thread: Some(thread),
+    }
+}
+
+/// The fleet's layout in these tests: `JointState` on `/joint_states` and `/joint_command` at
+/// 20 Hz, the instruction in the `task` metadata record.
+pub fn joint_state_layout() -> RecordingLayout {
+    RecordingLayout {
+        state_topics: vec!["/joint_states".into()],
+        action_topics: vec!["/joint_command".into()],
+        instruction: InstructionSource::Metadata {
+            name: "task".into(),
+            key: "instruction".into(),
+        },
+        rate_hz: 20.0,
+        cameras: Vec::new(),
     }
 }
