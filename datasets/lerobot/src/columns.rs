@@ -179,9 +179,48 @@ pub(crate) fn f32_rows(
     Ok(rows)
 }
 
+/// The threads images are decoded on: one per core.
+pub(crate) fn cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// Fewest images worth a thread of their own.
+const MIN_IMAGES_PER_THREAD: usize = 4;
+
+/// `f` over every index of `0..n`, split into contiguous runs, one per core (the first on the
+/// calling thread); the results in order, or the first error by index.
+pub(crate) fn par_map<T: Send>(n: usize, f: impl Fn(usize) -> Result<T> + Sync) -> Result<Vec<T>> {
+    let threads = cores().min(n / MIN_IMAGES_PER_THREAD).max(1);
+    if threads == 1 {
+        return (0..n).map(f).collect();
+    }
+    let bounds: Vec<usize> = (0..=threads).map(|i| i * n / threads).collect();
+    let f = &f;
+    let run = move |a: usize, b: usize| (a..b).map(f).collect::<Result<Vec<T>>>();
+    let parts: Vec<Result<Vec<T>>> = std::thread::scope(|s| {
+        let handles: Vec<_> = bounds[1..]
+            .windows(2)
+            .map(|w| {
+                let (a, b) = (w[0], w[1]);
+                s.spawn(move || run(a, b))
+            })
+            .collect();
+        let mut parts = vec![run(bounds[0], bounds[1])];
+        for h in handles {
+            parts.push(h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
+        }
+        parts
+    });
+    let mut out = Vec::with_capacity(n);
+    for p in parts {
+        out.extend(p?);
+    }
+    Ok(out)
+}
+
 /// Reads an image column (struct of `bytes` and `path`, as Hugging Face `datasets.Image`
-/// stores it) and decodes each PNG to `shape` = `[h, w, c]`. Path-only entries are read
-/// relative to the dataset root.
+/// stores it) and decodes each PNG to `shape` = `[h, w, c]`, on every core. Path-only entries
+/// are read relative to the dataset root.
 pub(crate) fn image_column(
     arr: &ArrayRef,
     path: &Path,
@@ -202,25 +241,27 @@ pub(crate) fn image_column(
     };
     no_nulls(arr.as_ref(), path, field, row0)?;
     let bytes = s.column_by_name(keys::IMAGE_BYTES);
-    let paths = s.column_by_name(keys::IMAGE_PATH);
+    let small = bytes.and_then(|b| b.as_binary_opt::<i32>());
+    let large = bytes.and_then(|b| b.as_binary_opt::<i64>());
+    let paths = s
+        .column_by_name(keys::IMAGE_PATH)
+        .and_then(|p| p.as_string_opt::<i32>());
     let want_c = shape.get(2).copied().unwrap_or(3);
-    let mut out = Vec::with_capacity(s.len());
-    for i in 0..s.len() {
-        let from_bytes: Option<Vec<u8>> = bytes.and_then(|b| {
-            if b.is_null(i) {
-                None
-            } else if let Some(b) = b.as_binary_opt::<i32>() {
-                Some(b.value(i).to_vec())
-            } else {
-                b.as_binary_opt::<i64>().map(|b| b.value(i).to_vec())
-            }
-        });
-        let encoded = match from_bytes {
+    par_map(s.len(), |i| {
+        // The bytes stay in the Arrow buffer; only path-only entries are read into memory.
+        let in_column: Option<&[u8]> = match (bytes, small, large) {
+            (Some(b), ..) if b.is_null(i) => None,
+            (_, Some(b), _) => Some(b.value(i)),
+            (_, _, Some(b)) => Some(b.value(i)),
+            _ => None,
+        };
+        let from_file;
+        let encoded = match in_column {
             Some(b) => b,
             None => {
                 let p = paths
                     .filter(|p| !p.is_null(i))
-                    .and_then(|p| p.as_string_opt::<i32>().map(|p| p.value(i).to_string()))
+                    .map(|p| p.value(i))
                     .ok_or_else(|| {
                         Error::field(
                             path,
@@ -228,15 +269,16 @@ pub(crate) fn image_column(
                             format!("row {}: image has neither bytes nor path", row0 + i),
                         )
                     })?;
-                let full = root.join(&p);
-                std::fs::read(&full).map_err(|source| Error::Io {
+                let full = root.join(p);
+                from_file = std::fs::read(&full).map_err(|source| Error::Io {
                     action: "reading image file",
                     path: full,
                     source,
-                })?
+                })?;
+                from_file.as_slice()
             }
         };
-        let img = decode_png(&encoded, want_c)
+        let img = decode_png(encoded, want_c)
             .map_err(|m| Error::field(path, field, format!("row {}: {m}", row0 + i)))?;
         if shape.len() == 3 && img.shape() != [shape[0], shape[1], shape[2]] {
             return Err(Error::field(
@@ -249,7 +291,6 @@ pub(crate) fn image_column(
                 ),
             ));
         }
-        out.push(img);
-    }
-    Ok(out)
+        Ok(img)
+    })
 }

@@ -2,6 +2,7 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 
 use arrow::array::RecordBatch;
 use parquet::arrow::ProjectionMask;
@@ -14,7 +15,7 @@ use crate::info::{Info, TemplateValue, Version, fill_template};
 use crate::keys;
 use crate::meta::{EpisodeMeta, load_episodes, load_tasks};
 use crate::parquet_io::open_builder;
-use crate::video_frames::VideoCache;
+use crate::video_frames::{VideoCache, VideoRequest};
 
 /// How the reader treats video features.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -77,6 +78,10 @@ pub struct LeRobotDataset {
     options: ReadOptions,
     /// First global frame index of each (chunk, file) data file, for row offsets.
     file_start: BTreeMap<(usize, usize), usize>,
+    /// Video files kept open between [`LeRobotDataset::read_episode`] calls (consecutive
+    /// episodes of a v3.0 dataset share them); a call that finds it in use decodes with
+    /// files of its own.
+    video_cache: Mutex<VideoCache>,
 }
 
 impl LeRobotDataset {
@@ -164,6 +169,7 @@ impl LeRobotDataset {
             videos: Vec::new(),
             options,
             file_start,
+            video_cache: Mutex::default(),
         };
         ds.videos = ds.check_videos(&video_keys);
         ds.assign_episode_tasks()?;
@@ -461,12 +467,25 @@ impl LeRobotDataset {
             .map(|(i, _)| i)
             .collect();
         let mask = ProjectionMask::roots(builder.parquet_schema(), roots);
+        // Row groups wholly before the episode are not opened at all.
+        let mut before = 0;
+        let mut first_group = 0;
+        for g in builder.metadata().row_groups() {
+            let rows = g.num_rows().max(0) as usize;
+            if before + rows > offset {
+                break;
+            }
+            before += rows;
+            first_group += 1;
+        }
+        let groups: Vec<usize> = (first_group..builder.metadata().num_row_groups()).collect();
         let selection = RowSelection::from(vec![
-            RowSelector::skip(offset),
+            RowSelector::skip(offset - before),
             RowSelector::select(total - offset),
         ]);
         let reader = builder
             .with_projection(mask)
+            .with_row_groups(groups)
             .with_row_selection(selection)
             .with_batch_size(1024)
             .build()
@@ -495,7 +514,11 @@ impl LeRobotDataset {
             )
         })?;
         let mut cursor = self.open_cursor(ep)?;
-        self.decode_episode(ep, &mut cursor, &mut VideoCache::default())
+        // Poisoned or in use by another thread: decode with files of this call's own.
+        let mut shared = self.video_cache.try_lock().ok();
+        let mut own = VideoCache::default();
+        let videos = shared.as_deref_mut().unwrap_or(&mut own);
+        self.decode_episode(ep, &mut cursor, videos)
     }
 
     /// Consumes the dataset into a lazy episode stream (an [`EpisodeSource`]). Consecutive
@@ -588,6 +611,7 @@ impl LeRobotDataset {
                 });
             }
         }
+        let mut requests = Vec::with_capacity(self.video_features.len());
         for f in &self.video_features {
             let file = self.video_file(&f.key, ep).ok_or_else(|| {
                 Error::field(
@@ -596,18 +620,23 @@ impl LeRobotDataset {
                     format!("no video path template for video feature `{}`", f.key),
                 )
             })?;
-            let window = ep.videos.get(&f.key);
-            let images = videos.frames(
-                &f.key,
-                &file,
-                &f.shape,
-                window.map(|v| (v.from_timestamp, v.to_timestamp)),
-                &frames,
-                self.options.tolerance_s,
-            )?;
-            let camera = keys::camera_name(&f.key);
-            for (frame, img) in frames.iter_mut().zip(images) {
-                frame.images.insert(camera.to_string(), img);
+            requests.push(VideoRequest {
+                key: &f.key,
+                file,
+                shape: &f.shape,
+                window: ep
+                    .videos
+                    .get(&f.key)
+                    .map(|v| (v.from_timestamp, v.to_timestamp)),
+            });
+        }
+        if !requests.is_empty() {
+            let decoded = videos.frames(&requests, &frames, self.options.tolerance_s)?;
+            for (r, images) in requests.iter().zip(decoded) {
+                let camera = keys::camera_name(r.key);
+                for (frame, img) in frames.iter_mut().zip(images) {
+                    frame.images.insert(camera.to_string(), img);
+                }
             }
         }
         let task = match task_index.and_then(|t| usize::try_from(t).ok()) {

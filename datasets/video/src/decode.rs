@@ -218,24 +218,28 @@ impl VideoReader {
             });
         }
         let frames = self.decode_range(lo - tolerance_s, hi + tolerance_s)?;
-        let mut out = Vec::with_capacity(timestamps.len());
+        let mut picks = Vec::with_capacity(timestamps.len());
         for &t in timestamps {
             // Frames come in presentation order: the nearest is beside the insertion point.
             let at = frames.partition_point(|f| f.pts < t);
             let nearest = [at.checked_sub(1), Some(at)]
                 .into_iter()
                 .flatten()
-                .filter_map(|i| frames.get(i))
-                .min_by(|a, b| (a.pts - t).abs().total_cmp(&(b.pts - t).abs()));
+                .filter(|&i| i < frames.len())
+                .min_by(|&a, &b| {
+                    (frames[a].pts - t)
+                        .abs()
+                        .total_cmp(&(frames[b].pts - t).abs())
+                });
             match nearest {
-                Some(f) if (f.pts - t).abs() <= tolerance_s => out.push(f.image.clone()),
-                Some(f) => {
+                Some(i) if (frames[i].pts - t).abs() <= tolerance_s => picks.push(i),
+                Some(i) => {
                     return Err(Error::Timestamp {
                         path: self.path.clone(),
                         timestamp: t,
                         message: format!(
                             "the nearest decoded frame is at {:.6} s, beyond the tolerance of {tolerance_s} s",
-                            f.pts
+                            frames[i].pts
                         ),
                     });
                 }
@@ -250,6 +254,23 @@ impl VideoReader {
                     });
                 }
             }
+        }
+        // Each decoded frame is moved to the last timestamp that picks it, copied for the
+        // others (a frame picked twice: timestamps closer together than the frame rate).
+        let mut uses = vec![0usize; frames.len()];
+        for &i in &picks {
+            uses[i] += 1;
+        }
+        let mut images: Vec<Option<Image>> = frames.into_iter().map(|f| Some(f.image)).collect();
+        let mut out = Vec::with_capacity(picks.len());
+        for i in picks {
+            uses[i] -= 1;
+            let image = if uses[i] == 0 {
+                images[i].take()
+            } else {
+                images[i].clone()
+            };
+            out.push(image.ok_or_else(|| Error::format(&self.path, "a decoded frame used up"))?);
         }
         Ok(out)
     }
@@ -316,13 +337,21 @@ fn to_rgb(path: &Path, conv: &mut Converter, frame: &ff::frame::Video) -> Result
     let (w, h) = (w as usize, h as usize);
     let stride = rgb.stride(0);
     let plane = rgb.data(0);
-    let mut data = Vec::with_capacity(w * h * 3);
-    for y in 0..h {
-        let row = plane
-            .get(y * stride..y * stride + w * 3)
-            .ok_or_else(|| Error::format(path, "converted frame is smaller than its size"))?;
-        data.extend_from_slice(row);
-    }
+    let short = || Error::format(path, "converted frame is smaller than its size");
+    let data = if stride == w * 3 {
+        // Rows packed end to end: the plane in one copy.
+        plane.get(..h * w * 3).ok_or_else(short)?.to_vec()
+    } else {
+        let mut data = Vec::with_capacity(w * h * 3);
+        for y in 0..h {
+            data.extend_from_slice(
+                plane
+                    .get(y * stride..y * stride + w * 3)
+                    .ok_or_else(short)?,
+            );
+        }
+        data
+    };
     Ok(Image::new(h, w, 3, data)?)
 }
 
