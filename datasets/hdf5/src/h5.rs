@@ -68,6 +68,11 @@ impl H5 {
         &self.path
     }
 
+    /// The open file.
+    pub fn file(&self) -> &hdf5::File {
+        &self.file
+    }
+
     /// An error about `object` with `message`.
     pub fn value_error(&self, object: &str, message: impl Into<String>) -> Error {
         Error::Value {
@@ -212,26 +217,17 @@ impl H5 {
             .map_err(|e| self.value_error(object, format!("cannot read as integers: {e}")))
     }
 
-    /// The `uint8` image dataset at `object`, shape `(rows, height, width, 3)`: its
-    /// `[height, width, 3]` and the bytes, row-major.
-    pub fn read_images(&self, object: &str, rows: usize) -> Result<([usize; 3], Vec<u8>)> {
-        let ds = self.dataset(object)?;
-        let shape = ds.shape();
-        let dims = self.image_shape(object, &shape, Some(rows))?;
+    /// Checks that the image dataset at `object` holds `uint8` values (read by
+    /// [`H5::read_image_frames`]).
+    pub fn check_u8_images(&self, object: &str, ds: &hdf5::Dataset) -> Result<()> {
         match ds.dtype().and_then(|t| t.to_descriptor()) {
-            Ok(TypeDescriptor::Unsigned(hdf5::types::IntSize::U1)) => {}
-            Ok(other) => {
-                return Err(self.value_error(
-                    object,
-                    format!("images must be uint8 (height, width, RGB); the dtype is {other:?}"),
-                ));
-            }
-            Err(e) => return Err(self.value_error(object, format!("unreadable dtype: {e}"))),
+            Ok(TypeDescriptor::Unsigned(hdf5::types::IntSize::U1)) => Ok(()),
+            Ok(other) => Err(self.value_error(
+                object,
+                format!("images must be uint8 (height, width, RGB); the dtype is {other:?}"),
+            )),
+            Err(e) => Err(self.value_error(object, format!("unreadable dtype: {e}"))),
         }
-        let data = ds
-            .read_raw::<u8>()
-            .map_err(|e| self.value_error(object, format!("cannot read the images: {e}")))?;
-        Ok((dims, data))
     }
 
     /// `[height, width, 3]` of an image dataset of shape `(rows, height, width, 3)`.

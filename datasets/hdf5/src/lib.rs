@@ -24,6 +24,7 @@
 
 pub mod agibot;
 mod error;
+mod frames;
 mod h5;
 pub mod robomimic;
 mod source;

@@ -453,17 +453,6 @@ pub(crate) fn probe(h5: &H5, demo: &str, layout: &RobomimicLayout) -> Result<Dem
     })
 }
 
-/// Turns an HWC image by 180 degrees (`img[::-1, ::-1]`): the pixel order reversed.
-fn rotate_180(data: &[u8], channels: usize) -> Vec<u8> {
-    // Sized once: collecting a flattened iterator grows the vector step by step (3.5x slower
-    // than h5py's read of the same file in examples/bench_readers.rs).
-    let mut out = Vec::with_capacity(data.len());
-    for px in data.chunks_exact(channels).rev() {
-        out.extend_from_slice(px);
-    }
-    out
-}
-
 /// Reads demonstration `demo` of `file` as episode `index` of `task`, checking every dataset
 /// of the layout against `shape`.
 pub(crate) fn read_demo(
@@ -508,7 +497,7 @@ pub(crate) fn read_demo(
     let mut cameras = Vec::with_capacity(shape.cameras.len());
     for (cam, dims) in &shape.cameras {
         let object = format!("{base}/obs/{}", cam.key);
-        let (have, data) = h5.read_images(&object, t)?;
+        let (have, frames) = h5.read_image_frames(&object, t, layout.rotate_180)?;
         if have != *dims {
             let mut actual = vec![t];
             actual.extend(have);
@@ -521,7 +510,7 @@ pub(crate) fn read_demo(
                 actual,
             ));
         }
-        cameras.push((cam, have, data));
+        cameras.push((cam, have, frames.into_iter()));
     }
     let mut frames = Vec::with_capacity(t);
     for i in 0..t {
@@ -530,14 +519,8 @@ pub(crate) fn read_demo(
             state.extend_from_slice(p.row(i));
         }
         let mut images = BTreeMap::new();
-        for (cam, [h, w, c], data) in &cameras {
-            let n = h * w * c;
-            let px = &data[i * n..(i + 1) * n];
-            let px = if layout.rotate_180 {
-                rotate_180(px, *c)
-            } else {
-                px.to_vec()
-            };
+        for (cam, [h, w, c], frames) in &mut cameras {
+            let px = frames.next().unwrap_or_default();
             let img = Image::new(*h, *w, *c, px)
                 .map_err(|e| h5.value_error(&format!("{base}/obs/{}", cam.key), e.to_string()))?;
             images.insert(cam.name.clone(), img);
