@@ -135,7 +135,8 @@ impl DeployedCheckpoint {
         let mut index = None;
         if let (Some(kind), Some(memo)) = (space_kind(policy_cfg.variant), parts.knowledge) {
             let d = policy_cfg.network.vae.latent_dim as usize;
-            let mut space = KnowledgeSpace::new(knowledge_config(&config), d, kind)?;
+            let mut space = KnowledgeSpace::new(knowledge_config(&config), d, kind)?
+                .with_slots(policy_cfg.network.knowledge.max_components as usize);
             space.restore(memo, parts.skills)?;
             install_restored(&mut model, &space)?;
             index = space

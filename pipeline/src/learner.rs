@@ -34,7 +34,8 @@ pub(crate) fn learner_state<E: TextEncoder>(spec: &RunSpec<E>) -> anyhow::Result
     let mut space = spec
         .space
         .map(|k| KnowledgeSpace::new(spec.knowledge.clone(), latent_dim, k))
-        .transpose()?;
+        .transpose()?
+        .map(|s| s.with_slots(spec.policy.knowledge.max_components as usize));
     let mut replay = ReplayBuffer::new(spec.trainer.replay_fraction)?;
     let mut resume = None;
     if let Some(restore) = &spec.restore {

@@ -54,6 +54,8 @@ fn snapshot(d: usize) -> KnowledgeSnapshot {
         covariances: None,
         weights: vec![0.9],
         elbo: None,
+        ids: Vec::new(),
+        slots: Vec::new(),
     }
 }
 

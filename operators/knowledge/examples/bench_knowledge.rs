@@ -144,6 +144,8 @@ fn main() -> anyhow::Result<()> {
             covariances: None,
             weights: vec![0.9 / k as f64; k],
             elbo: None,
+            ids: Vec::new(),
+            slots: Vec::new(),
         };
         let idx = KnowledgeIndex::new(&snap)?;
         let var = Array2::from_elem((N, D), 0.05);

@@ -24,6 +24,32 @@ pub enum ObsKind {
     Full,
 }
 
+/// Which batches the refinement sweeps of a birth or delete proposal (and of the current state
+/// it is judged against) visit.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RefineScope {
+    /// Every batch (bnpy's full-data refinement; [`KnowledgeConfig::exact`]).
+    All,
+    /// Only batches holding a point of the component the move splits or removes
+    /// (responsibility above [`crate::memo::TOUCH_RESP`]); the others keep their memoized
+    /// responsibilities. Both states compared are refined alike and judged by the ELBO of all
+    /// the data; a continual run's old tasks' batches are left alone by a move on a new
+    /// task's component (the default).
+    Touched,
+}
+
+/// Which batches memoVB's laps visit after the first lap of a round (the first visits all).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SweepScope {
+    /// Every batch, every lap (bnpy's memoVB; [`KnowledgeConfig::exact`]).
+    All,
+    /// The batches the round's data went into (a new task's, or the ones it replaced): old
+    /// tasks' batches, whose points did not change, are visited once per round (the default).
+    Round,
+}
+
 /// Hyperparameters of the knowledge space, as read from a config file.
 ///
 /// Defaults are the paper's (gamma0 = 5, sF = 1e-5, birth threshold 10 for the DPMM and 30 for the
@@ -61,6 +87,18 @@ pub struct KnowledgeConfig {
     pub refine_iters: usize,
     /// Stop when no move was accepted and no count N_k moved by more than this in a lap.
     pub count_tol: f64,
+    /// Also stop when no move was accepted and the whole-data ELBO changed by less than this
+    /// fraction of its magnitude in a lap (0: off, the bnpy-exact laps of
+    /// [`KnowledgeConfig::exact`]).
+    pub elbo_tol: f64,
+    /// A component whose birth was refused is proposed again only once its count N_k has
+    /// moved by more than this fraction (bnpy's `b_minPercChangeInNumAtomsToReactivate`,
+    /// 0.01; [`KnowledgeConfig::exact`] keeps the 1e-6 the reference tests were made with).
+    pub birth_retry_change: f64,
+    /// Which batches a move's refinement sweeps visit.
+    pub refine: RefineScope,
+    /// Which batches the laps after a round's first visit.
+    pub sweep: SweepScope,
     /// Seed of the RNG used by birth proposals.
     pub seed: u64,
 }
@@ -82,12 +120,31 @@ impl Default for KnowledgeConfig {
             birth_max_fresh: 10,
             refine_iters: 3,
             count_tol: 1e-3,
+            elbo_tol: 1e-6,
+            birth_retry_change: 0.01,
+            refine: RefineScope::Touched,
+            sweep: SweepScope::Round,
             seed: 0,
         }
     }
 }
 
 impl KnowledgeConfig {
+    /// The same configuration with the laps the knowledge space ran before the fast path
+    /// (the moves as the memoVB move tests were written for): no ELBO stop (`elbo_tol = 0`),
+    /// refused births retried once their count moves by 1e-6 relative, refinement sweeps and
+    /// laps over every batch. The default is the fast path, which stops earlier, retries less,
+    /// refines only the batches a move touches and laps over the round's batches; both run the same local, global and move steps.
+    pub fn exact(self) -> Self {
+        Self {
+            elbo_tol: 0.0,
+            birth_retry_change: 1e-6,
+            refine: RefineScope::All,
+            sweep: SweepScope::All,
+            ..self
+        }
+    }
+
     /// The birth threshold in effect: the configured one, or 10 (DPMM) / 30 (HDP).
     pub fn effective_birth_threshold(&self) -> usize {
         self.birth_threshold.unwrap_or(match self.model {
@@ -118,6 +175,17 @@ impl KnowledgeConfig {
                 "count_tol",
                 format!("must be finite and >= 0, got {}", self.count_tol),
             ));
+        }
+        for (field, v) in [
+            ("elbo_tol", self.elbo_tol),
+            ("birth_retry_change", self.birth_retry_change),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::config(
+                    field,
+                    format!("must be finite and >= 0, got {v}"),
+                ));
+            }
         }
         if self.birth_threshold == Some(0) {
             return Err(Error::config("birth_threshold", "must be >= 1, got 0"));

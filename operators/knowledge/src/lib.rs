@@ -7,7 +7,7 @@
 //! Layout, in the order Algorithm 1 runs: [`obs`] (Normal-Gamma / Normal-Wishart components),
 //! [`dp`] (sticks, `L_alloc`), [`vb`] (local step, global step, ELBO, full-batch VB),
 //! [`summary`] (sufficient statistics), [`memo`] and its moves (memoVB, birth / merge /
-//! delete / reorder, warm start), [`hdp`] (TS-Stellar), [`policy`] and [`snapshot`] (what the
+//! delete / reorder, warm start), [`slots`] (component ids and the policy's table rows), [`hdp`] (TS-Stellar), [`policy`] and [`snapshot`] (what the
 //! policy reads), [`io`], [`report`] and [`fit`] (files and the `stellar knowledge` command).
 //!
 //! # Examples
@@ -49,6 +49,7 @@ pub mod obs;
 pub mod policy;
 pub mod report;
 pub mod skills;
+pub mod slots;
 pub mod snapshot;
 pub mod space;
 pub mod special;
@@ -56,7 +57,7 @@ pub mod state;
 pub mod summary;
 pub mod vb;
 
-pub use config::{KnowledgeConfig, ModelKind, ObsKind};
+pub use config::{KnowledgeConfig, ModelKind, ObsKind, RefineScope, SweepScope};
 pub use error::{Error, Result};
 pub use fit::{FitMode, fit_latents};
 pub use io::{LatentFormat, Latents, read_latents};
@@ -65,6 +66,7 @@ pub use obs::Prior;
 pub use policy::{KnowledgeIndex, KnowledgeTerms};
 pub use report::FitReport;
 pub use skills::{SkillKnowledge, SkillState};
+pub use slots::ComponentSlots;
 pub use snapshot::KnowledgeSnapshot;
 pub use space::{KnowledgeRound, KnowledgeSpace, SpaceKind};
 pub use state::{MemoVbState, STATE_FORMAT};

@@ -12,11 +12,17 @@ use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
 
-use crate::config::KnowledgeConfig;
+use crate::config::{KnowledgeConfig, RefineScope, SweepScope};
 use crate::error::{Error, Result};
 use crate::obs::Prior;
+use crate::slots::ComponentSlots;
 use crate::summary::Summary;
 use crate::vb::{DpmmModel, ElboTerms, IterRecord, check_batch, check_resp};
+
+/// Responsibility above which a point counts as a component's for
+/// [`RefineScope::Touched`]: a batch holding no such point is left as it is by a move's
+/// refinement sweeps on that component.
+pub const TOUCH_RESP: f64 = 1e-3;
 
 /// One memoized batch: its points, the responsibilities of its last visit and their summary.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -57,6 +63,20 @@ pub struct MemoVb {
     pub(crate) version: u64,
     /// Counts of components whose birth was refused (not retried while unchanged).
     pub(crate) birth_failed: Vec<f64>,
+    /// Stable id of every component, in position order (see [`crate::slots`]).
+    pub(crate) ids: Vec<u64>,
+    /// The next id to hand out (ids are never reused).
+    pub(crate) next_id: u64,
+    /// The policy table's rows held by the components.
+    pub(crate) slots: ComponentSlots,
+    /// Each component's slot, in position order (the last [`MemoVb::sync_slots`]).
+    pub(crate) slot_of: Vec<Option<usize>>,
+    /// A state saved before components had ids: slots are assigned positionally (the old
+    /// meaning of the table's rows) once the table's size is known.
+    pub(crate) positional_slots: bool,
+    /// The batches the data of the current round went into (added or replaced): what laps
+    /// after a round's first visit under [`SweepScope::Round`].
+    pub(crate) round: Vec<usize>,
 }
 
 /// What one lap did.
@@ -109,7 +129,62 @@ impl MemoVb {
             laps_done: 0,
             version: 0,
             birth_failed: Vec::new(),
+            ids: Vec::new(),
+            next_id: 0,
+            slots: ComponentSlots::default(),
+            slot_of: Vec::new(),
+            positional_slots: false,
+            round: Vec::new(),
         })
+    }
+
+    /// Stable ids of the components, in position order (see [`crate::slots`]).
+    pub fn component_ids(&self) -> &[u64] {
+        &self.ids
+    }
+
+    /// Each component's row of the policy's knowledge-embedding table (None: not among the
+    /// heaviest the table has room for), in position order.
+    pub fn component_slots(&self) -> &[Option<usize>] {
+        &self.slot_of
+    }
+
+    /// The slot table (capacity and who holds what).
+    pub fn slot_table(&self) -> &ComponentSlots {
+        &self.slots
+    }
+
+    /// Sets the number of rows of the policy's knowledge-embedding table (its
+    /// `knowledge.max_components`; None: unbounded) and re-assigns the slots. Components that
+    /// hold a slot below the new capacity and stay among the heaviest keep it.
+    pub fn set_slot_capacity(&mut self, capacity: Option<usize>) {
+        self.slots.capacity = capacity;
+        self.sync_slots();
+    }
+
+    /// `n` fresh ids (births).
+    pub(crate) fn fresh_ids(&mut self, n: usize) -> Vec<u64> {
+        let out: Vec<u64> = (self.next_id..self.next_id + n as u64).collect();
+        self.next_id += n as u64;
+        out
+    }
+
+    /// Re-assigns the slots from the current model's stick weights.
+    pub(crate) fn sync_slots(&mut self) {
+        let Some(model) = self.model.as_ref() else {
+            return;
+        };
+        let w = model.sticks.expected_weights().to_vec();
+        if self.ids.len() != w.len() {
+            // Only a first batch (K from 0) or initial responsibilities get here.
+            let k = w.len();
+            self.ids = self.fresh_ids(k);
+        }
+        self.slot_of = if self.positional_slots {
+            self.slots.assign_positional(&self.ids, &w)
+        } else {
+            self.slots.assign(&self.ids, &w)
+        };
     }
 
     /// Fits `x` from K = 1: splits it into `cfg.batches` batches (a seeded shuffle), then runs
@@ -181,6 +256,7 @@ impl MemoVb {
         check_batch(x, self.d(), "add_data")?;
         let n = x.nrows();
         let nb = self.cfg.batches.min(n);
+        self.round.clear();
         let mut order: Vec<usize> = (0..n).collect();
         order.shuffle(&mut self.rng);
         for b in 0..nb {
@@ -218,6 +294,7 @@ impl MemoVb {
 
     fn push_batch(&mut self, x: ArrayView2<f64>, resp: Array2<f64>) -> Result<()> {
         let ss = Summary::from_resp(self.cfg.obs, x, resp.view())?;
+        self.round.push(self.batches.len());
         self.batches.push(Batch {
             x: x.to_owned(),
             resp,
@@ -241,6 +318,9 @@ impl MemoVb {
         self.trace.push(elbo.total);
         self.model = Some(model);
         self.elbo = Some(elbo);
+        if self.ids.len() != k {
+            self.sync_slots();
+        }
         Ok(())
     }
 
@@ -265,8 +345,19 @@ impl MemoVb {
 
     /// One lap: every batch visited in order, then the moves (if enabled).
     pub fn lap(&mut self) -> Result<LapReport> {
+        self.lap_over(true)
+    }
+
+    /// One lap visiting every batch (`all`) or, under [`SweepScope::Round`], only the current
+    /// round's batches, then the moves.
+    fn lap_over(&mut self, all: bool) -> Result<LapReport> {
         let before = self.total.n.clone();
-        for b in 0..self.batches.len() {
+        let visit: Vec<usize> = if all || self.cfg.sweep == SweepScope::All {
+            (0..self.batches.len()).collect()
+        } else {
+            self.round.clone()
+        };
+        for b in visit {
             self.visit_batch(b)?;
         }
         let mut moves = Vec::new();
@@ -284,6 +375,9 @@ impl MemoVb {
         } else {
             f64::INFINITY
         };
+        // Components have moved: from here on slots follow ids, also for a v1 state.
+        self.positional_slots = false;
+        self.sync_slots();
         let lap = self.laps_done;
         self.laps_done += 1;
         self.version += 1;
@@ -304,13 +398,21 @@ impl MemoVb {
     }
 
     /// Up to `cfg.laps` laps, stopping early once a lap accepts no move and moves no count by
-    /// more than `cfg.count_tol`.
+    /// more than `cfg.count_tol`, or changes the ELBO by less than `cfg.elbo_tol` of its
+    /// magnitude. The first lap visits every batch; the others every batch too, or under
+    /// [`SweepScope::Round`] only those the round's data went into (the moves still judge and
+    /// change all of them).
     pub fn run_laps(&mut self) -> Result<Vec<LapReport>> {
         self.require_model()?;
         let mut out = Vec::new();
-        for _ in 0..self.cfg.laps {
-            let r = self.lap()?;
-            let done = r.moves.is_empty() && r.max_count_change < self.cfg.count_tol;
+        let mut last = self.elbo.map(|e| e.total);
+        for i in 0..self.cfg.laps {
+            let r = self.lap_over(i == 0)?;
+            let change = last.map_or(f64::INFINITY, |l| (r.elbo.total - l).abs());
+            let settled = r.max_count_change < self.cfg.count_tol
+                || change < self.cfg.elbo_tol * r.elbo.total.abs();
+            let done = r.moves.is_empty() && settled;
+            last = Some(r.elbo.total);
             out.push(r);
             if done {
                 break;
@@ -353,6 +455,7 @@ impl MemoVb {
             let (resp, ss) = model.summarize(part.view())?;
             self.batches[b] = Batch { x: part, resp, ss };
         }
+        self.round = ids.to_vec();
         self.trace.clear();
         self.global_from_batches()?;
         self.run_laps()
@@ -367,6 +470,7 @@ impl MemoVb {
                 self.version,
                 self.elbo,
             )
+            .with_identity(self.ids.clone(), self.slot_of.clone())
         })
     }
 
@@ -403,16 +507,72 @@ impl MemoVb {
         })
     }
 
-    /// `iters` full-data VB sweeps (local step on every batch, then one global step).
-    pub(crate) fn refine(&self, mut st: State, iters: usize) -> Result<State> {
+    /// `iters` VB sweeps over the batches `touched` (every batch when None): a local step on
+    /// each, the others keeping their responsibilities and summaries, then one global step on
+    /// the whole summary. Every sweep is a block coordinate-ascent step, so the ELBO (of all
+    /// the data) cannot fall; with `touched = None` these are full-data sweeps (bnpy's refinement).
+    pub(crate) fn refine_in(
+        &self,
+        mut st: State,
+        iters: usize,
+        touched: Option<&[bool]>,
+    ) -> Result<State> {
         for _ in 0..iters {
             let mut resp = Vec::with_capacity(self.batches.len());
-            for b in &self.batches {
-                resp.push(st.model.local_step(b.x.view())?);
+            let mut ss = Vec::with_capacity(self.batches.len());
+            let old = std::mem::take(&mut st.resp).into_iter().zip(st.ss);
+            for ((b, batch), (r_old, s_old)) in self.batches.iter().enumerate().zip(old) {
+                if touched.is_none_or(|t| t[b]) {
+                    let r = st.model.local_step(batch.x.view())?;
+                    ss.push(Summary::from_resp(self.cfg.obs, batch.x.view(), r.view())?);
+                    resp.push(r);
+                } else {
+                    resp.push(r_old);
+                    ss.push(s_old);
+                }
             }
-            st = self.state_from_resp(resp)?;
+            st = self.state_from_summaries(resp, ss)?;
         }
         Ok(st)
+    }
+
+    /// The state of responsibilities `resp` whose batch summaries are `ss` (the global step
+    /// and ELBO of their sum).
+    pub(crate) fn state_from_summaries(
+        &self,
+        resp: Vec<Array2<f64>>,
+        ss: Vec<Summary>,
+    ) -> Result<State> {
+        let k = resp.first().map_or(0, Array2::ncols);
+        let total = sum_summaries(&ss, self.cfg.obs, k, self.d())?;
+        let model = DpmmModel::global_step(&self.prior, self.cfg.gamma1, self.cfg.gamma0, &total)?;
+        let elbo = model.elbo(&total)?;
+        Ok(State {
+            resp,
+            ss,
+            total,
+            model,
+            elbo,
+        })
+    }
+
+    /// The batches a move on components `cols` must refine: those with a point whose
+    /// responsibility for one of them exceeds [`TOUCH_RESP`] (None, every batch, when
+    /// `cfg.refine` is [`RefineScope::All`]).
+    pub(crate) fn touched(&self, cols: &[usize]) -> Option<Vec<bool>> {
+        match self.cfg.refine {
+            RefineScope::All => None,
+            RefineScope::Touched => Some(
+                self.batches
+                    .iter()
+                    .map(|b| {
+                        b.resp
+                            .outer_iter()
+                            .any(|row| cols.iter().any(|&c| row[c] > TOUCH_RESP))
+                    })
+                    .collect(),
+            ),
+        }
     }
 
     pub(crate) fn adopt(&mut self, st: State) {

@@ -2,6 +2,9 @@
 //! `MemoVBMovesAlg`). Every move builds a complete candidate state and is kept only if the
 //! whole-data ELBO of that state is higher than the current one's; otherwise nothing changes
 //! (apart from the current state's own VB refinement, which cannot lower the ELBO).
+//! Every accepted move keeps the components' ids in step with their positions
+//! ([`crate::slots`]): a birth's fresh components get new ids and the target's id stays with
+//! the piece that explains the target's old data, a merge keeps the older of the two ids, a delete drops the victim's, a reorder permutes them.
 
 use ndarray::{Array2, Axis};
 
@@ -9,6 +12,10 @@ use crate::dp::l_alloc_of_counts;
 use crate::error::Result;
 use crate::kmeans::{enforce_min_size, kmeans};
 use crate::memo::{MemoVb, State};
+use crate::summary::Summary;
+
+/// A refined current state and the batches it was refined over (None: all).
+type Refined = (Option<Vec<bool>>, State);
 use crate::obs::{comp_cumulant, comp_posterior};
 
 /// Components a lap tries to split by a birth.
@@ -33,11 +40,13 @@ impl MemoVb {
 
     /// Birth: split a target component's hard-assigned points by k-means++ into fresh
     /// components of at least the birth threshold each, refine, keep if the ELBO rises.
-    /// A target whose birth failed is not retried until its count changes.
+    /// A target whose birth failed is not retried until its count changes by more than
+    /// `cfg.birth_retry_change` (relative).
     pub(crate) fn birth_moves(&mut self, log: &mut Vec<String>) -> Result<()> {
         let thr = self.cfg.effective_birth_threshold();
         let counts = self.total.n.to_vec();
-        let failed = |n: f64, f: &[f64]| f.iter().any(|&v| (v - n).abs() <= 1e-6 * n.max(1.0));
+        let tol = self.cfg.birth_retry_change;
+        let failed = |n: f64, f: &[f64]| f.iter().any(|&v| (v - n).abs() <= tol * n.max(1.0));
         let mut targets: Vec<usize> = (0..counts.len())
             .filter(|&k| counts[k] >= 2.0 * thr as f64 && !failed(counts[k], &self.birth_failed))
             .collect();
@@ -45,7 +54,7 @@ impl MemoVb {
         targets.truncate(MAX_BIRTH_TARGETS);
         // The current state refined as long as a proposal would be: the fair comparison. Kept
         // while proposals are refused (the state does not change meanwhile).
-        let mut cur_ref: Option<State> = None;
+        let mut cur_ref: Option<Refined> = None;
         let mut accepted_any = false;
         for target in targets {
             // Indices shift only through accepted births, which append: targets stay valid.
@@ -87,7 +96,7 @@ impl MemoVb {
                 self.birth_failed.push(target_n);
             }
         }
-        if let (false, Some(st)) = (accepted_any, cur_ref) {
+        if let (false, Some((_, st))) = (accepted_any, cur_ref) {
             self.adopt(st);
         }
         Ok(())
@@ -101,7 +110,7 @@ impl MemoVb {
         pts: &Array2<f64>,
         kfresh: usize,
         thr: usize,
-        cur_ref: &mut Option<State>,
+        cur_ref: &mut Option<Refined>,
         log: &mut Vec<String>,
     ) -> Result<bool> {
         let (lab, centres) = kmeans(pts.view(), kfresh, KMEANS_ITERS, &mut self.rng);
@@ -122,17 +131,49 @@ impl MemoVb {
             row[col] = 1.0;
         }
         let iters = self.cfg.refine_iters.max(1);
-        let cand = self.refine(self.state_from_resp(resp)?, iters)?;
-        if cur_ref.is_none() {
-            *cur_ref = Some(self.refine(self.current_state()?, iters)?);
+        // The batches the split changes (every batch under `RefineScope::All`): the others
+        // keep their responsibilities, the fresh components' columns zero.
+        let touched = self.touched(&[target]);
+        let ss: Vec<Summary> = self
+            .batches
+            .iter()
+            .zip(&resp)
+            .enumerate()
+            .map(|(b, (bt, r))| match &touched {
+                Some(t) if !t[b] => Ok(bt.ss.with_extra(extra)),
+                _ => Summary::from_resp(self.cfg.obs, bt.x.view(), r.view()),
+            })
+            .collect::<Result<_>>()?;
+        let start = self.state_from_summaries(resp, ss)?;
+        let cand = self.refine_in(start, iters, touched.as_deref())?;
+        // The current state refined over the same batches: computed once while they stay.
+        if cur_ref.as_ref().is_none_or(|c| c.0 != touched) {
+            let st = self.refine_in(self.current_state()?, iters, touched.as_deref())?;
+            *cur_ref = Some((touched, st));
         }
-        let cur_total = cur_ref.as_ref().map_or(f64::INFINITY, |c| c.elbo.total);
+        let cur_total = cur_ref.as_ref().map_or(f64::INFINITY, |c| c.1.elbo.total);
         if cand.elbo.total > cur_total {
             log.push(format!(
                 "birth {target}: +{extra} (K {k} -> {})",
                 cand.model.k()
             ));
             self.adopt(cand);
+            // The fresh components get new ids; the target's id goes to the piece that goes on
+            // explaining the target's old data (most members outside this round's batches,
+            // then most members), wherever the split put it.
+            let fresh = self.fresh_ids(extra);
+            self.ids.extend(fresh);
+            let mut score = vec![(0usize, 0usize); kept];
+            for (&(b, _), &c) in members.iter().zip(lab.iter()) {
+                score[c].0 += usize::from(!self.round.contains(&b));
+                score[c].1 += 1;
+            }
+            let heir = (0..kept)
+                .max_by_key(|&c| (score[c], std::cmp::Reverse(c)))
+                .unwrap_or(0);
+            if heir != 0 {
+                self.ids.swap(target, k + heir - 1);
+            }
             Ok(true)
         } else {
             Ok(false)
@@ -213,7 +254,11 @@ impl MemoVb {
             // The screen is exact up to rounding; the state's own ELBO is the judge.
             if st.elbo.total > cur.total {
                 log.push(format!("merge {a}<-{b} (K {k} -> {})", k - 1));
+                // The merged component keeps the older id (ids are handed out in order): pieces
+                // of a split folded back give the component its id again.
                 self.adopt(st);
+                self.ids[a] = self.ids[a].min(self.ids[b]);
+                self.ids.remove(b);
             } else {
                 return Ok(());
             }
@@ -237,6 +282,7 @@ impl MemoVb {
                 return Ok(());
             };
             let keep: Vec<usize> = (0..k).filter(|&j| j != victim).collect();
+            let touched = self.touched(&[victim]);
             let resp: Vec<Array2<f64>> = self
                 .batches
                 .iter()
@@ -253,8 +299,9 @@ impl MemoVb {
                     r
                 })
                 .collect();
-            let cand = self.refine(self.state_from_resp(resp)?, self.cfg.refine_iters.max(1))?;
-            let cur = self.refine(self.current_state()?, self.cfg.refine_iters.max(1))?;
+            let iters = self.cfg.refine_iters.max(1);
+            let cand = self.refine_in(self.state_from_resp(resp)?, iters, touched.as_deref())?;
+            let cur = self.refine_in(self.current_state()?, iters, touched.as_deref())?;
             if cand.elbo.total > cur.elbo.total {
                 log.push(format!(
                     "delete {victim} (N = {:.2}, K {k} -> {})",
@@ -262,6 +309,7 @@ impl MemoVb {
                     k - 1
                 ));
                 self.adopt(cand);
+                self.ids.remove(victim);
             } else {
                 self.adopt(cur);
                 return Ok(());
@@ -291,6 +339,7 @@ impl MemoVb {
         if st.elbo.total >= cur.total {
             log.push("reorder by size".to_string());
             self.adopt(st);
+            self.ids = order.iter().map(|&j| self.ids[j]).collect();
         }
         Ok(())
     }

@@ -14,6 +14,7 @@ use crate::config::{KnowledgeConfig, ModelKind};
 use crate::error::{Error, Result};
 use crate::hdp::memo::HdpMemoState;
 use crate::hdp::{HdpMemo, HdpModel};
+use crate::slots::ComponentSlots;
 use crate::snapshot::KnowledgeSnapshot;
 use ndarray::{Array2, ArrayView2};
 use serde::{Deserialize, Serialize};
@@ -29,6 +30,10 @@ pub struct SkillKnowledge {
     model: Option<HdpModel>,
     training: Option<usize>,
     version: u64,
+    /// The policy's skill-table rows held by the topics (keyed by the HDP's topic uids).
+    slots: ComponentSlots,
+    /// Restored from a state saved before topics had slots: assign them positionally.
+    positional_slots: bool,
 }
 
 impl SkillKnowledge {
@@ -47,7 +52,42 @@ impl SkillKnowledge {
             model: None,
             training: None,
             version: 0,
+            slots: ComponentSlots::default(),
+            positional_slots: false,
         })
+    }
+
+    /// Sets the number of rows of the policy's skill-embedding table (None: unbounded) and
+    /// re-assigns the topics' slots (see [`crate::slots`]).
+    pub fn set_slot_capacity(&mut self, capacity: Option<usize>) {
+        self.slots.capacity = capacity;
+        self.sync_slots();
+    }
+
+    /// The slot table of the topics.
+    pub fn slot_table(&self) -> &ComponentSlots {
+        &self.slots
+    }
+
+    fn sync_slots(&mut self) {
+        let Some(model) = &self.model else {
+            return;
+        };
+        let w = model.beta.to_vec();
+        if self.positional_slots {
+            self.slots.assign_positional(&model.uids, &w);
+        } else {
+            self.slots.assign(&model.uids, &w);
+        }
+    }
+
+    /// `snapshot` of the current model with every topic's uid and slot.
+    fn stamp(&self, snapshot: KnowledgeSnapshot) -> KnowledgeSnapshot {
+        let Some(model) = &self.model else {
+            return snapshot;
+        };
+        let slots = model.uids.iter().map(|&u| self.slots.slot_of(u)).collect();
+        snapshot.with_identity(model.uids.clone(), slots)
     }
 
     /// Adds task `task`'s group, or replaces its skill latents (`n x D`, n >= 1), and
@@ -88,7 +128,13 @@ impl SkillKnowledge {
         }
         self.version += 1;
         self.training = Some(task);
-        Ok(self.model.insert(model))
+        self.model = Some(model);
+        self.positional_slots = false;
+        self.sync_slots();
+        Ok(self
+            .model
+            .as_ref()
+            .unwrap_or_else(|| unreachable!("set above")))
     }
 
     /// The HDP's memoVB engine (None before the first update).
@@ -102,7 +148,7 @@ impl SkillKnowledge {
     /// has no rows. None before the first update.
     pub fn inferred_snapshot(&self, z: ArrayView2<f64>) -> Result<Option<KnowledgeSnapshot>> {
         match &self.model {
-            Some(m) => Ok(Some(m.inferred_snapshot(z, self.version)?)),
+            Some(m) => Ok(Some(self.stamp(m.inferred_snapshot(z, self.version)?))),
             None => Ok(None),
         }
     }
@@ -111,7 +157,7 @@ impl SkillKnowledge {
     /// seen yet; None before the first update.
     pub fn top_snapshot(&self) -> Result<Option<KnowledgeSnapshot>> {
         match &self.model {
-            Some(m) => Ok(Some(m.top_snapshot(self.version)?)),
+            Some(m) => Ok(Some(self.stamp(m.top_snapshot(self.version)?))),
             None => Ok(None),
         }
     }
@@ -156,7 +202,7 @@ impl SkillKnowledge {
             Some(g) => model.group_snapshot(g, self.version)?,
             None => model.top_snapshot(self.version)?,
         };
-        Ok(Some(snapshot))
+        Ok(Some(self.stamp(snapshot)))
     }
 }
 
@@ -180,6 +226,10 @@ pub struct SkillState {
     /// The HDP's memoVB state (absent in older files).
     #[serde(default)]
     pub hdp: Option<HdpMemoState>,
+    /// The policy's skill-table rows the topics hold (absent in older files: assigned
+    /// positionally on restore, the meaning the table's rows had then).
+    #[serde(default)]
+    pub slots: Option<ComponentSlots>,
 }
 
 impl SkillKnowledge {
@@ -191,6 +241,7 @@ impl SkillKnowledge {
             training: self.training,
             groups: self.groups.clone(),
             hdp: self.memo.as_ref().map(HdpMemo::to_state),
+            slots: Some(self.slots.clone()),
         }
     }
 
@@ -276,6 +327,20 @@ impl SkillKnowledge {
         self.version = state.version;
         self.memo = memo;
         self.model = model;
+        let mut capacity = self.slots.capacity;
+        match state.slots {
+            Some(slots) => {
+                capacity = capacity.or(slots.capacity);
+                self.slots = slots;
+                self.positional_slots = false;
+            }
+            None => {
+                self.slots = ComponentSlots::default();
+                self.positional_slots = true;
+            }
+        }
+        self.slots.capacity = capacity;
+        self.sync_slots();
         Ok(())
     }
 }
@@ -333,5 +398,64 @@ mod tests {
             "{err}"
         );
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn skills_carry_their_uids_and_slots_through_updates_and_checkpoints() {
+        let cfg = KnowledgeConfig::default();
+        let mut space = SkillKnowledge::new(cfg.clone()).unwrap_or_else(|e| panic!("{e}"));
+        space.set_slot_capacity(Some(4));
+        space
+            .update(0, latents(40, -3.0))
+            .unwrap_or_else(|e| panic!("{e}"));
+        let first = space
+            .snapshot_for(0)
+            .unwrap_or_else(|e| panic!("{e}"))
+            .unwrap_or_else(|| panic!("fitted"));
+        space
+            .update(1, latents(40, 3.0))
+            .unwrap_or_else(|e| panic!("{e}"));
+        let model = space.model().unwrap_or_else(|| panic!("fitted"));
+        for task in [0, 1] {
+            let s = space
+                .snapshot_for(task)
+                .unwrap_or_else(|e| panic!("{e}"))
+                .unwrap_or_else(|| panic!("fitted"));
+            assert_eq!(
+                s.ids, model.uids,
+                "task {task}: the snapshot's ids are the uids"
+            );
+            assert_eq!(s.slots.len(), s.k);
+            assert!(s.slots.iter().flatten().all(|&r| r < 4));
+            s.validate().unwrap_or_else(|e| panic!("{e}"));
+        }
+        // A topic of the first update that is still there keeps its slot.
+        let now = space.slot_table().clone();
+        for (id, slot) in first.ids.iter().zip(&first.slots) {
+            if model.uids.contains(id) && now.slot_of(*id).is_some() {
+                assert_eq!(now.slot_of(*id), *slot, "topic {id}");
+            }
+        }
+        // The checkpoint keeps the table; a state without one gets positional slots.
+        let state = space.state();
+        let mut restored = SkillKnowledge::new(cfg.clone()).unwrap_or_else(|e| panic!("{e}"));
+        restored
+            .restore(state.clone())
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(restored.slot_table(), space.slot_table());
+        let mut old = SkillKnowledge::new(cfg).unwrap_or_else(|e| panic!("{e}"));
+        old.set_slot_capacity(Some(4));
+        old.restore(SkillState {
+            slots: None,
+            ..state
+        })
+        .unwrap_or_else(|e| panic!("{e}"));
+        let s = old
+            .top_snapshot()
+            .unwrap_or_else(|e| panic!("{e}"))
+            .unwrap_or_else(|| panic!("fitted"));
+        let table = s.for_table(4);
+        let want: Vec<Option<usize>> = (0..table.k).map(Some).collect();
+        assert_eq!(table.slots, want, "positional, as before slots");
     }
 }

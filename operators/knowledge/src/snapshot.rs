@@ -42,9 +42,60 @@ pub struct KnowledgeSnapshot {
     /// ELBO of the fit, when known.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub elbo: Option<ElboTerms>,
+    /// Stable id of every component (kept through births, merges, deletes and reorders; see
+    /// [`crate::slots`]); empty in snapshots written before components had ids.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub ids: Vec<u64>,
+    /// The row of the policy's knowledge-embedding table each component holds (None: it is
+    /// not among the heaviest the table has room for); empty when not assigned (then
+    /// [`KnowledgeSnapshot::for_table`] falls back to positions).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub slots: Vec<Option<usize>>,
 }
 
 impl KnowledgeSnapshot {
+    /// The components a policy table of `rows` rows holds, each with its slot: those with a
+    /// slot below `rows`, in their order. A snapshot without slots (older files, spaces with
+    /// no table size) keeps its `rows` heaviest as [`KnowledgeSnapshot::heaviest`] does and
+    /// gives them slots 0, 1, ... in order, the positional indexing of before.
+    pub fn for_table(&self, rows: usize) -> KnowledgeSnapshot {
+        if self.slots.len() == self.k && self.slots.iter().any(|s| s.is_some_and(|s| s < rows)) {
+            let keep: Vec<usize> = (0..self.k)
+                .filter(|&i| self.slots[i].is_some_and(|s| s < rows))
+                .collect();
+            return self.select(&keep);
+        }
+        let mut table = self.heaviest(rows);
+        table.slots = (0..table.k).map(Some).collect();
+        table
+    }
+
+    /// The components at positions `keep` (increasing), with everything per component.
+    fn select(&self, keep: &[usize]) -> KnowledgeSnapshot {
+        let pick = |v: &[f64]| keep.iter().map(|&i| v[i]).collect::<Vec<_>>();
+        let pick_rows = |v: &[Vec<f64>]| keep.iter().map(|&i| v[i].clone()).collect::<Vec<_>>();
+        let pick_if = |n: usize| n == self.k;
+        KnowledgeSnapshot {
+            k: keep.len(),
+            counts: pick(&self.counts),
+            means: pick_rows(&self.means),
+            variances: pick_rows(&self.variances),
+            covariances: self.covariances.as_deref().map(pick_rows),
+            weights: pick(&self.weights),
+            ids: if pick_if(self.ids.len()) {
+                keep.iter().map(|&i| self.ids[i]).collect()
+            } else {
+                Vec::new()
+            },
+            slots: if pick_if(self.slots.len()) {
+                keep.iter().map(|&i| self.slots[i]).collect()
+            } else {
+                Vec::new()
+            },
+            ..self.clone()
+        }
+    }
+
     /// The `k` heaviest components (by weight), in their original order; a copy of `self`
     /// when it has at most `k`. The policy's knowledge embedding has a fixed number of
     /// component slots while memoVB may hold more: the lightest are then left out of the prior,
@@ -57,17 +108,7 @@ impl KnowledgeSnapshot {
         order.sort_by(|&a, &b| self.weights[b].total_cmp(&self.weights[a]).then(a.cmp(&b)));
         let mut keep: Vec<usize> = order.into_iter().take(k).collect();
         keep.sort_unstable();
-        let pick = |v: &[f64]| keep.iter().map(|&i| v[i]).collect::<Vec<_>>();
-        let pick_rows = |v: &[Vec<f64>]| keep.iter().map(|&i| v[i].clone()).collect::<Vec<_>>();
-        KnowledgeSnapshot {
-            k: keep.len(),
-            counts: pick(&self.counts),
-            means: pick_rows(&self.means),
-            variances: pick_rows(&self.variances),
-            covariances: self.covariances.as_deref().map(pick_rows),
-            weights: pick(&self.weights),
-            ..self.clone()
-        }
+        self.select(&keep)
     }
 
     /// Snapshot of a fitted DP mixture.
@@ -96,7 +137,16 @@ impl KnowledgeSnapshot {
             },
             weights: model.sticks.expected_weights().to_vec(),
             elbo,
+            ids: Vec::new(),
+            slots: Vec::new(),
         }
+    }
+
+    /// The same snapshot with each component's id and slot (see [`crate::slots`]).
+    pub fn with_identity(mut self, ids: Vec<u64>, slots: Vec<Option<usize>>) -> Self {
+        self.ids = ids;
+        self.slots = slots;
+        self
     }
 
     /// Checks shapes, finiteness and the format version.
@@ -139,6 +189,25 @@ impl KnowledgeSnapshot {
             .chain(self.weights.iter());
         if all.clone().any(|v| !v.is_finite()) {
             return bad("non-finite value".into());
+        }
+        if !self.ids.is_empty() && self.ids.len() != self.k {
+            return bad(format!("ids must be empty or have k = {} entries", self.k));
+        }
+        if !self.slots.is_empty() && self.slots.len() != self.k {
+            return bad(format!(
+                "slots must be empty or have k = {} entries",
+                self.k
+            ));
+        }
+        let mut held: Vec<usize> = self.slots.iter().flatten().copied().collect();
+        held.sort_unstable();
+        if held.windows(2).any(|w| w[0] == w[1]) {
+            return bad("two components hold the same slot".into());
+        }
+        let mut ids = self.ids.clone();
+        ids.sort_unstable();
+        if ids.windows(2).any(|w| w[0] == w[1]) {
+            return bad("two components have the same id".into());
         }
         if self.variances.iter().flatten().any(|&v| v <= 0.0)
             || self.weights.iter().any(|&w| w <= 0.0)

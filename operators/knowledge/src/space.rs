@@ -44,6 +44,8 @@ pub struct KnowledgeSpace {
     skills: Option<SkillKnowledge>,
     /// The task being fitted and the memoVB batches its latents occupy.
     current: Option<(usize, Range<usize>)>,
+    /// Rows of the policy's knowledge-embedding tables (None: unbounded).
+    slot_capacity: Option<usize>,
 }
 
 impl KnowledgeSpace {
@@ -61,7 +63,19 @@ impl KnowledgeSpace {
             memo: MemoVb::new(dp, d)?,
             skills,
             current: None,
+            slot_capacity: None,
         })
+    }
+
+    /// The space for a policy whose knowledge-embedding tables have `rows` rows (its
+    /// `knowledge.max_components`): the components' slots ([`crate::slots`]) stay below it.
+    pub fn with_slots(mut self, rows: usize) -> Self {
+        self.slot_capacity = Some(rows);
+        self.memo.set_slot_capacity(Some(rows));
+        if let Some(s) = self.skills.as_mut() {
+            s.set_slot_capacity(Some(rows));
+        }
+        self
     }
 
     /// A space restored from a checkpoint's memoVB state and (TS-Stellar) skill state. The
@@ -89,6 +103,9 @@ impl KnowledgeSpace {
             }
         }
         self.memo = memo;
+        if let Some(rows) = self.slot_capacity {
+            self.memo.set_slot_capacity(Some(rows));
+        }
         self.current = None;
         Ok(())
     }

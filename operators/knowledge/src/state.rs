@@ -17,11 +17,16 @@ use serde::{Deserialize, Serialize};
 use crate::config::KnowledgeConfig;
 use crate::error::{Error, Result};
 use crate::memo::{Batch, MemoVb, sum_summaries};
+use crate::slots::ComponentSlots;
 use crate::summary::Summary;
 use crate::vb::{DpmmModel, ElboTerms, IterRecord};
 
 /// Format tag of [`MemoVbState`].
-pub const STATE_FORMAT: &str = "stellar-memovb-state-v1";
+pub const STATE_FORMAT: &str = "stellar-memovb-state-v2";
+
+/// The format before components had ids and slots: still read (ids 0..K in position order;
+/// slots assigned positionally, the meaning the policy's table rows had then).
+pub const STATE_FORMAT_V1: &str = "stellar-memovb-state-v1";
 
 /// Everything [`MemoVb`] needs to continue exactly (see the module docs for what is derived).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -48,6 +53,18 @@ pub struct MemoVbState {
     pub version: u64,
     /// Counts of components whose birth was refused.
     pub birth_failed: Vec<f64>,
+    /// Stable component ids in position order (absent in v1 states).
+    #[serde(default)]
+    pub ids: Vec<u64>,
+    /// The next id to hand out.
+    #[serde(default)]
+    pub next_id: u64,
+    /// The policy table's rows the components hold.
+    #[serde(default)]
+    pub slots: ComponentSlots,
+    /// The batches of the current round (what `SweepScope::Round` laps visit).
+    #[serde(default)]
+    pub round: Vec<usize>,
 }
 
 fn state_err(reason: impl Into<String>) -> Error {
@@ -69,15 +86,21 @@ impl MemoVb {
             laps_done: self.laps_done,
             version: self.version,
             birth_failed: self.birth_failed.clone(),
+            ids: self.ids.clone(),
+            next_id: self.next_id,
+            slots: self.slots.clone(),
+            round: self.round.clone(),
         }
     }
 
     /// Rebuilds an engine from [`MemoVb::to_state`]; checks shapes and that the recomputed
     /// model reproduces the stored ELBO. The move RNG starts from `config.seed`.
     pub fn from_state(state: MemoVbState) -> Result<Self> {
-        if state.format != STATE_FORMAT {
+        let legacy = state.format == STATE_FORMAT_V1;
+        if state.format != STATE_FORMAT && !legacy {
             return Err(state_err(format!(
-                "field `format` is `{}`, expected `{STATE_FORMAT}`",
+                "field `format` is `{}`, expected `{STATE_FORMAT}` (or the older \
+                 `{STATE_FORMAT_V1}`)",
                 state.format
             )));
         }
@@ -126,6 +149,48 @@ impl MemoVb {
         m.laps_done = state.laps_done;
         m.version = state.version;
         m.birth_failed = state.birth_failed;
+        if let Some(b) = state.round.iter().find(|&&b| b >= m.batches.len()) {
+            return Err(state_err(format!(
+                "field `round` names batch {b}, there are {}",
+                m.batches.len()
+            )));
+        }
+        m.round = state.round;
+        if legacy {
+            m.ids = (0..k as u64).collect();
+            m.next_id = k as u64;
+            m.slots = ComponentSlots::default();
+            m.positional_slots = true;
+            m.sync_slots();
+        } else {
+            let mut sorted = state.ids.clone();
+            sorted.sort_unstable();
+            sorted.dedup();
+            if sorted.len() != k || sorted.last().is_some_and(|&l| l >= state.next_id) {
+                return Err(state_err(format!(
+                    "field `ids` must hold K = {k} distinct ids below `next_id` = {}, got {:?}",
+                    state.next_id, state.ids
+                )));
+            }
+            if state
+                .slots
+                .held
+                .iter()
+                .any(|(id, _)| !state.ids.contains(id))
+            {
+                return Err(state_err(
+                    "field `slots` names a component that is not in `ids`",
+                ));
+            }
+            m.slot_of = state
+                .ids
+                .iter()
+                .map(|&id| state.slots.slot_of(id))
+                .collect();
+            m.ids = state.ids;
+            m.next_id = state.next_id;
+            m.slots = state.slots;
+        }
         Ok(m)
     }
 

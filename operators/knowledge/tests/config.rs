@@ -98,6 +98,8 @@ fn heaviest_keeps_the_largest_components_in_order() {
         covariances: None,
         weights: vec![0.1, 0.4, 0.2, 0.25],
         elbo: None,
+        ids: Vec::new(),
+        slots: Vec::new(),
     };
     let top = snap.heaviest(2);
     assert_eq!(top.k, 2);

@@ -129,11 +129,13 @@ fn memoized_reaches_full_batch_fixed_point() {
             init[[i, j]] = if j == l { 0.55 } else { 0.15 };
         }
     }
+    // The exact laps (no ELBO stop): the fixed point is reached to count_tol, not to the fast
+    // path's relative ELBO change of 1e-6.
     let c = KnowledgeConfig {
         moves: false,
         laps: 200,
         count_tol: 1e-10,
-        ..KnowledgeConfig::default()
+        ..KnowledgeConfig::default().exact()
     };
     let prior = Prior::new(ObsKind::Diag, 3, c.sf, c.kappa0);
     let (full, _, hist) =

@@ -24,6 +24,8 @@ fn two_component_snapshot() -> KnowledgeSnapshot {
         covariances: None,
         weights: vec![0.55, 0.4],
         elbo: None,
+        ids: Vec::new(),
+        slots: Vec::new(),
     }
 }
 

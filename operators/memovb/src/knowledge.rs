@@ -119,6 +119,9 @@ struct RoundMeta {
     step: usize,
     version: u64,
     k: usize,
+    /// The components' ids and policy-table slots, in position order.
+    ids: Vec<u64>,
+    slots: Vec<Option<usize>>,
     skills: Option<Arc<SkillKnowledge>>,
     latents: Arc<Array2<f64>>,
     took: Duration,
@@ -227,6 +230,7 @@ impl<'scope> FitKnowledge<'scope> for Stream<'scope, TaskRound, Vec<RoundLatents
                             }
                         }
                         let published = snapshot_from_total(&cfg, d, m.k, m.version, &total)
+                            .map(|s| s.with_identity(m.ids, m.slots))
                             .map(|snapshot| KnowledgeUpdate {
                                 task: m.task,
                                 round: m.round,
@@ -355,6 +359,8 @@ fn fit<'scope>(
                                     step: l.step,
                                     version: space.memo().version(),
                                     k: round.k,
+                                    ids: space.memo().component_ids().to_vec(),
+                                    slots: space.memo().component_slots().to_vec(),
                                     skills: space.skills().cloned().map(Arc::new),
                                     latents: l.z_task,
                                     took: l.encode_time + started.elapsed(),

@@ -27,7 +27,8 @@ pub fn exact_total(memo: &MemoVb) -> Result<BTreeMap<StatKey, i128>> {
 }
 
 /// The versioned snapshot of the DP mixture whose global statistics are `total` (K at least
-/// `k`): the global step (bnpy's) from the decoded summary, its ELBO, the counts.
+/// `k`): the global step (bnpy's) from the decoded summary, its ELBO, the counts (no ids or
+/// slots: the caller adds memoVB's with [`KnowledgeSnapshot::with_identity`]).
 pub fn snapshot_from_total(
     cfg: &KnowledgeConfig,
     d: usize,
@@ -47,18 +48,18 @@ pub fn snapshot_from_total(
     ))
 }
 
-/// [`snapshot_from_total`] of [`exact_total`]: the snapshot the dataflow publishes for
-/// `memo`'s current state (None before any data).
+/// [`snapshot_from_total`] of [`exact_total`], with the components' ids and slots: the
+/// snapshot the dataflow publishes for `memo`'s current state (None before any data).
 pub fn exact_snapshot(memo: &MemoVb) -> Result<Option<KnowledgeSnapshot>> {
     if memo.model().is_none() {
         return Ok(None);
     }
     let total = exact_total(memo)?;
-    Ok(Some(snapshot_from_total(
-        memo.config(),
-        memo.d(),
-        memo.k(),
-        memo.version(),
-        &total,
-    )?))
+    Ok(Some(
+        snapshot_from_total(memo.config(), memo.d(), memo.k(), memo.version(), &total)?
+            .with_identity(
+                memo.component_ids().to_vec(),
+                memo.component_slots().to_vec(),
+            ),
+    ))
 }

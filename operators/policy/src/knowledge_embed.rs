@@ -1,5 +1,7 @@
 //! The knowledge token (paper Section 3.4): the relation embedding
 //! f_R = sum_k p_k |z - mu_k|, the top-K semantic embedding f_S = sum_{k in TopK(p)} p_k Embed(k),
+//! where Embed(k) is the table row component k holds (its slot, which follows the component
+//! through the knowledge space's reorders, merges and births, not its position),
 //! and e_know = Linear([z || f_R || f_S]). TS-Stellar concatenates one such triple per level
 //! (task, skill) before the projection.
 
@@ -70,10 +72,30 @@ impl KnowledgeEmbedding {
         }
     }
 
-    /// f_S for one level.
-    fn semantic(&self, level: usize, p: &Tensor) -> Tensor {
+    /// The embedding of every component of `prior` at level `level`, `[K, E]`: row k is
+    /// `Embed(slot_k)`, the table row component k holds ([`KnowledgePrior::slots`]; row k when
+    /// the prior has no slots). A component keeps its vector while it keeps its slot, however
+    /// the knowledge space reorders its components.
+    pub fn component_embeddings(&self, level: usize, prior: &dyn KnowledgePrior) -> Tensor {
+        let rows = match prior.slots() {
+            Some(s) => s.shallow_clone(),
+            None => Tensor::arange(
+                prior.num_components(),
+                (Kind::Int64, prior.means().device()),
+            ),
+        };
+        self.levels[level].table.forward(&rows)
+    }
+
+    /// f_S for one level: the top-k responsibilities weighting the embeddings of their
+    /// components' slots.
+    fn semantic(&self, level: usize, p: &Tensor, prior: &dyn KnowledgePrior) -> Tensor {
         let k = self.top_k.min(p.size()[1]);
         let (vals, idx) = p.topk(k, -1, true, true);
+        let idx = match prior.slots() {
+            Some(s) => s.index_select(0, &idx.flatten(0, -1)).view_as(&idx),
+            None => idx,
+        };
         let emb = self.levels[level].table.forward(&idx); // [B, k, E]
         (emb * vals.unsqueeze(-1)).sum_dim_intlist(1, false, Kind::Float)
     }
@@ -86,7 +108,7 @@ impl KnowledgeEmbedding {
             parts.push(relation_embedding(z, &p, prior));
         }
         if self.routing.uses_semantic() {
-            parts.push(self.semantic(level, &p));
+            parts.push(self.semantic(level, &p, prior));
         }
         Tensor::cat(&parts, -1)
     }

@@ -3,6 +3,8 @@
 //! probability"), component means and variances. [`KnowledgePrior`] is the interface;
 //! [`KnowledgeSnapshotTensors`] is the concrete snapshot the pipeline fills from the
 //! knowledge-space operator; [`KnowledgeSnapshotTensors::standard_normal`] is the "w/o KS" prior.
+//! A prior may say which row of the policy's knowledge-embedding table each component holds
+//! ([`KnowledgePrior::slots`]), so the embedding follows the component, not its position.
 
 use tch::{Device, Kind, Tensor};
 
@@ -21,6 +23,12 @@ pub trait KnowledgePrior: Send + std::fmt::Debug {
     /// Posterior responsibilities p_k(z) for a batch of latents `[B, D]`, `[B, K]`, rows summing
     /// to one. They are assignments of the knowledge space, so no gradient flows through them.
     fn responsibilities(&self, z: &Tensor) -> Tensor;
+    /// The row of the policy's knowledge-embedding table each component holds, `[K]` int64
+    /// (its slot, which follows the component through the knowledge space's reorders, merges
+    /// and births; `stellar_knowledge::slots`). None: component k holds row k.
+    fn slots(&self) -> Option<&Tensor> {
+        None
+    }
 }
 
 /// Weights, means and diagonal variances of a mixture, as tensors on one device.
@@ -29,6 +37,7 @@ pub struct KnowledgeSnapshotTensors {
     log_weights: Tensor,
     means: Tensor,
     variances: Tensor,
+    slots: Option<Tensor>,
 }
 
 impl KnowledgeSnapshotTensors {
@@ -93,7 +102,29 @@ impl KnowledgeSnapshotTensors {
             log_weights: to(&w, &[k as i64]),
             means: to(means, &[k as i64, latent_dim]),
             variances: to(variances, &[k as i64, latent_dim]),
+            slots: None,
         })
+    }
+
+    /// The same prior with component k holding row `slots[k]` of the embedding table (K
+    /// distinct non-negative rows; `stellar_knowledge::KnowledgeSnapshot::slots`).
+    pub fn with_slots(mut self, slots: &[i64]) -> Result<Self> {
+        let k = self.means.size()[0] as usize;
+        if slots.len() != k {
+            return Err(Error::Prior(format!(
+                "{} slots for {k} components",
+                slots.len()
+            )));
+        }
+        let mut sorted = slots.to_vec();
+        sorted.sort_unstable();
+        if sorted.first().is_some_and(|&s| s < 0) || sorted.windows(2).any(|w| w[0] == w[1]) {
+            return Err(Error::Prior(format!(
+                "slots {slots:?} must be distinct and >= 0"
+            )));
+        }
+        self.slots = Some(Tensor::from_slice(slots).to_device(self.means.device()));
+        Ok(self)
     }
 
     /// The single-component N(0, I) prior of the "w/o KS" ablation.
@@ -121,6 +152,9 @@ impl KnowledgePrior for KnowledgeSnapshotTensors {
     }
     fn variances(&self) -> &Tensor {
         &self.variances
+    }
+    fn slots(&self) -> Option<&Tensor> {
+        self.slots.as_ref()
     }
     fn responsibilities(&self, z: &Tensor) -> Tensor {
         tch::no_grad(|| {
@@ -158,6 +192,14 @@ pub fn check_prior(
             "{} components exceed knowledge.max_components {max_k}",
             prior.num_components()
         )));
+    }
+    if let Some(slots) = prior.slots() {
+        let top = slots.max().int64_value(&[]);
+        if top >= max_k {
+            return Err(Error::Prior(format!(
+                "slot {top} is outside knowledge.max_components {max_k}"
+            )));
+        }
     }
     if prior.means().device() != device {
         return Err(Error::Prior(format!(

@@ -141,3 +141,49 @@ fn priors_are_validated() {
         "w/o KS keeps N(0, I)"
     );
 }
+
+#[test]
+fn f_s_follows_the_slots_not_the_positions() {
+    let mut cfg = common::tiny_cfg(Variant::TStellar);
+    cfg.vae.latent_dim = 2;
+    cfg.knowledge.top_k = 2;
+    cfg.knowledge.embed_dim = 3;
+    cfg.knowledge.max_components = 4;
+    cfg.routing = RoutingAblation::FSOnly;
+    let vs = nn::VarStore::new(Device::Cpu);
+    let ke = KnowledgeEmbedding::new(&(vs.root() / "know"), &cfg, 1);
+    // The same two components, in the other order: with their slots they read the same rows.
+    let a = prior().with_slots(&[3, 1]).expect("slots");
+    let b = swapped_prior().with_slots(&[1, 3]).expect("slots");
+    let z = Tensor::from_slice(&[1.0f32, 1.0, 0.2, -0.4]).view([2, 2]);
+    let fa = ke.features(0, &z, &a);
+    let fb = ke.features(0, &z, &b);
+    assert!(fa.equal(&fb), "f_S reads the component's row, bit for bit");
+    let table = &vs.variables()["know.embed0.weight"];
+    assert!(
+        ke.component_embeddings(0, &a)
+            .equal(&table.index_select(0, &Tensor::from_slice(&[3i64, 1])))
+    );
+    // Without slots the positions index the table: the swap changes f_S.
+    let fb_pos = ke.features(0, &z, &swapped_prior());
+    assert!(!fa.equal(&fb_pos));
+    // Slots outside the table, or repeated, are refused.
+    assert!(prior().with_slots(&[0, 0]).is_err());
+    assert!(prior().with_slots(&[0]).is_err());
+    let mut p = StellarPolicy::new(cfg).expect("builds");
+    let outside = prior().with_slots(&[0, 4]).expect("distinct");
+    let err = p.set_task_prior(Box::new(outside)).unwrap_err().to_string();
+    assert!(err.contains("outside"), "{err}");
+}
+
+/// [`prior`]'s two components in the other order.
+fn swapped_prior() -> KnowledgeSnapshotTensors {
+    KnowledgeSnapshotTensors::new(
+        &[1.0, 3.0],
+        &[2.0, -1.0, 0.0, 0.0],
+        &[0.25, 4.0, 1.0, 1.0],
+        2,
+        Device::Cpu,
+    )
+    .expect("prior")
+}

@@ -490,14 +490,20 @@ fn env_sample(task: &Task, obs: &EnvObservation) -> ChunkSample {
     }
 }
 
-/// A knowledge snapshot as the policy's prior tensors on `device`: its `max_components`
-/// heaviest components (the policy's component slots; see [`KnowledgeSnapshot::heaviest`]).
+/// A knowledge snapshot as the policy's prior tensors on `device`: the components that hold a
+/// row of the policy's `max_components`-row embedding table, each with its row
+/// ([`KnowledgeSnapshot::for_table`]: f_S follows a component through reorders and births).
 pub fn prior_tensors(
     snapshot: &KnowledgeSnapshot,
     max_components: usize,
     device: Device,
 ) -> Result<KnowledgeSnapshotTensors> {
-    let snapshot = &snapshot.heaviest(max_components);
+    let snapshot = &snapshot.for_table(max_components);
+    let slots: Vec<i64> = snapshot
+        .slots
+        .iter()
+        .map(|s| s.map_or(-1, |s| s as i64))
+        .collect();
     let means: Vec<f64> = snapshot.means.iter().flatten().copied().collect();
     let variances: Vec<f64> = snapshot.variances.iter().flatten().copied().collect();
     Ok(KnowledgeSnapshotTensors::new(
@@ -506,7 +512,8 @@ pub fn prior_tensors(
         &variances,
         snapshot.d as i64,
         device,
-    )?)
+    )?
+    .with_slots(&slots)?)
 }
 
 /// One N(0, 1) draw by Box-Muller (rand alone has no normal distribution).

@@ -63,7 +63,8 @@ impl<E: TextEncoder> ContinualTrainer<E> {
         let model = PolicyModel::new(policy_cfg, text)?;
         let knowledge = kind
             .map(|k| KnowledgeSpace::new(knowledge_cfg, latent_dim, k))
-            .transpose()?;
+            .transpose()?
+            .map(|s| s.with_slots(model.max_components()));
         Ok(Self {
             model,
             knowledge,

@@ -351,6 +351,8 @@ fn ts_stellar_learns_two_tasks_with_a_skill_hdp_per_task() {
         variances: vec![vec![1.0; 10]],
         covariances: None,
         weights: vec![1.0],
+        ids: Vec::new(),
+        slots: Vec::new(),
         ..g1.clone()
     };
     let (_, with_standard) = kl_and_reference(&trainer, &obs, &standard);

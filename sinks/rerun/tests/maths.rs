@@ -249,6 +249,8 @@ fn snapshot(means: Vec<Vec<f64>>, variances: Vec<Vec<f64>>) -> KnowledgeSnapshot
         covariances: None,
         weights: vec![0.9 / k as f64; k],
         elbo: None,
+        ids: Vec::new(),
+        slots: Vec::new(),
     }
 }
 

@@ -255,6 +255,8 @@ impl HdpModel {
             },
             weights,
             elbo: self.history.last().map(|h| h.elbo),
+            ids: self.uids.clone(),
+            slots: Vec::new(),
         };
         snapshot.validate()?;
         Ok(snapshot)

@@ -36,6 +36,8 @@ pub fn log_run(sink: &RerunSink) -> Vec<(String, &'static str, u64)> {
         covariances: None,
         weights: vec![0.5, 0.4],
         elbo: None,
+        ids: Vec::new(),
+        slots: Vec::new(),
     };
     let latents = Array2::from_shape_fn((12, d), |(i, j)| {
         let s = if i < 6 { -1.0 } else { 1.0 };
