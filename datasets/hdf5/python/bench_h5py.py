@@ -1,10 +1,11 @@
 #!/usr/bin/env python3
 """Reads every frame of HDF5 demonstration files with h5py, the way a robomimic / LIBERO or
 AgiBot World loader does (every per-step array of a demonstration into numpy: actions, states,
-each observation key including the camera images), and prints {"frames", "seconds", "fps"} as
-JSON: the baseline of `examples/bench_readers.rs`.
+each observation key including the camera images), pass after pass until MIN_SECONDS have gone
+by, and prints {"frames", "passes", "seconds", "fps"} as JSON (`frames`: one pass's): the
+baseline of `examples/bench_readers.rs`.
 
-Usage: bench_h5py.py robomimic FILE_OR_FOLDER | agibot FOLDER
+Usage: bench_h5py.py robomimic FILE_OR_FOLDER [MIN_SECONDS] | agibot FOLDER [MIN_SECONDS]
 """
 
 import json
@@ -48,12 +49,18 @@ def agibot(root):
     return frames
 
 
-def main(kind, path):
+def main(kind, path, min_seconds):
+    read = {"robomimic": robomimic, "agibot": agibot}[kind]
     t0 = time.perf_counter()
-    frames = {"robomimic": robomimic, "agibot": agibot}[kind](path)
-    seconds = time.perf_counter() - t0
-    print(json.dumps({"frames": frames, "seconds": seconds, "fps": frames / seconds}))
+    passes = 0
+    while True:
+        frames = read(path)
+        passes += 1
+        seconds = time.perf_counter() - t0
+        if seconds >= min_seconds:
+            break
+    print(json.dumps({"frames": frames, "passes": passes, "seconds": seconds, "fps": frames * passes / seconds}))
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], sys.argv[2])
+    main(sys.argv[1], sys.argv[2], float(sys.argv[3]) if len(sys.argv) > 3 else 0.0)
