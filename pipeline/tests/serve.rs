@@ -944,3 +944,131 @@ fn abusive_uploads_and_clients_are_refused_and_the_service_stays_up() {
     // Only the good uploads are in the dataset.
     assert_eq!(ds.episodes().len(), 4);
 }
+
+/// A robot past its rate is a 429 with `Retry-After`; `fleet::Uploader` waits as told and gets
+/// in, as it does through a 503 (the service's only upload slot held by a slow body), while it
+/// gives up at once on a 422 or a 401 and after `max_attempts`. The other robot is never
+/// throttled by the first one's rate.
+#[test]
+fn the_uploader_waits_out_429s_and_503s_and_gives_up_on_other_refusals() {
+    use std::io::Write;
+    use stellar::fleet::Uploader;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    write_tokens(&d.join("tokens.toml"), &[("r1", "tok-1"), ("r2", "tok-2")]);
+    let server = start(
+        d,
+        &[
+            "--robot-uploads-per-minute",
+            "60",
+            "--robot-upload-burst",
+            "2",
+            "--max-concurrent-uploads",
+            "1",
+        ],
+        &[],
+    );
+    let base = server.base.clone();
+    let recs: Vec<Recorded> = (0..6)
+        .map(|i| record(d, "Open the drawer.", f64::from(i), 10, &STATE))
+        .collect();
+
+    // Raw requests: the burst of 2, then a 429 saying when to come back (1 s at 1 a second).
+    let a = agent();
+    for r in &recs[..2] {
+        assert_eq!(upload(&a, &base, Some("tok-1"), &r.bytes).0, 201);
+    }
+    let mut resp = a
+        .post(format!("{base}/v1/episodes"))
+        .header("Authorization", "Bearer tok-1")
+        .send(&recs[2].bytes[..])
+        .unwrap();
+    assert_eq!(resp.status().as_u16(), 429);
+    let wait: u64 = resp.headers()["retry-after"]
+        .to_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!((1..=2).contains(&wait), "Retry-After {wait}");
+    let text = resp.body_mut().read_to_string().unwrap();
+    assert!(text.contains("robot_uploads_per_minute"), "{text}");
+    // r2 has a bucket of its own.
+    assert_eq!(upload(&a, &base, Some("tok-2"), &recs[3].bytes).0, 201);
+
+    // The uploader, throttled, waits and is taken: three more at 1 a second.
+    let robot = Uploader::new(&base, "tok-1", None).unwrap();
+    let started = Instant::now();
+    let mut attempts = 0;
+    for r in &recs[2..5] {
+        let up = robot.upload(&r.bytes).unwrap();
+        assert_eq!(up.id, sha256sum(&r.bytes));
+        assert!(!up.duplicate);
+        attempts += up.attempts;
+    }
+    assert!(
+        attempts > 3,
+        "no upload was throttled ({attempts} attempts)"
+    );
+    assert!(
+        started.elapsed() >= Duration::from_millis(1500),
+        "{:?}",
+        started.elapsed()
+    );
+    // Bounded: one attempt allowed, throttled, it gives up saying so.
+    let mut impatient = Uploader::new(&base, "tok-1", None).unwrap();
+    impatient.max_attempts = 1;
+    let err = impatient.upload(&recs[5].bytes).unwrap_err().to_string();
+    assert!(
+        err.contains("after 1 attempts") && err.contains("429"),
+        "{err}"
+    );
+    std::thread::sleep(Duration::from_secs(2));
+
+    // A 503: a slow body holds the only upload slot; the uploader retries until it is free.
+    let addr = base.trim_start_matches("http://").to_string();
+    let mut slow = std::net::TcpStream::connect(&addr).unwrap();
+    slow.write_all(
+        b"POST /v1/episodes HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer tok-2\r\nContent-Length: 1000\r\n\r\n",
+    )
+    .unwrap();
+    slow.write_all(&[0; 10]).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let bytes = recs[5].bytes.clone();
+    let b = base.clone();
+    let waiting =
+        std::thread::spawn(move || Uploader::new(&b, "tok-1", None).unwrap().upload(&bytes));
+    std::thread::sleep(Duration::from_millis(1500));
+    slow.write_all(&[0; 990]).unwrap(); // no MCAP: a 422, and the slot is free
+    let up = waiting.join().unwrap().unwrap();
+    assert!(up.attempts >= 2, "{up:?}");
+    assert!(
+        !server
+            .logged(&["refused 503", "max_concurrent_uploads"])
+            .is_empty()
+    );
+
+    // Refusals that another try cannot change: at once, one attempt.
+    let started = Instant::now();
+    let err = robot.upload(b"not an mcap").unwrap_err().to_string();
+    assert!(err.contains("refused (422)"), "{err}");
+    let stranger = Uploader::new(&base, "tok-x", None).unwrap();
+    let err = stranger.upload(&recs[0].bytes).unwrap_err().to_string();
+    assert!(err.contains("refused (401)"), "{err}");
+    assert!(started.elapsed() < Duration::from_secs(2));
+
+    // The throttled requests are counted, apart from the rejected ones.
+    let (_, st) = get(&a, &base, OPS, "/v1/status");
+    assert!(
+        st["robots"]["r1"]["throttled"].as_u64().unwrap() >= 2,
+        "{st}"
+    );
+    assert_eq!(st["robots"]["r2"]["throttled"], 0, "{st}");
+    assert!(
+        server
+            .logged(&["refused 429", "robot r1", "robot_uploads_per_minute"])
+            .len()
+            >= 2
+    );
+    server.stop();
+    assert_eq!(read_dataset(&d.join("dataset")).len(), 6);
+}

@@ -41,6 +41,22 @@ pub struct HttpLimits {
     /// Default 10 s: an upload being validated finishes in well under a second; a client
     /// still sending a body is not worth waiting for (it retries, and uploads are idempotent).
     pub shutdown_grace: Duration,
+    /// Uploads one robot may have in progress at once (bodies being received or validated);
+    /// one more is a 429 with `Retry-After`. Default 8: a robot sends one episode at a time,
+    /// 8 leaves room for a backlog sent in parallel and for retries of connections it believes
+    /// dead, and one robot whose bodies trickle in holds at most a quarter of
+    /// `max_concurrent_uploads`, so the rest of the fleet keeps uploading.
+    pub max_uploads_per_robot: usize,
+    /// Sustained upload requests per robot per minute (a token bucket refilled at this rate,
+    /// counting every upload request, duplicates and refused ones included); past it a 429
+    /// with `Retry-After` saying when the next is taken. Default 120 (2 a second): a robot
+    /// records an episode in seconds, so only a retry loop or a faulty client sends more, and
+    /// 2 a second of the largest uploads is well within what one robot's link carries.
+    pub robot_uploads_per_minute: u32,
+    /// Upload requests a robot may send at once above the sustained rate (the bucket's size).
+    /// Default 60: a robot back from an outage sends a minute's worth of its queue without
+    /// waiting, then goes at the sustained rate.
+    pub robot_upload_burst: u32,
 }
 
 impl Default for HttpLimits {
@@ -52,6 +68,112 @@ impl Default for HttpLimits {
             body_timeout: Duration::from_secs(600),
             body_idle_timeout: Duration::from_secs(30),
             shutdown_grace: Duration::from_secs(10),
+            max_uploads_per_robot: 8,
+            robot_uploads_per_minute: 120,
+            robot_upload_burst: 60,
+        }
+    }
+}
+
+impl HttpLimits {
+    /// Checks the limits make sense; the error names the field.
+    pub(crate) fn check(&self) -> Result<(), (&'static str, String)> {
+        for (field, v) in [
+            ("max_concurrent_uploads", self.max_concurrent_uploads),
+            ("max_uploads_per_robot", self.max_uploads_per_robot),
+            (
+                "robot_uploads_per_minute",
+                self.robot_uploads_per_minute as usize,
+            ),
+            ("robot_upload_burst", self.robot_upload_burst as usize),
+        ] {
+            if v == 0 {
+                return Err((field, "must be at least 1".into()));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Why a robot's upload is refused before its body is read (a 429).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub(crate) enum Throttled {
+    /// It has `max_uploads_per_robot` uploads in progress.
+    InProgress(usize),
+    /// It has used its burst; the next upload is taken in this many seconds.
+    Rate(u64),
+}
+
+/// One robot's bucket and uploads in progress.
+#[derive(Debug)]
+struct RobotGate {
+    tokens: f64,
+    at: std::time::Instant,
+    in_progress: usize,
+}
+
+/// The per-robot bounds on uploads: a token bucket of requests and a cap on uploads in
+/// progress, keyed by the authenticated robot (so at most one entry per robot of the tokens
+/// file).
+#[derive(Debug)]
+pub(crate) struct RobotGates {
+    per_second: f64,
+    burst: f64,
+    max_in_progress: usize,
+    robots: std::sync::Mutex<std::collections::HashMap<String, RobotGate>>,
+}
+
+/// An upload in progress, counted against its robot until dropped.
+#[derive(Debug)]
+pub(crate) struct RobotPass {
+    gates: Arc<RobotGates>,
+    robot: String,
+}
+
+impl RobotGates {
+    pub fn new(limits: &HttpLimits) -> Arc<Self> {
+        Arc::new(Self {
+            per_second: f64::from(limits.robot_uploads_per_minute) / 60.0,
+            burst: f64::from(limits.robot_upload_burst),
+            max_in_progress: limits.max_uploads_per_robot,
+            robots: std::sync::Mutex::new(Default::default()),
+        })
+    }
+
+    /// Admits one upload of `robot`, or says why not. A refused request takes no token: a
+    /// robot waiting as told gets in.
+    pub fn admit(self: &Arc<Self>, robot: &str) -> Result<RobotPass, Throttled> {
+        let now = std::time::Instant::now();
+        let mut robots = self.robots.lock().unwrap_or_else(|e| e.into_inner());
+        let gate = robots.entry(robot.to_string()).or_insert(RobotGate {
+            tokens: self.burst,
+            at: now,
+            in_progress: 0,
+        });
+        let refill = now.duration_since(gate.at).as_secs_f64() * self.per_second;
+        gate.tokens = (gate.tokens + refill).min(self.burst);
+        gate.at = now;
+        if gate.in_progress >= self.max_in_progress {
+            return Err(Throttled::InProgress(gate.in_progress));
+        }
+        if gate.tokens < 1.0 {
+            let wait = (1.0 - gate.tokens) / self.per_second;
+            return Err(Throttled::Rate((wait.ceil() as u64).max(1)));
+        }
+        gate.tokens -= 1.0;
+        gate.in_progress += 1;
+        Ok(RobotPass {
+            gates: Arc::clone(self),
+            robot: robot.to_string(),
+        })
+    }
+}
+
+impl Drop for RobotPass {
+    fn drop(&mut self) {
+        let mut robots = self.gates.robots.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(g) = robots.get_mut(&self.robot) {
+            g.in_progress = g.in_progress.saturating_sub(1);
         }
     }
 }

@@ -14,8 +14,11 @@
 //! operators do not upload. Then the size: a `Content-Length` over the endpoint's limit is a
 //! `413` before any of the body is read. Uploads at once and the bytes they buffer together are
 //! bounded ([`HttpLimits`](crate::HttpLimits)): past either the answer is a `503` with
-//! `Retry-After`. A body that does not arrive in time is a `408`. Every refusal is logged with
-//! who sent it, the reason and the size.
+//! `Retry-After`. So are each robot's: its uploads in progress and its rate of upload requests
+//! (a token bucket); past either the answer is a `429` with `Retry-After` (for the rate: the
+//! seconds until its next request is taken), before its body is read. A body that does not
+//! arrive in time is a `408`. Every refusal is logged with who sent it, the reason and the
+//! size.
 
 use std::sync::mpsc::Sender;
 use std::sync::{Arc, Mutex};
@@ -34,7 +37,7 @@ use stellar_mcap::{RecordingLayout, RecordingLimits, read_recording_bytes_with};
 use tokio::sync::{Semaphore, watch};
 
 use crate::embodiment::Embodiment;
-use crate::http::{Budget, HttpLimits, RETRY_AFTER_SECS, read_body};
+use crate::http::{Budget, HttpLimits, RETRY_AFTER_SECS, RobotGates, Throttled, read_body};
 use crate::log;
 use crate::registry::{EpisodeState, Registry};
 use crate::spool::{Spool, SpoolEntry, content_id};
@@ -139,6 +142,8 @@ pub(crate) struct App {
     pub upload_slots: Arc<Semaphore>,
     /// The bytes upload bodies hold in memory, all together.
     pub buffered: Arc<Budget>,
+    /// Each robot's request rate and uploads in progress.
+    pub robots: Arc<RobotGates>,
 }
 
 fn now_ms() -> u64 {
@@ -397,7 +402,34 @@ async fn upload(
         app.registry().robot_mut(&robot).rejected += 1;
         app.refuse(Some(&who), status, message, size)
     };
-    // Both bounds are taken before the body is read, and held until the upload is settled.
+    // The robot's own bounds first (a robot flooding the service takes none of the shared
+    // slots), then the service's; all are taken before the body is read, and held until the
+    // upload is settled.
+    let pass = match app.robots.admit(&robot) {
+        Ok(pass) => pass,
+        Err(throttled) => {
+            let (message, wait) = match throttled {
+                Throttled::InProgress(n) => (
+                    format!(
+                        "robot {robot} has {n} uploads in progress, the most one robot may (max_uploads_per_robot); retry later"
+                    ),
+                    RETRY_AFTER_SECS,
+                ),
+                Throttled::Rate(wait) => (
+                    format!(
+                        "robot {robot} sent more than {} uploads a minute, a burst of {} (robot_uploads_per_minute, robot_upload_burst); retry in {wait} s",
+                        app.http.robot_uploads_per_minute, app.http.robot_upload_burst
+                    ),
+                    wait,
+                ),
+            };
+            app.registry().robot_mut(&robot).throttled += 1;
+            let mut r = app.refuse(Some(&who), StatusCode::TOO_MANY_REQUESTS, message, declared);
+            r.headers_mut()
+                .insert(header::RETRY_AFTER, header::HeaderValue::from(wait));
+            return r;
+        }
+    };
     let Ok(slot) = Arc::clone(&app.upload_slots).try_acquire_owned() else {
         return refuse(
             StatusCode::SERVICE_UNAVAILABLE,
@@ -481,7 +513,7 @@ async fn upload(
     let (id2, robot2) = (id.clone(), robot.clone());
     let result = tokio::task::spawn_blocking(move || {
         // Held until the upload is settled: the bytes stay counted while they are in memory.
-        let _held = (slot, reservation);
+        let _held = (pass, slot, reservation);
         let result = worker.accept(&id2, &robot2, &bytes);
         if result.is_err() {
             let mut reg = worker.registry();

@@ -13,7 +13,7 @@ use stellar_mcap::{RecordingLayout, RecordingLimits, read_recording_with};
 
 use crate::embodiment::Embodiment;
 use crate::error::{Error, Result, io};
-use crate::http::{Budget, HttpLimits, serve_connections};
+use crate::http::{Budget, HttpLimits, RobotGates, serve_connections};
 use crate::ledger::Ledger;
 use crate::log;
 use crate::registry::{EpisodeState, Registry};
@@ -23,7 +23,7 @@ use crate::status::{LearnerHook, StatusReport};
 use crate::stream::StreamRecord;
 use crate::tls::{TlsFiles, acceptor};
 use crate::tokens::TokenStore;
-use crate::writer::{Command, DatasetWriter};
+use crate::writer::{Command, CommitPolicy, DatasetWriter};
 
 /// How the service runs.
 #[derive(Clone, Debug)]
@@ -55,6 +55,8 @@ pub struct IngestConfig {
     pub limits: RecordingLimits,
     /// Timeouts and the bounds on uploads in progress.
     pub http: HttpLimits,
+    /// When appends are committed to the dataset, and how large its data files grow.
+    pub commit: CommitPolicy,
 }
 
 impl IngestConfig {
@@ -107,10 +109,21 @@ impl IngestService {
                 message: "must be at least 1".into(),
             });
         }
-        if cfg.http.max_concurrent_uploads == 0 {
+        if cfg.commit.data_file_mb == 0 {
             return Err(Error::Config {
-                flag: "--max-concurrent-uploads",
+                flag: "--data-file-mb",
                 message: "must be at least 1".into(),
+            });
+        }
+        if let Err((field, message)) = cfg.http.check() {
+            return Err(Error::Config {
+                flag: match field {
+                    "max_concurrent_uploads" => "--max-concurrent-uploads",
+                    "max_uploads_per_robot" => "--max-uploads-per-robot",
+                    "robot_uploads_per_minute" => "--robot-uploads-per-minute",
+                    _ => "--robot-upload-burst",
+                },
+                message,
             });
         }
         let tls = cfg.tls.as_ref().map(acceptor).transpose()?;
@@ -140,7 +153,12 @@ impl IngestService {
                 });
             }
             // Opening for append first removes what an interrupted commit left.
-            writer = Some(LeRobotWriter::append(&cfg.dataset, emb.writer_config())?);
+            let mut wcfg = emb.writer_config();
+            wcfg.data_file_size_mb = cfg.commit.data_file_mb;
+            let w = LeRobotWriter::append(&cfg.dataset, wcfg)?;
+            // So does the ledger: lines of an append whose commit a kill prevented.
+            crate::ledger::truncate_uncommitted(&cfg.dataset, w.committed_episodes())?;
+            writer = Some(w);
             let ds = LeRobotDataset::open(&cfg.dataset)?;
             for t in &ds.spec().tasks {
                 registry.task_mut(&t.instruction);
@@ -228,9 +246,10 @@ impl IngestService {
             limits: cfg.limits.clone(),
             registry: Arc::clone(&registry),
             writer,
-            ledger,
+            committed: ledger.episodes.iter().map(|e| e.id.clone()).collect(),
             record,
             episodes_per_task: cfg.episodes_per_task,
+            policy: cfg.commit.clone(),
         };
         let writer = std::thread::Builder::new()
             .name("stellar-ingest-writer".into())
@@ -255,6 +274,7 @@ impl IngestService {
             limits: cfg.limits.clone(),
             upload_slots: Arc::new(tokio::sync::Semaphore::new(cfg.http.max_concurrent_uploads)),
             buffered: Budget::new(cfg.http.max_buffered_bytes),
+            robots: RobotGates::new(&cfg.http),
             http: cfg.http.clone(),
         });
         Ok(Self {

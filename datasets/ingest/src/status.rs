@@ -18,6 +18,9 @@ pub struct RobotStatus {
     pub duplicates: usize,
     /// Uploads refused (bad recording, closed task, ...).
     pub rejected: usize,
+    /// Uploads refused with a 429 before their body was read: the robot had its most uploads
+    /// in progress, or sent them faster than its rate (not counted in `rejected`).
+    pub throttled: usize,
 }
 
 /// Whether a task still takes episodes.

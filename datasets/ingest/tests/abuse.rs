@@ -6,7 +6,8 @@
 //!   the limit is a 413, also before the body;
 //! - roles: a robot cannot close a task or end the stream (403, and the stream goes on), an
 //!   operator can; operators do not upload; a robot's status shows its own counters only;
-//! - bounds: uploads at once and buffered bytes (503 with `Retry-After`);
+//! - bounds: uploads at once and buffered bytes (503 with `Retry-After`); one robot's uploads
+//!   in progress and its request rate (429 with `Retry-After`), the others going on;
 //! - slow clients: headers never finished, a body that stalls (the connection closed, a 408),
 //!   and a shutdown that does not wait for them past its grace;
 //! - text: a 100,000-character task is a 422 naming the limit; an upload claiming another
@@ -16,46 +17,14 @@
 #![allow(clippy::unwrap_used)]
 
 mod common;
-use common::{Running, start};
+use common::{call, config, start, status_ok, wait_appended};
 
 use std::collections::BTreeMap;
-use std::io::{BufWriter, Read, Write};
+use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream};
-use std::path::Path;
 use std::time::{Duration, Instant};
 
-use stellar_ingest::tokens::hash_token;
-use stellar_ingest::{HttpLimits, IngestConfig};
-use stellar_mcap::RecordingLimits;
-
-const MS: u64 = 1_000_000;
-const T0: u64 = 1_700_000_000_000_000_000;
-
-fn config(dir: &Path, http: HttpLimits) -> IngestConfig {
-    std::fs::write(
-        dir.join("tokens.toml"),
-        format!(
-            "[robots]\nr1 = \"{}\"\nr2 = \"{}\"\n[operators]\nops = \"{}\"\n",
-            hash_token("tok-1"),
-            hash_token("tok-2"),
-            hash_token("tok-ops")
-        ),
-    )
-    .unwrap();
-    IngestConfig {
-        dataset: dir.join("dataset"),
-        spool: None,
-        tokens: dir.join("tokens.toml"),
-        bind: "127.0.0.1:0".parse().unwrap(),
-        tls: None,
-        episodes_per_task: None,
-        layout: common::joint_state_layout(),
-        fps: Some(20),
-        max_upload_bytes: 1 << 20,
-        limits: RecordingLimits::default(),
-        http,
-    }
-}
+use stellar_ingest::HttpLimits;
 
 /// Short timeouts, so that the slow-client cases take seconds.
 fn quick() -> HttpLimits {
@@ -65,51 +34,6 @@ fn quick() -> HttpLimits {
         shutdown_grace: Duration::from_secs(1),
         ..HttpLimits::default()
     }
-}
-
-fn agent() -> ureq::Agent {
-    ureq::Agent::config_builder()
-        .http_status_as_error(false)
-        .timeout_global(Some(Duration::from_secs(20)))
-        .build()
-        .into()
-}
-
-/// A request through ureq: (status, JSON body).
-fn call(
-    method: &str,
-    url: &str,
-    token: Option<&str>,
-    body: Option<&[u8]>,
-) -> (u16, serde_json::Value) {
-    let a = agent();
-    let mut resp = match (method, body) {
-        ("GET", _) => {
-            let mut r = a.get(url);
-            if let Some(t) = token {
-                r = r.header("Authorization", format!("Bearer {t}"));
-            }
-            r.call().unwrap()
-        }
-        (_, body) => {
-            let mut r = a.post(url);
-            if let Some(t) = token {
-                r = r.header("Authorization", format!("Bearer {t}"));
-            }
-            r.send(body.unwrap_or(b"")).unwrap()
-        }
-    };
-    let code = resp.status().as_u16();
-    let text = resp.body_mut().read_to_string().unwrap();
-    (
-        code,
-        serde_json::from_str(&text).unwrap_or(serde_json::Value::String(text)),
-    )
-}
-
-fn status_ok(server: &Running) {
-    let (code, body) = call("GET", &server.url("/v1/status"), Some("tok-ops"), None);
-    assert_eq!(code, 200, "{body}");
 }
 
 /// Opens a connection and sends `head` (request line and headers, as given).
@@ -179,70 +103,13 @@ fn closed_within(s: &mut TcpStream, within: Duration) -> bool {
 /// One episode as a robot records it: JointState state and command at 20 Hz for `frames`
 /// steps, the instruction (and any extra keys) in the `task` metadata record.
 fn recording(instruction: &str, frames: u64, extra: &[(&str, &str)]) -> Vec<u8> {
-    let mut out = std::io::Cursor::new(Vec::new());
-    {
-        let mut w = mcap::Writer::new(BufWriter::new(&mut out)).unwrap();
-        let schema = w
-            .add_schema(
-                "sensor_msgs/msg/JointState",
-                "ros2msg",
-                stellar_ros2::JOINT_STATE_DEFINITION.as_bytes(),
-            )
-            .unwrap();
-        let state = w
-            .add_channel(schema, "/joint_states", "cdr", &BTreeMap::new())
-            .unwrap();
-        let command = w
-            .add_channel(schema, "/joint_command", "cdr", &BTreeMap::new())
-            .unwrap();
-        for k in 0..frames {
-            let t = T0 + k * 50 * MS;
-            for (channel, name, value) in
-                [(state, "j1", k as f64 * 0.1), (command, "cmd", -(k as f64))]
-            {
-                let data = stellar_ros2::encode_joint_state(t, "", &[name.to_string()], &[value]);
-                w.write_to_known_channel(
-                    &mcap::records::MessageHeader {
-                        channel_id: channel,
-                        sequence: k as u32,
-                        log_time: t,
-                        publish_time: t,
-                    },
-                    &data,
-                )
-                .unwrap();
-            }
-        }
-        let mut task = BTreeMap::from([("instruction".to_string(), instruction.to_string())]);
-        for (k, v) in extra {
-            task.insert(k.to_string(), v.to_string());
-        }
-        w.write_metadata(&mcap::records::Metadata {
-            name: "task".into(),
-            metadata: task,
-        })
-        .unwrap();
-        w.finish().unwrap();
-    }
-    out.into_inner()
-}
-
-/// Waits until upload `id` is in the dataset; its episode index.
-fn wait_appended(server: &Running, id: &str) -> usize {
-    let started = Instant::now();
-    loop {
-        let (code, info) = call(
-            "GET",
-            &server.url(&format!("/v1/episodes/{id}")),
-            Some("tok-1"),
-            None,
-        );
-        if code == 200 && info["state"] == "appended" {
-            return info["episode_index"].as_u64().unwrap() as usize;
-        }
-        assert!(started.elapsed() < Duration::from_secs(30), "{id}: {info}");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    common::recording_of(
+        instruction,
+        &["j1".to_string()],
+        frames,
+        |k, _| (k as f64 * 0.1, -(k as f64)),
+        extra,
+    )
 }
 
 #[test]
@@ -456,6 +323,88 @@ fn uploads_at_once_and_buffered_bytes_are_bounded() {
     let mut third = raw(server.addr, &head(60_000));
     third.write_all(&vec![0; 60_000]).unwrap();
     assert_eq!(response(&mut third).0, 422, "the budget was given back");
+}
+
+#[test]
+fn one_robot_is_bounded_by_its_uploads_in_progress_and_its_rate_not_the_fleet() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(config(
+        dir.path(),
+        HttpLimits {
+            max_uploads_per_robot: 2,
+            robot_upload_burst: 4,
+            // One a minute: nothing refills while the test runs.
+            robot_uploads_per_minute: 1,
+            body_idle_timeout: Duration::from_secs(20),
+            ..quick()
+        },
+    ));
+    let head = |token: &str, len: usize| {
+        format!(
+            "POST /v1/episodes HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {token}\r\nContent-Length: {len}\r\n\r\n"
+        )
+    };
+    // Two bodies of r1 that trickle in hold its two places.
+    let mut slow: Vec<TcpStream> = (0..2)
+        .map(|_| {
+            let mut s = raw(server.addr, &head("tok-1", 50_000));
+            s.write_all(&[0; 100]).unwrap();
+            s
+        })
+        .collect();
+    std::thread::sleep(Duration::from_millis(300));
+    // Its third is a 429 before any of its body is sent.
+    let mut third = raw(server.addr, &head("tok-1", 10));
+    let (code, headers, body) = response(&mut third);
+    assert_eq!(code, 429, "{body}");
+    assert!(body.contains("max_uploads_per_robot"), "{body}");
+    assert_eq!(headers.get("retry-after").map(String::as_str), Some("2"));
+    // The rest of the fleet is not held up.
+    let (code, body) = call(
+        "POST",
+        &server.url("/v1/episodes"),
+        Some("tok-2"),
+        Some(&recording("Open the drawer.", 20, &[])),
+    );
+    assert_eq!(code, 201, "{body}");
+    // One body finished (no MCAP: a 422), r1 has a place again.
+    slow[0].write_all(&vec![0; 49_900]).unwrap();
+    assert_eq!(response(&mut slow[0]).0, 422);
+    let (code, body) = call(
+        "POST",
+        &server.url("/v1/episodes"),
+        Some("tok-1"),
+        Some(&recording("Open the drawer.", 21, &[])),
+    );
+    assert_eq!(code, 201, "{body}");
+    let (code, body) = call(
+        "POST",
+        &server.url("/v1/episodes"),
+        Some("tok-1"),
+        Some(&recording("Open the drawer.", 22, &[])),
+    );
+    assert_eq!(code, 201, "{body}");
+    // Its burst of 4 is spent (two slow bodies, two uploads; the 429 took none): a 429 saying
+    // when the next is taken, however small the request.
+    let mut over = raw(server.addr, &head("tok-1", 10));
+    let (code, headers, body) = response(&mut over);
+    assert_eq!(code, 429, "{body}");
+    assert!(body.contains("robot_uploads_per_minute"), "{body}");
+    let wait: u64 = headers["retry-after"].parse().unwrap();
+    assert!((1..=60).contains(&wait), "Retry-After {wait}");
+    // r2 still uploads; the service answers; the throttled requests are counted apart.
+    let (code, body) = call(
+        "POST",
+        &server.url("/v1/episodes"),
+        Some("tok-2"),
+        Some(&recording("Open the drawer.", 23, &[])),
+    );
+    assert_eq!(code, 201, "{body}");
+    let (_, st) = call("GET", &server.url("/v1/status"), Some("tok-ops"), None);
+    assert_eq!(st["robots"]["r1"]["throttled"], 2, "{st}");
+    assert_eq!(st["robots"]["r1"]["episodes"], 2, "{st}");
+    assert_eq!(st["robots"]["r2"]["throttled"], 0, "{st}");
+    drop(slow);
 }
 
 #[test]

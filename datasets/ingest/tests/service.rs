@@ -43,6 +43,7 @@ fn config(dir: &Path, tls: Option<TlsFiles>) -> IngestConfig {
         max_upload_bytes: 1 << 20,
         limits: RecordingLimits::default(),
         http: HttpLimits::default(),
+        commit: stellar_ingest::CommitPolicy::default(),
     }
 }
 

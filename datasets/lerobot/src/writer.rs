@@ -334,6 +334,12 @@ impl LeRobotWriter {
         self.pending.len()
     }
 
+    /// Files (data, and videos beside them) closed since the last commit because the data
+    /// file reached `data_file_size_mb`: complete files waiting for the next commit.
+    pub fn closed_data_files(&self) -> usize {
+        self.pending_files.len()
+    }
+
     /// Adds (or replaces) a file `meta/<name>` to publish with the next commit, atomically
     /// with the episodes (e.g. an exporter's report). `name` is a relative path inside
     /// `meta/` and must not name a file the writer owns.

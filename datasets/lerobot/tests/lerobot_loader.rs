@@ -5,61 +5,26 @@
 //! reader decodes. Without that environment the tests fail, saying why.
 
 mod common;
+mod loader;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use anyhow::{Context, Result, bail};
+use anyhow::Result;
 use common::*;
 use serde_json::Value;
 use stellar_data::{CRASH_ENV, Episode, Frame, Task};
 use stellar_lerobot::{CameraSpec, EncoderSettings, LeRobotDataset, LeRobotWriter, WriterConfig};
 use stellar_video::pattern::pattern;
 
-fn manifest_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
 /// The python of the LeRobot environment, created on first use.
 fn lerobot_python() -> Result<PathBuf> {
-    let script = manifest_dir().join("../../scripts/lerobot-env.sh");
-    let out = Command::new("bash")
-        .arg(&script)
-        .output()
-        .with_context(|| format!("running {}", script.display()))?;
-    if !out.status.success() {
-        bail!(
-            "{} failed (LeRobot's loader is needed for this test):\n{}",
-            script.display(),
-            String::from_utf8_lossy(&out.stderr)
-        );
-    }
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let py = PathBuf::from(stdout.lines().last().unwrap_or_default().trim());
-    if !py.is_file() {
-        bail!("{} printed no python path: {stdout:?}", script.display());
-    }
-    Ok(py)
+    loader::lerobot_python().map_err(anyhow::Error::msg)
 }
 
 /// What LeRobot's loader reports for the dataset at `root` (`python/check_lerobot.py`).
 fn lerobot_view(py: &Path, root: &Path) -> Result<Value> {
-    let script = manifest_dir().join("python/check_lerobot.py");
-    let out = Command::new(py)
-        .arg(&script)
-        .arg(root)
-        .output()
-        .context("running check_lerobot.py")?;
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    if !out.status.success() {
-        bail!(
-            "LeRobot's loader failed on {}:\n{stdout}\n{}",
-            root.display(),
-            String::from_utf8_lossy(&out.stderr)
-        );
-    }
-    serde_json::from_str(stdout.lines().last().unwrap_or_default())
-        .with_context(|| format!("check_lerobot.py output: {stdout}"))
+    loader::lerobot_view(py, root).map_err(anyhow::Error::msg)
 }
 
 fn floats(v: &Value) -> Vec<f32> {

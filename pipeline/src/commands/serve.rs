@@ -14,7 +14,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use stellar_ingest::{
-    HttpLimits, IngestConfig, IngestService, LearnerHook, LearnerStatus, TlsFiles,
+    CommitPolicy, HttpLimits, IngestConfig, IngestService, LearnerHook, LearnerStatus, TlsFiles,
 };
 use stellar_mcap::{InstructionSource, RecordingLayout, RecordingLimits};
 
@@ -98,8 +98,8 @@ pub struct ServeArgs {
     pub rerun: Option<String>,
 }
 
-/// `stellar serve`'s bounds on what clients send (boxed in [`ServeArgs`]: the command enum
-/// stays small).
+/// `stellar serve`'s bounds on what clients send, and on the dataset's files (boxed in
+/// [`ServeArgs`]: the command enum stays small).
 #[derive(Debug, clap::Args)]
 pub struct ServeLimitArgs {
     /// Largest upload accepted, in MiB.
@@ -115,6 +115,28 @@ pub struct ServeLimitArgs {
     /// Longest recording accepted, in seconds (longer ones are refused, 422).
     #[arg(long, default_value_t = RecordingLimits::default().max_duration_ns / 1_000_000_000)]
     pub max_episode_seconds: u64,
+    /// Uploads one robot may have in progress at once; more are answered 429 with
+    /// Retry-After.
+    #[arg(long, default_value_t = HttpLimits::default().max_uploads_per_robot)]
+    pub max_uploads_per_robot: usize,
+    /// Upload requests one robot may send a minute, sustained; more are answered 429 with
+    /// Retry-After (the seconds until the next is taken).
+    #[arg(long, default_value_t = HttpLimits::default().robot_uploads_per_minute)]
+    pub robot_uploads_per_minute: u32,
+    /// Upload requests one robot may send at once above its sustained rate.
+    #[arg(long, default_value_t = HttpLimits::default().robot_upload_burst)]
+    pub robot_upload_burst: u32,
+    /// A data file of the dataset is closed once it passes this many MiB (LeRobot's
+    /// `data_files_size_in_mb`).
+    #[arg(long, default_value_t = CommitPolicy::default().data_file_mb)]
+    pub data_file_mb: usize,
+    /// Appends are committed to the dataset once no upload has arrived for this many
+    /// milliseconds (or a task closes, or a data file is full).
+    #[arg(long, default_value_t = CommitPolicy::default().idle.as_millis() as u64)]
+    pub commit_idle_ms: u64,
+    /// The longest, in seconds, an accepted upload waits (spooled) for its batch's commit.
+    #[arg(long, default_value_t = CommitPolicy::default().max_delay.as_secs())]
+    pub commit_max_delay_s: u64,
 }
 
 impl ServeArgs {
@@ -159,7 +181,15 @@ impl ServeArgs {
             http: HttpLimits {
                 max_concurrent_uploads: self.limits.max_concurrent_uploads,
                 max_buffered_bytes: self.limits.max_buffered_mb.saturating_mul(1 << 20),
+                max_uploads_per_robot: self.limits.max_uploads_per_robot,
+                robot_uploads_per_minute: self.limits.robot_uploads_per_minute,
+                robot_upload_burst: self.limits.robot_upload_burst,
                 ..HttpLimits::default()
+            },
+            commit: CommitPolicy {
+                data_file_mb: self.limits.data_file_mb,
+                idle: Duration::from_millis(self.limits.commit_idle_ms),
+                max_delay: Duration::from_secs(self.limits.commit_max_delay_s),
             },
         }
     }
