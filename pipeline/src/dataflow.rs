@@ -31,11 +31,12 @@ use stellar_memovb::{FitKnowledge, KnowledgeStreams, KnowledgeUpdate, Summarized
 use stellar_policy::{PolicyConfig, TextEncoder};
 use stellar_replay::{Replay, ReplayBuffer, ReplayStage};
 use stellar_trainer::{EncodeLatents, TaskDone, Train, TrainStage, TrainerConfig};
+use timely::communication::WorkerGuards;
 use timely::container::CapacityContainerBuilder;
 use timely::dataflow::operators::capture::{Capture, Event};
 use timely::dataflow::operators::vec::Map;
 use timely::dataflow::operators::{Concat, ConnectLoop, Feedback, Input, Inspect, Probe};
-use timely::dataflow::{InputHandle, ProbeHandle};
+use timely::dataflow::{InputHandle, ProbeHandle, Scope};
 use timely::progress::Stamp;
 
 use crate::checkpoint::Resume;
@@ -43,7 +44,7 @@ use crate::cluster::Cluster;
 use crate::error::StageError;
 use crate::feed::TaskFeed;
 use crate::feeder::feed_tasks;
-use crate::learner::{empty_space, knowledge_state, learner_state};
+use crate::learner::{LearnerState, empty_space, knowledge_state, learner_state};
 use crate::sinks::{Sinks, checkpoint_sink, rerun_sink};
 
 /// One learning stage's outcome: the row of R after learning `task`.
@@ -127,16 +128,7 @@ where
     let done_before = done_before_of(&spec);
     let first = done_before.len();
     let done_before_w = done_before.clone();
-    let (done_tx, done_rx) = mpsc::channel();
-    let (fail_tx, fail_rx) = mpsc::channel();
-    let (skip_tx, skip_rx) = mpsc::channel();
-    let (summarized_tx, summarized_rx) = mpsc::channel();
-    let (done_tx, fail_tx, skip_tx, summarized_tx) = (
-        Mutex::new(done_tx),
-        Mutex::new(fail_tx),
-        Mutex::new(skip_tx),
-        Mutex::new(summarized_tx),
-    );
+    let (senders, receivers) = captures();
     // Raised by the first failure (or by `spec.stop`): the feeders stop reading, and `train`
     // abandons its task instead of waiting for a reply that will not come.
     let halt = Arc::new(AtomicBool::new(false));
@@ -145,15 +137,7 @@ where
         let index = worker.index();
         let peers = worker.peers();
         let halt = Arc::clone(&halt);
-        let (done_tx, fail_tx, skip_tx, summarized_tx) = (
-            done_tx.lock().map(|t| t.clone()),
-            fail_tx.lock().map(|t| t.clone()),
-            skip_tx.lock().map(|t| t.clone()),
-            summarized_tx.lock().map(|t| t.clone()),
-        );
-        let (Ok(done_tx), Ok(fail_tx), Ok(skip_tx), Ok(summarized_tx)) =
-            (done_tx, fail_tx, skip_tx, summarized_tx)
-        else {
+        let Some(tx) = senders.for_worker() else {
             return;
         };
         // The learner's state lives on worker 0; the other workers' stages stay empty. Every
@@ -164,7 +148,7 @@ where
                 Ok(s) => Some(s),
                 Err(e) => {
                     halt.store(true, Ordering::SeqCst);
-                    let _ = fail_tx.send(Event::Messages(
+                    let _ = tx.fail.send(Event::Messages(
                         Stamp::from_elem(task_round(first, 0)),
                         vec![StageError::setup(e)],
                     ));
@@ -178,85 +162,15 @@ where
             InputHandle::<TaskRound, CapacityContainerBuilder<Vec<Episode>>>::new();
         let mut tasks_in = InputHandle::<TaskRound, CapacityContainerBuilder<Vec<Task>>>::new();
         let probe = ProbeHandle::new();
-        let halt_w = Arc::clone(&halt);
         worker.dataflow::<TaskRound, _, _>(|scope| {
-            let (model, space, buffer, components, resume) = match state {
-                Some(s) => (Some(s.model), s.space, s.replay, s.components, s.resume),
-                None => (None, None, ReplayBuffer::default(), None, None),
+            let graph = Graph {
+                spec: &spec,
+                sinks: &sinks,
+                done_before: &done_before_w,
+                halt: &halt,
+                index,
             };
-            // What the checkpoint sink holds of the knowledge space before the first update.
-            let initial_knowledge = space.as_ref().map(knowledge_state);
-            let knowledge = spec.space.is_some();
-            let (samples, rejected) = scope.input_from(&mut episodes_in).encode(spec.chunk);
-            let replay = samples.replay(
-                scope.input_from(&mut tasks_in),
-                ReplayStage {
-                    buffer,
-                    schedule: spec.trainer.schedule,
-                    knowledge,
-                    seed: spec.trainer.seed,
-                },
-            );
-            let (updates_handle, updates_back) = scope.feedback::<Vec<KnowledgeUpdate>>(1);
-            let (rows_handle, rows_back) = scope.feedback::<Vec<EvalRow>>(1);
-            let train = replay.plans.train(
-                updates_back,
-                rows_back,
-                TrainStage {
-                    model,
-                    cfg: spec.trainer,
-                    knowledge,
-                    seen: done_before_w.iter().map(|s| s.task.clone()).collect(),
-                    evaluate_on: spec.evaluate_on.clone(),
-                    components,
-                    inspect: spec.inspect,
-                    stop: Arc::clone(&halt),
-                    resume,
-                },
-            );
-            let (latents, latent_failures) = train
-                .latents
-                .encode_latents(spec.space == Some(SpaceKind::TasksAndSkills));
-            let space = match space {
-                Some(s) => s,
-                None => empty_space(&spec),
-            };
-            let KnowledgeStreams {
-                updates,
-                failures: knowledge_failures,
-                summarized,
-            } = latents.fit_knowledge(space);
-            summarized.capture_into(summarized_tx);
-            updates.clone().connect_loop(updates_handle);
-            let (rows, eval_failures) = train.evaluations.evaluate(EvalStage {
-                scorer: if index == 0 { (spec.scorer)() } else { None },
-                on_task: sinks.progress.eval_callback(),
-            });
-            rows.clone().connect_loop(rows_handle);
-            rerun_sink(&sinks, &train.steps, &updates, &train.done, &rows);
-            sinks.progress.steps_sink(&train.steps);
-            let checkpointed = checkpoint_sink(
-                &sinks,
-                &done_before_w,
-                initial_knowledge,
-                (&train.done, &train.checkpoints, &train.steps),
-                &replay.saved,
-                &updates,
-            );
-            let failures = replay
-                .failures
-                .map(StageError::from)
-                .concat(train.failures.map(StageError::from))
-                .concat(latent_failures.map(StageError::from))
-                .concat(knowledge_failures.map(StageError::from))
-                .concat(eval_failures.map(StageError::from))
-                .concat(checkpointed.failures);
-            failures
-                .inspect(move |_| halt_w.store(true, Ordering::SeqCst))
-                .capture_into(fail_tx);
-            rejected.capture_into(skip_tx);
-            train.done.capture_into(done_tx);
-            checkpointed.done.probe_with(&probe);
+            graph.build(scope, state, tx, (&mut episodes_in, &mut tasks_in), &probe);
         });
         feed_tasks(
             worker,
@@ -271,8 +185,237 @@ where
         );
     })
     .map_err(|e| anyhow::anyhow!("starting timely: {e}"))?;
-    // Dropping the guards joins timely's network threads, which panic when a process of the
-    // cluster went away: that becomes an error (the last checkpoint stands).
+    join_workers(guards, cluster)?;
+    Ok(receivers.outcome(done_before))
+}
+
+/// What a captured stream sends out of the workers.
+type Captured<D> = Event<TaskRound, Vec<D>>;
+
+/// The channels the captured streams leave the workers through, shared by the workers.
+struct Senders {
+    done: Mutex<mpsc::Sender<Captured<TaskDone>>>,
+    fail: Mutex<mpsc::Sender<Captured<StageError>>>,
+    skip: Mutex<mpsc::Sender<Captured<Rejected>>>,
+    summarized: Mutex<mpsc::Sender<Captured<Summarized>>>,
+}
+
+/// One worker's own senders.
+struct WorkerSenders {
+    done: mpsc::Sender<Captured<TaskDone>>,
+    fail: mpsc::Sender<Captured<StageError>>,
+    skip: mpsc::Sender<Captured<Rejected>>,
+    summarized: mpsc::Sender<Captured<Summarized>>,
+}
+
+/// Where the captured streams arrive, read once the workers have finished.
+struct Receivers {
+    done: mpsc::Receiver<Captured<TaskDone>>,
+    fail: mpsc::Receiver<Captured<StageError>>,
+    skip: mpsc::Receiver<Captured<Rejected>>,
+    summarized: mpsc::Receiver<Captured<Summarized>>,
+}
+
+/// The channels of a run's captures.
+fn captures() -> (Senders, Receivers) {
+    let (done_tx, done) = mpsc::channel();
+    let (fail_tx, fail) = mpsc::channel();
+    let (skip_tx, skip) = mpsc::channel();
+    let (summarized_tx, summarized) = mpsc::channel();
+    (
+        Senders {
+            done: Mutex::new(done_tx),
+            fail: Mutex::new(fail_tx),
+            skip: Mutex::new(skip_tx),
+            summarized: Mutex::new(summarized_tx),
+        },
+        Receivers {
+            done,
+            fail,
+            skip,
+            summarized,
+        },
+    )
+}
+
+impl Senders {
+    /// A worker's clones of the senders (None when a lock is poisoned).
+    fn for_worker(&self) -> Option<WorkerSenders> {
+        let (done, fail, skip, summarized) = (
+            self.done.lock().map(|t| t.clone()),
+            self.fail.lock().map(|t| t.clone()),
+            self.skip.lock().map(|t| t.clone()),
+            self.summarized.lock().map(|t| t.clone()),
+        );
+        let (Ok(done), Ok(fail), Ok(skip), Ok(summarized)) = (done, fail, skip, summarized) else {
+            return None;
+        };
+        Some(WorkerSenders {
+            done,
+            fail,
+            skip,
+            summarized,
+        })
+    }
+}
+
+impl Receivers {
+    /// The run's outcome from what the workers captured: the stages before it and its own,
+    /// the first failure, the skipped episodes and the summaries by worker.
+    fn outcome(self, done_before: Vec<StageResult>) -> RunOutcome {
+        let mut done: Vec<TaskDone> = messages(&self.done).into_iter().map(|(_, d)| d).collect();
+        done.sort_by_key(|d| d.stage);
+        let mut stages = done_before;
+        stages.extend(done.iter().map(|d| StageResult {
+            stage: d.stage,
+            task: d.task.clone(),
+            row: d.row.row.clone(),
+            samples: d.row.samples.clone(),
+        }));
+        let failure = messages(&self.fail)
+            .into_iter()
+            .min_by_key(|(t, _)| *t)
+            .map(|(_, f)| f);
+        let skipped = messages(&self.skip).into_iter().map(|(_, s)| s).collect();
+        let mut summarized: BTreeMap<usize, Summarized> = BTreeMap::new();
+        for (_, s) in messages(&self.summarized) {
+            let total = summarized.entry(s.worker).or_insert(Summarized {
+                worker: s.worker,
+                slices: 0,
+                points: 0,
+            });
+            total.slices += s.slices;
+            total.points += s.points;
+        }
+        RunOutcome {
+            stages,
+            done,
+            skipped,
+            failure,
+            summarized,
+        }
+    }
+}
+
+/// What every worker builds its graph from.
+struct Graph<'a, E> {
+    spec: &'a RunSpec<E>,
+    sinks: &'a Arc<Sinks>,
+    /// The stages the checkpoint holds.
+    done_before: &'a [StageResult],
+    halt: &'a Arc<AtomicBool>,
+    /// This worker's index.
+    index: usize,
+}
+
+/// The inputs a worker's feeder fills: episodes and the tasks they belong to.
+type GraphInputs<'a> = (
+    &'a mut InputHandle<TaskRound, CapacityContainerBuilder<Vec<Episode>>>,
+    &'a mut InputHandle<TaskRound, CapacityContainerBuilder<Vec<Task>>>,
+);
+
+impl<E: TextEncoder + 'static> Graph<'_, E> {
+    /// The design card in `scope`: encode, replay, train with its two feedback edges (the
+    /// knowledge snapshots and the rows of R), latent, knowledge, evaluate, the sinks and the
+    /// captures; `state` is the learner's on worker 0 (None elsewhere, or when it could not be
+    /// set up). `probe` follows the written checkpoints.
+    fn build<'s>(
+        &self,
+        scope: Scope<'s, TaskRound>,
+        state: Option<LearnerState<E>>,
+        tx: WorkerSenders,
+        (episodes_in, tasks_in): GraphInputs<'_>,
+        probe: &ProbeHandle<TaskRound>,
+    ) {
+        let spec = self.spec;
+        let (model, space, buffer, components, resume) = match state {
+            Some(s) => (Some(s.model), s.space, s.replay, s.components, s.resume),
+            None => (None, None, ReplayBuffer::default(), None, None),
+        };
+        // What the checkpoint sink holds of the knowledge space before the first update.
+        let initial_knowledge = space.as_ref().map(knowledge_state);
+        let knowledge = spec.space.is_some();
+        let (samples, rejected) = scope.input_from(episodes_in).encode(spec.chunk);
+        let replay = samples.replay(
+            scope.input_from(tasks_in),
+            ReplayStage {
+                buffer,
+                schedule: spec.trainer.schedule,
+                knowledge,
+                seed: spec.trainer.seed,
+            },
+        );
+        let (updates_handle, updates_back) = scope.feedback::<Vec<KnowledgeUpdate>>(1);
+        let (rows_handle, rows_back) = scope.feedback::<Vec<EvalRow>>(1);
+        let train = replay.plans.train(
+            updates_back,
+            rows_back,
+            TrainStage {
+                model,
+                cfg: spec.trainer,
+                knowledge,
+                seen: self.done_before.iter().map(|s| s.task.clone()).collect(),
+                evaluate_on: spec.evaluate_on.clone(),
+                components,
+                inspect: spec.inspect,
+                stop: Arc::clone(self.halt),
+                resume,
+            },
+        );
+        let (latents, latent_failures) = train
+            .latents
+            .encode_latents(spec.space == Some(SpaceKind::TasksAndSkills));
+        let space = match space {
+            Some(s) => s,
+            None => empty_space(spec),
+        };
+        let KnowledgeStreams {
+            updates,
+            failures: knowledge_failures,
+            summarized,
+        } = latents.fit_knowledge(space);
+        summarized.capture_into(tx.summarized);
+        updates.clone().connect_loop(updates_handle);
+        let (rows, eval_failures) = train.evaluations.evaluate(EvalStage {
+            scorer: if self.index == 0 {
+                (spec.scorer)()
+            } else {
+                None
+            },
+            on_task: self.sinks.progress.eval_callback(),
+        });
+        rows.clone().connect_loop(rows_handle);
+        rerun_sink(self.sinks, &train.steps, &updates, &train.done, &rows);
+        self.sinks.progress.steps_sink(&train.steps);
+        let checkpointed = checkpoint_sink(
+            self.sinks,
+            self.done_before,
+            initial_knowledge,
+            (&train.done, &train.checkpoints, &train.steps),
+            &replay.saved,
+            &updates,
+        );
+        let failures = replay
+            .failures
+            .map(StageError::from)
+            .concat(train.failures.map(StageError::from))
+            .concat(latent_failures.map(StageError::from))
+            .concat(knowledge_failures.map(StageError::from))
+            .concat(eval_failures.map(StageError::from))
+            .concat(checkpointed.failures);
+        let halt = Arc::clone(self.halt);
+        failures
+            .inspect(move |_| halt.store(true, Ordering::SeqCst))
+            .capture_into(tx.fail);
+        rejected.capture_into(tx.skip);
+        train.done.capture_into(tx.done);
+        checkpointed.done.probe_with(probe);
+    }
+}
+
+/// Joins the workers. Dropping the guards joins timely's network threads, which panic when a
+/// process of the cluster went away: that becomes an error (the last checkpoint stands).
+fn join_workers(guards: WorkerGuards<()>, cluster: &Cluster) -> anyhow::Result<()> {
     let joined = std::panic::catch_unwind(std::panic::AssertUnwindSafe(move || {
         guards
             .join()
@@ -280,7 +423,7 @@ where
             .collect::<Result<Vec<()>, String>>()
     }));
     match joined {
-        Ok(Ok(_)) => {}
+        Ok(Ok(_)) => Ok(()),
         Ok(Err(e)) => anyhow::bail!("a timely worker failed: {e}"),
         Err(_) if cluster.processes() > 1 => anyhow::bail!(
             "the timely cluster lost a process (a peer exited or its connection closed); the \
@@ -289,37 +432,6 @@ where
         ),
         Err(_) => anyhow::bail!("a timely worker panicked"),
     }
-    let mut done: Vec<TaskDone> = messages(&done_rx).into_iter().map(|(_, d)| d).collect();
-    done.sort_by_key(|d| d.stage);
-    let mut stages = done_before;
-    stages.extend(done.iter().map(|d| StageResult {
-        stage: d.stage,
-        task: d.task.clone(),
-        row: d.row.row.clone(),
-        samples: d.row.samples.clone(),
-    }));
-    let failure = messages(&fail_rx)
-        .into_iter()
-        .min_by_key(|(t, _)| *t)
-        .map(|(_, f)| f);
-    let skipped = messages(&skip_rx).into_iter().map(|(_, s)| s).collect();
-    let mut summarized: BTreeMap<usize, Summarized> = BTreeMap::new();
-    for (_, s) in messages(&summarized_rx) {
-        let total = summarized.entry(s.worker).or_insert(Summarized {
-            worker: s.worker,
-            slices: 0,
-            points: 0,
-        });
-        total.slices += s.slices;
-        total.points += s.points;
-    }
-    Ok(RunOutcome {
-        stages,
-        done,
-        skipped,
-        failure,
-        summarized,
-    })
 }
 
 /// The records a captured stream delivered, with their times (the workers have finished).

@@ -7,20 +7,23 @@ use std::time::Instant;
 use indicatif::MultiProgress;
 use stellar_data::Task;
 use stellar_eval::{EvalMode, OfflineScorer, Scorer, SimScorer};
+use stellar_knowledge::{KnowledgeConfig, SpaceKind};
 use stellar_lerobot::LeRobotDataset;
+use stellar_policy::PolicyConfig;
 use stellar_report::{
-    ClMetrics, LossLog, Measure, MetricIntervals, MetricSummary, RunSamples, SuccessMatrix,
-    bootstrap_metrics, differences_markdown, matrix_markdown, metrics_csv, metrics_markdown,
-    paired_difference, plot_losses, plot_metric_bars, plot_run, read_losses, write_csv,
+    ClMetrics, Comparison, LossLog, Measure, MetricIntervals, MetricSummary, RunSamples,
+    SuccessMatrix, bootstrap_metrics, compare, differences_markdown, matrix_markdown,
+    metric_bars_title, metrics_csv, metrics_markdown, plot_losses, plot_metric_bars, plot_run,
+    read_losses, write_csv,
 };
 use stellar_rerun::SinkTarget;
 use stellar_sim::{SimBackend, SimClient};
-use stellar_trainer::{TaskLog, space_kind};
+use stellar_trainer::{TaskDone, TaskLog, TrainerConfig, space_kind};
 
-use crate::checkpoint::{Checkpointer, RunIdentity, run_dir};
+use crate::checkpoint::{Checkpointer, Resume, RunIdentity, run_dir};
 use crate::cluster::Cluster;
 use crate::config::{StellarConfig, Variant};
-use crate::dataflow::{RunOutcome, RunSpec, ScorerFactory, run_continual};
+use crate::dataflow::{RunOutcome, RunSpec, ScorerFactory, StageResult, run_continual};
 use crate::feed::{DatasetTasks, FollowDataset, PooledTasks, held_out_episodes, task_split};
 use crate::rerun_log::{INSPECTED_SAMPLES, RunLog, SharedRunLog, run_target, with_log};
 use crate::setup::{
@@ -138,6 +141,17 @@ pub struct TaskRecord {
     pub eval_time: std::time::Duration,
 }
 
+impl TaskRecord {
+    /// The record of a task this run learned.
+    fn of(d: TaskDone) -> Self {
+        Self {
+            task: d.task,
+            log: d.log,
+            eval_time: d.row.took,
+        }
+    }
+}
+
 /// Where a run starts and what it reads.
 #[derive(Debug, Clone)]
 pub enum Start {
@@ -193,91 +207,315 @@ pub fn run_one(
     rerun: Option<&SinkTarget>,
 ) -> anyhow::Result<Option<RunResult>> {
     let started = Instant::now();
-    if cfg.train.torch_threads > 0 {
-        tch::set_num_threads(cfg.train.torch_threads as i32);
-    }
-    let multitask = cfg.variant == Variant::Multitask;
-    if multitask && exp.follow.is_some() {
-        anyhow::bail!(
-            "the multitask bound needs every task at once; it cannot follow an open stream \
-             (run it on the finished dataset without --follow)"
-        );
-    }
-    let ds = if exp.follow.is_some() {
-        match wait_for_dataset(&exp.dataset, &exp.stop, bars)? {
-            Some(ds) => ds,
-            None => return Ok(None),
-        }
-    } else {
-        LeRobotDataset::open(&exp.dataset)?
+    let Some(setup) = RunSetup::prepare(cfg, exp, tasks, bars)? else {
+        return Ok(None);
     };
-    let data = data_spec(ds.spec())?;
-    // An open stream decides `--eval auto` on the tasks there once the dataset exists.
-    let known_tasks = ds.spec().tasks.clone();
-    drop(ds);
-    let cameras: Vec<String> = data.cameras.iter().map(|c| c.name.clone()).collect();
-    let image_size = data
-        .cameras
-        .first()
-        .map_or([64, 64], |c| [c.height as usize, c.width as usize]);
-    let policy_cfg = policy_config(cfg, data);
-    let knowledge_cfg = knowledge_config(cfg);
-    // The multitask bound trains once on every task pooled, as long as the continual run.
-    let trainer_cfg = if multitask {
-        multitask_schedule(trainer_config(cfg), tasks.len())
-    } else {
-        trainer_config(cfg)
-    };
-    let space = space_kind(policy_cfg.variant);
-    trainer_cfg
-        .schedule
-        .validate(space.is_some())
-        .map_err(|e| anyhow::anyhow!("{}: {e}", exp.config_origin))?;
-    let label = format!("{} s{}", cfg.variant.label(), cfg.seed);
     let identity = if exp.follow.is_some() {
         RunIdentity::stream(cfg, &exp.dataset)?
     } else {
         RunIdentity::new(cfg, &exp.dataset, tasks)?
     };
+    // An open stream decides `--eval auto` on the tasks there once the dataset exists.
     let decided_on = if exp.follow.is_some() {
-        &known_tasks
+        &setup.known_tasks
     } else {
         tasks
     };
-    let (mode, measure) = evaluation(cfg, decided_on)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", exp.dataset.display()))?;
-    let eval_note = (cfg.eval.mode == EvalMode::Auto && mode == EvalMode::Offline)
-        .then(|| stellar_sim::why_no_backend(decided_on))
-        .flatten();
-    if exp.follow.is_some() && exp.cluster.processes() > 1 && cfg.eval.mode == EvalMode::Auto {
-        // `auto` looks at the tasks there when each process starts, which can differ.
-        anyhow::bail!(
-            "{}: a cluster following an open stream needs an explicit evaluation mode on every \
-             process (--eval sim, offline or none), not auto",
-            exp.config_origin
-        );
-    }
+    let eval = EvalChoice::decide(cfg, exp, decided_on)?;
     let checkpoints = Checkpointer::new(
         run_dir(&exp.out, cfg.variant.slug(), cfg.seed),
         identity,
         // An open stream's learned tasks are the dataset's first ones, all there by now.
         if exp.follow.is_some() {
-            known_tasks.clone()
+            setup.known_tasks.clone()
         } else {
             tasks.to_vec()
         },
     )
-    .with_measure(measure);
+    .with_measure(eval.measure);
     let lead = exp.cluster.leads();
-    // A peer process starts wherever worker 0 (in process 0) says the stream starts.
-    let resume_from = match start {
+    let resume_from = resume_point(start, &checkpoints, lead)?;
+    say_start(
+        bars,
+        &setup.label,
+        exp,
+        start,
+        resume_from.as_ref(),
+        tasks,
+        &checkpoints,
+    );
+    let steps_per_task = setup.trainer.schedule.steps_per_task;
+    let run_log = open_recording(
+        rerun.filter(|_| lead),
+        &setup.label,
+        tasks,
+        steps_per_task,
+        eval.measure,
+        resume_from.as_ref(),
+        bars,
+    );
+    let done = resume_from
+        .as_ref()
+        .map(|r| r.stages.clone())
+        .unwrap_or_default();
+    let holdout = (eval.mode == EvalMode::Offline).then_some(cfg.eval.holdout);
+    check_holdout(exp, tasks, holdout)?;
+    let backend = sim_backend(decided_on);
+    let scorer = scorer_factory(cfg, exp, &setup, &eval, backend, decided_on, lead);
+    if lead {
+        say(bars, eval.line(&setup.label, backend));
+    }
+    let loss_log = exp.out.join(format!(
+        "losses_{}_seed{}.csv",
+        cfg.variant.slug(),
+        cfg.seed
+    ));
+    let losses = if lead {
+        Some(Mutex::new(open_loss_log(
+            &loss_log,
+            start,
+            resume_from.as_ref(),
+        )?))
+    } else {
+        None
+    };
+    let multitask = setup.multitask;
+    let spec = Arc::new(RunSpec {
+        chunk: cfg.model.chunk as usize,
+        policy: setup.policy,
+        knowledge: setup.knowledge,
+        space: setup.space,
+        trainer: setup.trainer,
+        evaluate_on: multitask.then(|| tasks.to_vec()),
+        restore: resume_from,
+        inspect: if run_log.is_some() {
+            INSPECTED_SAMPLES
+        } else {
+            0
+        },
+        text: Box::new(|| {
+            Ok(stellar_policy::MiniLm::from_dir(
+                &stellar_policy::text::minilm_model_dir()?,
+                tch::Device::Cpu,
+            )?)
+        }),
+        scorer,
+        stop: Arc::clone(&exp.stop),
+    });
+    let sinks = Arc::new(Sinks {
+        // The multitask bound has one pooled stage and no task boundary to resume at.
+        checkpoints: (!multitask && lead).then_some(checkpoints),
+        rerun: run_log.clone(),
+        losses,
+        progress: Progress {
+            bars: bars.clone(),
+            label: setup.label.clone(),
+            steps_per_task,
+            measure: eval.measure,
+        },
+    });
+    let outcome = run_graph(spec, sinks, exp, tasks, multitask, holdout, done)?;
+    close_run_log(run_log, bars);
+    if lead {
+        plot_loss_log(&loss_log, steps_per_task, &setup.label, bars);
+    }
+    if !lead {
+        say(
+            bars,
+            format!("{}: process {} done", setup.label, exp.cluster.process),
+        );
+        return Ok(None);
+    }
+    report_outcome(&setup.label, exp, &outcome, bars)?;
+    if outcome.stages.is_empty() {
+        return Ok(None);
+    }
+    let learned = RunLearned::of(&outcome, exp, tasks, multitask, eval.measure, &setup.label)?;
+    Ok(Some(RunResult {
+        variant: cfg.variant,
+        seed: cfg.seed,
+        metrics: ClMetrics::from_matrix(&learned.matrix),
+        matrix: learned.matrix,
+        samples: learned.samples,
+        records: outcome.done.into_iter().map(TaskRecord::of).collect(),
+        seconds: started.elapsed().as_secs_f64(),
+        eval_note: eval.note,
+    }))
+}
+
+/// With offline evaluation of a fixed task list, every task must keep episodes to learn from:
+/// refused now, naming the task.
+fn check_holdout(exp: &Experiment, tasks: &[Task], holdout: Option<f64>) -> anyhow::Result<()> {
+    if let Some(fraction) = holdout
+        && exp.follow.is_none()
+    {
+        let ds = LeRobotDataset::open(&exp.dataset)?;
+        for task in tasks {
+            task_split(&ds, task, None, Some(fraction))?;
+        }
+    }
+    Ok(())
+}
+
+/// What a run is built from once its dataset is open: the networks, the knowledge space and
+/// the trainer's schedule for the dataset's layout and the variant.
+struct RunSetup {
+    /// Whether the variant is the multitask bound (every task pooled in one stage).
+    multitask: bool,
+    /// The dataset's tasks when it was opened (an open stream's so far).
+    known_tasks: Vec<Task>,
+    /// The dataset's cameras, by name (what the simulator renders).
+    cameras: Vec<String>,
+    /// Their height and width (64x64 without cameras).
+    image_size: [usize; 2],
+    policy: PolicyConfig,
+    knowledge: KnowledgeConfig,
+    trainer: TrainerConfig,
+    space: Option<SpaceKind>,
+    /// The run's label (`T-Stellar s0`).
+    label: String,
+}
+
+impl RunSetup {
+    /// Sets torch's threads, opens the dataset (waiting for an open stream's first task; None
+    /// when stopped meanwhile) and derives the stages' configurations from it.
+    fn prepare(
+        cfg: &StellarConfig,
+        exp: &Experiment,
+        tasks: &[Task],
+        bars: &MultiProgress,
+    ) -> anyhow::Result<Option<Self>> {
+        if cfg.train.torch_threads > 0 {
+            tch::set_num_threads(cfg.train.torch_threads as i32);
+        }
+        let multitask = cfg.variant == Variant::Multitask;
+        if multitask && exp.follow.is_some() {
+            anyhow::bail!(
+                "the multitask bound needs every task at once; it cannot follow an open stream \
+                 (run it on the finished dataset without --follow)"
+            );
+        }
+        let ds = if exp.follow.is_some() {
+            match wait_for_dataset(&exp.dataset, &exp.stop, bars)? {
+                Some(ds) => ds,
+                None => return Ok(None),
+            }
+        } else {
+            LeRobotDataset::open(&exp.dataset)?
+        };
+        let data = data_spec(ds.spec())?;
+        let known_tasks = ds.spec().tasks.clone();
+        drop(ds);
+        let cameras: Vec<String> = data.cameras.iter().map(|c| c.name.clone()).collect();
+        let image_size = data
+            .cameras
+            .first()
+            .map_or([64, 64], |c| [c.height as usize, c.width as usize]);
+        let policy = policy_config(cfg, data);
+        let knowledge = knowledge_config(cfg);
+        // The multitask bound trains once on every task pooled, as long as the continual run.
+        let trainer = if multitask {
+            multitask_schedule(trainer_config(cfg), tasks.len())
+        } else {
+            trainer_config(cfg)
+        };
+        let space = space_kind(policy.variant);
+        trainer
+            .schedule
+            .validate(space.is_some())
+            .map_err(|e| anyhow::anyhow!("{}: {e}", exp.config_origin))?;
+        Ok(Some(Self {
+            multitask,
+            known_tasks,
+            cameras,
+            image_size,
+            policy,
+            knowledge,
+            trainer,
+            space,
+            label: format!("{} s{}", cfg.variant.label(), cfg.seed),
+        }))
+    }
+}
+
+/// How a run is evaluated ([`evaluation`], `auto` resolved) and why `auto` went offline.
+struct EvalChoice {
+    mode: EvalMode,
+    measure: Measure,
+    /// Why `--eval auto` evaluated offline (the tasks no simulator knows), when it did.
+    note: Option<String>,
+}
+
+impl EvalChoice {
+    /// The evaluation of a run on `decided_on`; a cluster following an open stream must name
+    /// its mode.
+    fn decide(cfg: &StellarConfig, exp: &Experiment, decided_on: &[Task]) -> anyhow::Result<Self> {
+        let (mode, measure) = evaluation(cfg, decided_on)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", exp.dataset.display()))?;
+        let note = (cfg.eval.mode == EvalMode::Auto && mode == EvalMode::Offline)
+            .then(|| stellar_sim::why_no_backend(decided_on))
+            .flatten();
+        if exp.follow.is_some() && exp.cluster.processes() > 1 && cfg.eval.mode == EvalMode::Auto {
+            // `auto` looks at the tasks there when each process starts, which can differ.
+            anyhow::bail!(
+                "{}: a cluster following an open stream needs an explicit evaluation mode on \
+                 every process (--eval sim, offline or none), not auto",
+                exp.config_origin
+            );
+        }
+        Ok(Self {
+            mode,
+            measure,
+            note,
+        })
+    }
+
+    /// The line a run prints about its evaluation.
+    fn line(&self, label: &str, backend: SimBackend) -> String {
+        let evaluated_in = if self.mode == EvalMode::Sim || self.mode == EvalMode::Auto {
+            format!(", in {}", backend.name())
+        } else {
+            String::new()
+        };
+        format!(
+            "{label}: evaluation: {} ({}{evaluated_in}){}",
+            self.mode.slug(),
+            self.measure.label(),
+            self.note
+                .as_ref()
+                .map_or(String::new(), |n| format!(": {n}"))
+        )
+    }
+}
+
+/// The checkpoint a run starts from, as `start` says (a peer process starts wherever worker 0,
+/// in process 0, says the stream starts: None).
+fn resume_point(
+    start: &Start,
+    checkpoints: &Checkpointer,
+    lead: bool,
+) -> anyhow::Result<Option<Resume>> {
+    Ok(match start {
         _ if !lead => None,
         Start::Fresh => None,
         Start::Resume => checkpoints.latest()?,
         Start::Continue(from) => Some(checkpoints.continue_from(from)?),
-    };
-    match (start, &resume_from) {
-        _ if !lead => say(
+    })
+}
+
+/// Says where the run starts: a peer's role, the checkpoint it resumes or continues from, or
+/// that there is none.
+fn say_start(
+    bars: &MultiProgress,
+    label: &str,
+    exp: &Experiment,
+    start: &Start,
+    resume_from: Option<&Resume>,
+    tasks: &[Task],
+    checkpoints: &Checkpointer,
+) {
+    match (start, resume_from) {
+        _ if !exp.cluster.leads() => say(
             bars,
             format!(
                 "{label}: process {} of {}: reading, encoding and summarising for process 0",
@@ -320,8 +558,20 @@ pub fn run_one(
             ),
         ),
     }
-    let steps_per_task = trainer_cfg.schedule.steps_per_task;
-    let run_log = open_run_log(rerun.filter(|_| lead), &label, tasks, steps_per_task, bars);
+}
+
+/// Opens the run's Rerun recording ([`open_run_log`]) and replays into it the rows of R a
+/// resumed run's checkpoint holds.
+fn open_recording(
+    target: Option<&SinkTarget>,
+    label: &str,
+    tasks: &[Task],
+    steps_per_task: usize,
+    measure: Measure,
+    resume_from: Option<&Resume>,
+    bars: &MultiProgress,
+) -> Option<SharedRunLog> {
+    let run_log = open_run_log(target, label, tasks, steps_per_task, bars);
     if let Some(log) = &run_log {
         log.lock()
             .unwrap_or_else(|p| p.into_inner())
@@ -331,29 +581,28 @@ pub fn run_one(
     for stage in resume_from.iter().flat_map(|r| &r.stages) {
         with_log(run_log.as_ref(), bars, |log| log.evaluation(&stage.row));
     }
-    let done = resume_from
-        .as_ref()
-        .map(|r| r.stages.clone())
-        .unwrap_or_default();
-    let backend = sim_backend(decided_on);
-    let names = Arc::new(SimTaskNames::new(backend, decided_on));
-    let mut sim = backend.config();
-    sim.cameras = cameras;
-    sim.image_size = image_size;
-    let holdout = (mode == EvalMode::Offline).then_some(cfg.eval.holdout);
-    if let Some(fraction) = holdout
-        && exp.follow.is_none()
-    {
-        // Every task must keep episodes to learn from: refused now, naming the task.
-        let ds = LeRobotDataset::open(&exp.dataset)?;
-        for task in tasks {
-            task_split(&ds, task, None, Some(fraction))?;
-        }
-    }
-    let scorer: ScorerFactory = match mode {
+    run_log
+}
+
+/// The evaluate stage's scorer: closed loop in `backend` (each task asked for by the
+/// simulator's name), offline on held-out episodes, or none (also on a peer process).
+fn scorer_factory(
+    cfg: &StellarConfig,
+    exp: &Experiment,
+    setup: &RunSetup,
+    eval: &EvalChoice,
+    backend: SimBackend,
+    decided_on: &[Task],
+    lead: bool,
+) -> ScorerFactory {
+    match eval.mode {
         // Evaluation runs on worker 0, in process 0.
         _ if !lead => Arc::new(|| None),
         EvalMode::Sim | EvalMode::Auto => {
+            let names = Arc::new(SimTaskNames::new(backend, decided_on));
+            let mut sim = backend.config();
+            sim.cameras = setup.cameras.clone();
+            sim.image_size = setup.image_size;
             let (episodes, spec, workers) = (
                 cfg.eval.episodes_per_task,
                 cfg.eval.rollout_spec(),
@@ -387,91 +636,49 @@ pub fn run_one(
             })
         }
         EvalMode::None => Arc::new(|| None),
-    };
-    let evaluated_in = if mode == EvalMode::Sim || mode == EvalMode::Auto {
-        format!(", in {}", backend.name())
-    } else {
-        String::new()
-    };
-    if lead {
-        say(
-            bars,
-            format!(
-                "{label}: evaluation: {} ({}{evaluated_in}){}",
-                mode.slug(),
-                measure.label(),
-                eval_note
-                    .as_ref()
-                    .map_or(String::new(), |n| format!(": {n}"))
-            ),
-        );
     }
-    let loss_log = exp.out.join(format!(
-        "losses_{}_seed{}.csv",
-        cfg.variant.slug(),
-        cfg.seed
-    ));
-    let losses = if lead {
-        let path = &loss_log;
-        // A resumed run keeps the rows before its checkpoint and takes the later steps again.
-        let resume_at = resume_from.as_ref().map(|r| {
-            r.manifest
-                .in_task
-                .as_ref()
-                .map_or((r.stages.len(), 0), |t| (t.stage, t.progress.next_step))
-        });
-        let log = match (start, resume_at) {
-            (_, None) => LossLog::create(path),
-            // `from` is `run_dir(earlier out, ..)`: the earlier run's log is two levels up.
-            (Start::Continue(from), Some(at)) => match from.parent().and_then(Path::parent) {
-                Some(earlier) => LossLog::continue_from(
-                    &earlier.join(path.file_name().unwrap_or_default()),
-                    path,
-                    at,
-                ),
-                None => LossLog::create(path),
-            },
-            (_, Some(at)) => LossLog::resume(path, at),
-        };
-        Some(Mutex::new(log?))
-    } else {
-        None
-    };
-    let spec = Arc::new(RunSpec {
-        chunk: cfg.model.chunk as usize,
-        policy: policy_cfg,
-        knowledge: knowledge_cfg,
-        space,
-        trainer: trainer_cfg,
-        evaluate_on: multitask.then(|| tasks.to_vec()),
-        restore: resume_from,
-        inspect: if run_log.is_some() {
-            INSPECTED_SAMPLES
-        } else {
-            0
-        },
-        text: Box::new(|| {
-            Ok(stellar_policy::MiniLm::from_dir(
-                &stellar_policy::text::minilm_model_dir()?,
-                tch::Device::Cpu,
-            )?)
-        }),
-        scorer,
-        stop: Arc::clone(&exp.stop),
+}
+
+/// The run's loss log at `path`: new, or (resumed or continued) the earlier rows up to the
+/// checkpoint, so the later steps are taken again.
+fn open_loss_log(
+    path: &Path,
+    start: &Start,
+    resume_from: Option<&Resume>,
+) -> anyhow::Result<LossLog> {
+    let resume_at = resume_from.map(|r| {
+        r.manifest
+            .in_task
+            .as_ref()
+            .map_or((r.stages.len(), 0), |t| (t.stage, t.progress.next_step))
     });
-    let sinks = Arc::new(Sinks {
-        // The multitask bound has one pooled stage and no task boundary to resume at.
-        checkpoints: (!multitask && lead).then_some(checkpoints),
-        rerun: run_log.clone(),
-        losses,
-        progress: Progress {
-            bars: bars.clone(),
-            label: label.clone(),
-            steps_per_task,
-            measure,
+    Ok(match (start, resume_at) {
+        (_, None) => LossLog::create(path),
+        // `from` is `run_dir(earlier out, ..)`: the earlier run's log is two levels up.
+        (Start::Continue(from), Some(at)) => match from.parent().and_then(Path::parent) {
+            Some(earlier) => LossLog::continue_from(
+                &earlier.join(path.file_name().unwrap_or_default()),
+                path,
+                at,
+            ),
+            None => LossLog::create(path),
         },
-    });
-    let outcome = if multitask {
+        (_, Some(at)) => LossLog::resume(path, at),
+    }?)
+}
+
+/// Runs the dataflow over the tasks: pooled (the multitask bound), followed (an open stream)
+/// or the fixed list; a single process whose checkpoint holds every task only reports it.
+fn run_graph(
+    spec: Arc<RunSpec<stellar_policy::MiniLm>>,
+    sinks: Arc<Sinks>,
+    exp: &Experiment,
+    tasks: &[Task],
+    multitask: bool,
+    holdout: Option<f64>,
+    done: Vec<StageResult>,
+) -> anyhow::Result<RunOutcome> {
+    Ok(if multitask {
         let Some(first) = tasks.first() else {
             anyhow::bail!("the multitask bound needs at least one task");
         };
@@ -504,20 +711,19 @@ pub fn run_one(
             holdout,
         };
         run_continual(spec, Arc::new(feed), sinks, exp.workers, &exp.cluster)?
-    };
-    close_run_log(run_log, bars);
-    if lead {
-        plot_loss_log(&loss_log, steps_per_task, &label, bars);
-    }
-    if !lead {
-        say(
-            bars,
-            format!("{label}: process {} done", exp.cluster.process),
-        );
-        return Ok(None);
-    }
+    })
+}
+
+/// Says what process 0 learned of the run (where `memo_stats` came from, skipped episodes,
+/// a stop before any task); its failure is the error.
+fn report_outcome(
+    label: &str,
+    exp: &Experiment,
+    outcome: &RunOutcome,
+    bars: &MultiProgress,
+) -> anyhow::Result<()> {
     if exp.cluster.processes() > 1 || exp.workers > 1 {
-        say(bars, summarized_line(&label, &outcome, exp.workers));
+        say(bars, summarized_line(label, outcome, exp.workers));
     }
     for skipped in &outcome.skipped {
         say(
@@ -533,7 +739,7 @@ pub fn run_one(
             bars,
             format!("{label}: stopped before any task was learned"),
         );
-        return Ok(None);
+        return Ok(());
     }
     if let Some(failure) = &outcome.failure {
         anyhow::bail!(
@@ -541,71 +747,72 @@ pub fn run_one(
             outcome.stages.len()
         );
     }
-    // With an open stream the tasks are those that arrived.
-    let learned: Vec<Task> = if exp.follow.is_some() {
-        outcome.stages.iter().map(|s| s.task.clone()).collect()
-    } else {
-        tasks.to_vec()
-    };
-    let names: Vec<String> = learned
-        .iter()
-        .map(|t| t.name.clone().unwrap_or_else(|| t.instruction.clone()))
-        .collect();
-    let rows = outcome
-        .stages
-        .iter()
-        .map(|s| {
-            let mut row: Vec<Option<f64>> = s.row.iter().copied().map(Some).collect();
-            row.resize(names.len(), None);
-            row
-        })
-        .collect();
-    let matrix = if multitask {
-        let row = match outcome.stages.as_slice() {
-            [one] => one.row.clone(),
-            other => anyhow::bail!(
-                "{label}: the multitask run produced {} stages, expected one",
-                other.len()
-            ),
+    Ok(())
+}
+
+/// What a run learned: its matrix R and the per-episode values behind it.
+struct RunLearned {
+    matrix: SuccessMatrix,
+    samples: RunSamples,
+}
+
+impl RunLearned {
+    /// R from the outcome's stages (one joint row for the multitask bound), over the tasks
+    /// learned (those that arrived, with an open stream).
+    fn of(
+        outcome: &RunOutcome,
+        exp: &Experiment,
+        tasks: &[Task],
+        multitask: bool,
+        measure: Measure,
+        label: &str,
+    ) -> anyhow::Result<Self> {
+        let learned: Vec<Task> = if exp.follow.is_some() {
+            outcome.stages.iter().map(|s| s.task.clone()).collect()
+        } else {
+            tasks.to_vec()
         };
-        SuccessMatrix::joint_with_measure(names, row, measure, &label)?
-    } else {
-        SuccessMatrix::with_measure(names, rows, measure, &label)?
-    };
-    let metrics = ClMetrics::from_matrix(&matrix);
-    let samples = RunSamples {
-        measure,
-        tasks: matrix.tasks().to_vec(),
-        samples: outcome
+        let names: Vec<String> = learned
+            .iter()
+            .map(|t| t.name.clone().unwrap_or_else(|| t.instruction.clone()))
+            .collect();
+        let rows = outcome
             .stages
             .iter()
             .map(|s| {
-                let mut row = s.samples.clone();
-                row.resize(matrix.tasks().len(), Vec::new());
+                let mut row: Vec<Option<f64>> = s.row.iter().copied().map(Some).collect();
+                row.resize(names.len(), None);
                 row
             })
-            .collect(),
-        joint: matrix.is_joint(),
-    };
-    let records = outcome
-        .done
-        .into_iter()
-        .map(|d| TaskRecord {
-            task: d.task,
-            log: d.log,
-            eval_time: d.row.took,
-        })
-        .collect();
-    Ok(Some(RunResult {
-        variant: cfg.variant,
-        seed: cfg.seed,
-        matrix,
-        samples,
-        metrics,
-        records,
-        seconds: started.elapsed().as_secs_f64(),
-        eval_note,
-    }))
+            .collect();
+        let matrix = if multitask {
+            let row = match outcome.stages.as_slice() {
+                [one] => one.row.clone(),
+                other => anyhow::bail!(
+                    "{label}: the multitask run produced {} stages, expected one",
+                    other.len()
+                ),
+            };
+            SuccessMatrix::joint_with_measure(names, row, measure, label)?
+        } else {
+            SuccessMatrix::with_measure(names, rows, measure, label)?
+        };
+        let samples = RunSamples {
+            measure,
+            tasks: matrix.tasks().to_vec(),
+            samples: outcome
+                .stages
+                .iter()
+                .map(|s| {
+                    let mut row = s.samples.clone();
+                    row.resize(matrix.tasks().len(), Vec::new());
+                    row
+                })
+                .collect(),
+            joint: matrix.is_joint(),
+        };
+        Ok(Self { matrix, samples })
+    }
 }
 
 /// How a run of `cfg` on `tasks` is evaluated, `auto` resolved: closed loop when a simulator
@@ -876,12 +1083,11 @@ pub fn run_experiment_with(
     crate::lock::write_atomic(&exp.out.join("metrics.csv"), |p| {
         Ok(std::fs::write(p, &csv)?)
     })?;
-    let title = if table.iter().all(|(_, s)| s.ci.is_some()) {
-        "metrics: mean and 95% interval (bootstrap over seeds and episodes)"
-    } else {
-        "metrics: mean ± std over seeds"
-    };
-    plot_metric_bars(&table, title, &exp.out.join("metrics.png"))?;
+    plot_metric_bars(
+        &table,
+        metric_bars_title(&table),
+        &exp.out.join("metrics.png"),
+    )?;
     Ok(results)
 }
 
@@ -928,14 +1134,14 @@ pub fn intervals(runs: &[RunSamples]) -> Option<MetricIntervals> {
 
 /// Paired differences between every two methods of `groups` (name, runs by seed) that were
 /// evaluated on the same seeds and episodes.
-pub fn pairwise(groups: &[(String, Vec<RunSamples>)]) -> Vec<(String, String, MetricIntervals)> {
+pub fn pairwise(groups: &[(String, Vec<RunSamples>)]) -> Vec<(String, String, Comparison)> {
     let mut out = Vec::new();
     for (i, (a, ra)) in groups.iter().enumerate() {
         for (b, rb) in groups.iter().skip(i + 1) {
             if sampled(ra)
                 && sampled(rb)
                 && !ra.iter().chain(rb).any(|r| r.joint)
-                && let Ok(d) = paired_difference(ra, rb, BOOTSTRAP_DRAWS, 0)
+                && let Ok(d) = compare(ra, rb, BOOTSTRAP_DRAWS, 0)
             {
                 out.push((a.clone(), b.clone(), d));
             }

@@ -21,6 +21,7 @@ use timely::dataflow::operators::Capability;
 use timely::dataflow::operators::Inspect;
 use timely::dataflow::operators::generic::OutputBuilder;
 use timely::dataflow::operators::generic::builder_rc::OperatorBuilder;
+use timely::progress::frontier::MutableAntichain;
 
 use crate::checkpoint::{CheckpointParts, Checkpointer, InTask};
 use crate::dataflow::StageResult;
@@ -284,19 +285,8 @@ pub fn checkpoint_sink<'s>(
     let mut fail_out =
         OutputBuilder::<_, CapacityContainerBuilder<Vec<StageError>>>::from(fail_out);
     let sinks = Arc::clone(sinks);
-    let mut stages: Vec<StageResult> = done_before.to_vec();
+    let mut state = CheckpointState::new(done_before, initial);
     builder.build(move |_| {
-        let mut pending: BTreeMap<usize, ([Capability<TaskRound>; 2], TaskDone)> = BTreeMap::new();
-        let mut replay: BTreeMap<usize, ReplaySaved> = BTreeMap::new();
-        let mut knowledge: BTreeMap<TaskRound, (KnowledgeState, Range<usize>)> = BTreeMap::new();
-        if let Some(state) = initial {
-            // Before everything: the restored (or empty) space.
-            knowledge.insert(0, (state, 0..0));
-        }
-        let mut inside: Vec<(Capability<TaskRound>, TaskCheckpoint)> = Vec::new();
-        let mut stopped = false;
-        let mut rows: Vec<LossRow> = Vec::new();
-        let mut losses_failed = false;
         move |frontiers| {
             let (mut written_s, mut fail_s) = (written_out.activate(), fail_out.activate());
             let ports = [written_s.output_index(), fail_s.output_index()];
@@ -305,33 +295,19 @@ pub fn checkpoint_sink<'s>(
                     return;
                 };
                 for batch in data {
-                    rows.extend(batch.iter().map(|s| loss_row(position_of(time), s)));
+                    let rows = batch.iter().map(|s| loss_row(position_of(time), s));
+                    state.rows.extend(rows);
                 }
             });
-            if let Some(losses) = sinks.losses.as_ref().filter(|_| !losses_failed)
-                && !rows.is_empty()
-            {
-                let appended = losses
-                    .lock()
-                    .unwrap_or_else(|p| p.into_inner())
-                    .append(&rows);
-                if let Err(e) = appended {
-                    // The log is a record, not the run: say so once and learn on.
-                    say(
-                        &sinks.progress.bars,
-                        format!("{}: the loss log stops here: {e}", sinks.progress.label),
-                    );
-                    losses_failed = true;
-                }
-            }
-            rows.clear();
+            state.append_losses(&sinks);
             done_in.for_each_stamp(|cap, data| {
                 let Some(time) = cap.least().copied() else {
                     return;
                 };
                 for batch in data {
                     for d in batch.drain(..) {
-                        pending.insert(d.stage, (ports.map(|p| cap.delayed(&time, p)), d));
+                        let caps = ports.map(|p| cap.delayed(&time, p));
+                        state.pending.insert(d.stage, (caps, d));
                     }
                 }
             });
@@ -341,7 +317,7 @@ pub fn checkpoint_sink<'s>(
                 };
                 for batch in data {
                     for s in batch.drain(..) {
-                        replay.insert(position_of(time), s);
+                        state.replay.insert(position_of(time), s);
                     }
                 }
             });
@@ -351,7 +327,7 @@ pub fn checkpoint_sink<'s>(
                 };
                 for batch in data {
                     for u in batch.drain(..) {
-                        knowledge.insert(time, (u.state, u.batches));
+                        state.knowledge.insert(time, (u.state, u.batches));
                     }
                 }
             });
@@ -361,122 +337,218 @@ pub fn checkpoint_sink<'s>(
                 };
                 for batch in data {
                     for c in batch.drain(..) {
-                        inside.push((cap.delayed(&time, ports[1]), c));
+                        state.inside.push((cap.delayed(&time, ports[1]), c));
                     }
                 }
             });
-            while let Some((&stage, _)) = pending.iter().next() {
-                let boundary = task_round(stage + 1, 0);
-                if frontiers.iter().any(|f| f.less_than(&boundary)) {
-                    break;
-                }
-                let Some(([written_cap, fail_cap], d)) = pending.remove(&stage) else {
-                    break;
-                };
-                sinks.progress.done_line(&d);
-                stages.push(StageResult {
-                    stage,
-                    task: d.task.clone(),
-                    row: d.row.row.clone(),
-                    samples: d.row.samples.clone(),
-                });
-                let state = knowledge
-                    .range(..boundary)
-                    .next_back()
-                    .map(|(_, (s, _))| Arc::clone(s));
-                // Older states are no longer needed: keep the last one at or before the cut.
-                if let Some((&latest, _)) = knowledge.range(..boundary).next_back() {
-                    knowledge = knowledge.split_off(&latest);
-                }
-                let written = match (&sinks.checkpoints, stopped) {
-                    (Some(ck), false) => {
-                        let Some(saved) = replay.remove(&stage) else {
-                            fail_s.session(&fail_cap).give(StageError::checkpoint(
-                                stage,
-                                anyhow::anyhow!("the replay buffer after the task never arrived"),
-                            ));
-                            stopped = true;
-                            continue;
-                        };
-                        let parts = CheckpointParts {
-                            policy: Arc::clone(&d.policy),
-                            knowledge: state,
-                            replay: saved.buffer,
-                        };
-                        ck.write(&parts, &stages).map(|_| ())
-                    }
-                    _ => Ok(()),
-                };
-                match written {
-                    Ok(()) => written_s.session(&written_cap).give(stage),
-                    Err(e) => {
-                        fail_s
-                            .session(&fail_cap)
-                            .give(StageError::checkpoint(stage, e));
-                        stopped = true;
-                    }
-                }
+            let mut emitted = Emitted::default();
+            state.write_finished_tasks(&sinks, frontiers, &mut emitted);
+            state.write_in_task(&sinks, &mut emitted);
+            for (cap, stage) in emitted.written {
+                written_s.session(&cap).give(stage);
             }
-            if stopped || sinks.checkpoints.is_none() {
-                inside.clear();
-            }
-            // Checkpoints inside a task, in order, once what goes with them is in.
-            while let Some((_, c)) = inside.first() {
-                let stage = c.stage;
-                if stage < stages.len() {
-                    // The task is done and its own checkpoint written: this one is superseded.
-                    inside.remove(0);
-                    continue;
-                }
-                let state = if c.progress.next_update > 0 {
-                    knowledge
-                        .get(&task_round(stage, c.progress.next_update - 1))
-                        .cloned()
-                } else {
-                    knowledge
-                        .range(..task_round(stage, 0))
-                        .next_back()
-                        .map(|(_, s)| s.clone())
-                };
-                let has_knowledge = !knowledge.is_empty();
-                let ready = stage == stages.len()
-                    && replay.contains_key(&stage)
-                    && (state.is_some() || !has_knowledge || c.progress.next_update == 0);
-                if !ready {
-                    break;
-                }
-                let (fail_cap, c) = inside.remove(0);
-                let Some(ck) = &sinks.checkpoints else { break };
-                let Some(saved) = replay.get(&stage) else {
-                    break;
-                };
-                let knowledge_batches = state
-                    .as_ref()
-                    .filter(|_| c.progress.next_update > 0)
-                    .map(|(_, b)| [b.start, b.end]);
-                let parts = CheckpointParts {
-                    policy: Arc::clone(&c.policy),
-                    knowledge: state.map(|(s, _)| s),
-                    replay: Arc::clone(&saved.before),
-                };
-                let record = InTask {
-                    stage,
-                    task_index: c.task.index,
-                    progress: c.progress.clone(),
-                    knowledge_batches,
-                };
-                if let Err(e) = ck.write_in_task(&parts, &c.optimizer, record, &stages) {
-                    fail_s
-                        .session(&fail_cap)
-                        .give(StageError::checkpoint(stage, e));
-                    stopped = true;
-                    inside.clear();
-                }
+            for (cap, error) in emitted.failed {
+                fail_s.session(&cap).give(error);
             }
         }
     });
     Checkpointed {
         done: written,
         failures,
+    }
+}
+
+/// What the checkpoint sink holds between its activations.
+struct CheckpointState {
+    /// The stages written so far (the checkpoint's first), each with its row of R.
+    stages: Vec<StageResult>,
+    /// Finished tasks by stage, with capabilities for their written mark and failure.
+    pending: BTreeMap<usize, ([Capability<TaskRound>; 2], TaskDone)>,
+    /// The replay buffer before and after each task, by stage.
+    replay: BTreeMap<usize, ReplaySaved>,
+    /// The knowledge space's states by time, with the memoVB batches of the update.
+    knowledge: BTreeMap<TaskRound, (KnowledgeState, Range<usize>)>,
+    /// Checkpoints inside tasks, in order, with a capability for their failure.
+    inside: Vec<(Capability<TaskRound>, TaskCheckpoint)>,
+    /// Set by the first failed checkpoint: nothing more is written.
+    stopped: bool,
+    /// Loss rows of this activation, not yet appended.
+    rows: Vec<LossRow>,
+    /// Set once appending to the loss log failed (said once).
+    losses_failed: bool,
+}
+
+/// What one activation of the checkpoint sink emits: written stages and failures.
+#[derive(Default)]
+struct Emitted {
+    written: Vec<(Capability<TaskRound>, usize)>,
+    failed: Vec<(Capability<TaskRound>, StageError)>,
+}
+
+impl CheckpointState {
+    /// The state before the run's first task: the checkpoint's stages and the restored (or
+    /// empty) knowledge space.
+    fn new(done_before: &[StageResult], initial: Option<KnowledgeState>) -> Self {
+        let mut knowledge = BTreeMap::new();
+        if let Some(state) = initial {
+            // Before everything: the restored (or empty) space.
+            knowledge.insert(0, (state, 0..0));
+        }
+        Self {
+            stages: done_before.to_vec(),
+            pending: BTreeMap::new(),
+            replay: BTreeMap::new(),
+            knowledge,
+            inside: Vec::new(),
+            stopped: false,
+            rows: Vec::new(),
+            losses_failed: false,
+        }
+    }
+
+    /// Appends the activation's loss rows to the loss log (before any checkpoint it writes).
+    fn append_losses(&mut self, sinks: &Sinks) {
+        if let Some(losses) = sinks.losses.as_ref().filter(|_| !self.losses_failed)
+            && !self.rows.is_empty()
+        {
+            let appended = losses
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .append(&self.rows);
+            if let Err(e) = appended {
+                // The log is a record, not the run: say so once and learn on.
+                say(
+                    &sinks.progress.bars,
+                    format!("{}: the loss log stops here: {e}", sinks.progress.label),
+                );
+                self.losses_failed = true;
+            }
+        }
+        self.rows.clear();
+    }
+
+    /// Writes the checkpoint after every finished task the frontiers have passed, in order.
+    fn write_finished_tasks(
+        &mut self,
+        sinks: &Sinks,
+        frontiers: &[MutableAntichain<TaskRound>],
+        emitted: &mut Emitted,
+    ) {
+        while let Some((&stage, _)) = self.pending.iter().next() {
+            let boundary = task_round(stage + 1, 0);
+            if frontiers.iter().any(|f| f.less_than(&boundary)) {
+                break;
+            }
+            let Some(([written_cap, fail_cap], d)) = self.pending.remove(&stage) else {
+                break;
+            };
+            sinks.progress.done_line(&d);
+            self.stages.push(StageResult {
+                stage,
+                task: d.task.clone(),
+                row: d.row.row.clone(),
+                samples: d.row.samples.clone(),
+            });
+            let state = self
+                .knowledge
+                .range(..boundary)
+                .next_back()
+                .map(|(_, (s, _))| Arc::clone(s));
+            // Older states are no longer needed: keep the last one at or before the cut.
+            if let Some((&latest, _)) = self.knowledge.range(..boundary).next_back() {
+                self.knowledge = self.knowledge.split_off(&latest);
+            }
+            let written = match (&sinks.checkpoints, self.stopped) {
+                (Some(ck), false) => {
+                    let Some(saved) = self.replay.remove(&stage) else {
+                        emitted.failed.push((
+                            fail_cap,
+                            StageError::checkpoint(
+                                stage,
+                                anyhow::anyhow!("the replay buffer after the task never arrived"),
+                            ),
+                        ));
+                        self.stopped = true;
+                        continue;
+                    };
+                    let parts = CheckpointParts {
+                        policy: Arc::clone(&d.policy),
+                        knowledge: state,
+                        replay: saved.buffer,
+                    };
+                    ck.write(&parts, &self.stages).map(|_| ())
+                }
+                _ => Ok(()),
+            };
+            match written {
+                Ok(()) => emitted.written.push((written_cap, stage)),
+                Err(e) => {
+                    emitted
+                        .failed
+                        .push((fail_cap, StageError::checkpoint(stage, e)));
+                    self.stopped = true;
+                }
+            }
+        }
+    }
+
+    /// Writes the checkpoints inside a task, in order, once what goes with them is in (the
+    /// replay buffer before the task, the tasks before it written, the knowledge state).
+    fn write_in_task(&mut self, sinks: &Sinks, emitted: &mut Emitted) {
+        if self.stopped || sinks.checkpoints.is_none() {
+            self.inside.clear();
+        }
+        while let Some((_, c)) = self.inside.first() {
+            let stage = c.stage;
+            if stage < self.stages.len() {
+                // The task is done and its own checkpoint written: this one is superseded.
+                self.inside.remove(0);
+                continue;
+            }
+            let state = if c.progress.next_update > 0 {
+                self.knowledge
+                    .get(&task_round(stage, c.progress.next_update - 1))
+                    .cloned()
+            } else {
+                self.knowledge
+                    .range(..task_round(stage, 0))
+                    .next_back()
+                    .map(|(_, s)| s.clone())
+            };
+            let has_knowledge = !self.knowledge.is_empty();
+            let ready = stage == self.stages.len()
+                && self.replay.contains_key(&stage)
+                && (state.is_some() || !has_knowledge || c.progress.next_update == 0);
+            if !ready {
+                break;
+            }
+            let (fail_cap, c) = self.inside.remove(0);
+            let Some(ck) = &sinks.checkpoints else { break };
+            let Some(saved) = self.replay.get(&stage) else {
+                break;
+            };
+            let knowledge_batches = state
+                .as_ref()
+                .filter(|_| c.progress.next_update > 0)
+                .map(|(_, b)| [b.start, b.end]);
+            let parts = CheckpointParts {
+                policy: Arc::clone(&c.policy),
+                knowledge: state.map(|(s, _)| s),
+                replay: Arc::clone(&saved.before),
+            };
+            let record = InTask {
+                stage,
+                task_index: c.task.index,
+                progress: c.progress.clone(),
+                knowledge_batches,
+            };
+            if let Err(e) = ck.write_in_task(&parts, &c.optimizer, record, &self.stages) {
+                emitted
+                    .failed
+                    .push((fail_cap, StageError::checkpoint(stage, e)));
+                self.stopped = true;
+                self.inside.clear();
+            }
+        }
     }
 }
