@@ -14,7 +14,7 @@ pub enum StageError {
     #[error("setting up the learner: {0:#}")]
     Setup(Arc<anyhow::Error>),
     /// A task could not be planned (e.g. every episode rejected).
-    #[error("replay, task {task}: {error}")]
+    #[error("replay, task {task}: {}", with_causes(&**error))]
     Replay {
         /// Dataset index of the task.
         task: usize,
@@ -22,7 +22,12 @@ pub enum StageError {
         error: Arc<stellar_replay::Error>,
     },
     /// Training (or encoding latents) failed.
-    #[error("training, task {} ({}): {error}", task.index, task.instruction)]
+    #[error(
+        "training, task {} ({}): {}",
+        task.index,
+        task.instruction,
+        with_causes(&**error)
+    )]
     Train {
         /// The task.
         task: stellar_data::Task,
@@ -30,7 +35,7 @@ pub enum StageError {
         error: Arc<stellar_trainer::Error>,
     },
     /// A knowledge-space update failed.
-    #[error("knowledge space, task {task}: {error}")]
+    #[error("knowledge space, task {task}: {}", with_causes(&**error))]
     Knowledge {
         /// Dataset index of the task.
         task: usize,
@@ -38,7 +43,7 @@ pub enum StageError {
         error: Arc<stellar_memovb::Error>,
     },
     /// Evaluation failed.
-    #[error("evaluation after stage {stage}: {error}")]
+    #[error("evaluation after stage {stage}: {}", with_causes(&**error))]
     Evaluate {
         /// Position of the learned task.
         stage: usize,
@@ -53,6 +58,23 @@ pub enum StageError {
         /// What went wrong.
         error: Arc<anyhow::Error>,
     },
+}
+
+/// `error` followed by each of its causes that its own text does not already say (a stage's
+/// error that wraps another, such as a rollout's environment error, names it only as its
+/// source), so a failure always ends in what caused it.
+fn with_causes(error: &(dyn std::error::Error + 'static)) -> String {
+    let mut text = error.to_string();
+    let mut cause = error.source();
+    while let Some(c) = cause {
+        let line = c.to_string();
+        if !line.is_empty() && !text.contains(&line) {
+            text.push_str(": ");
+            text.push_str(&line);
+        }
+        cause = c.source();
+    }
+    text
 }
 
 impl StageError {
@@ -103,5 +125,30 @@ impl From<EvalFailure> for StageError {
             stage: f.stage,
             error: f.error,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_stage_error_ends_in_its_cause() {
+        let environment = stellar_eval::Error::Environment {
+            task: "hammer-v3".into(),
+            source: stellar_data::Error::Environment(Box::new(std::io::Error::other(
+                "the simulator went away",
+            ))),
+        };
+        let e = StageError::Evaluate {
+            stage: 0,
+            error: Arc::new(environment),
+        };
+        let text = e.to_string();
+        assert!(
+            text.starts_with("evaluation after stage 0: environment, task hammer-v3: ")
+                && text.ends_with("the simulator went away"),
+            "{text}"
+        );
     }
 }

@@ -15,15 +15,9 @@ use stellar_data::{
 };
 
 use crate::error::{Error, Result};
+use crate::locate::{default_libero_python, default_python, default_script, ensure_shipped};
 use crate::protocol::{Message, PROTOCOL_VERSION, read_message, write_message};
 
-/// Environment variable overriding the server script path.
-pub const SERVER_ENV: &str = "STELLAR_SIM_SERVER";
-/// Environment variable naming the project's Python environment.
-pub const VENV_ENV: &str = "STELLAR_VENV";
-/// Environment variable naming the LIBERO backend's Python interpreter (default: the one
-/// `scripts/libero-env.sh` installs, `$STELLAR_CACHE/libero-venv/bin/python`).
-pub const LIBERO_PYTHON_ENV: &str = "STELLAR_LIBERO_PYTHON";
 /// Lines of server stderr kept for error messages.
 const STDERR_LINES: usize = 40;
 
@@ -84,59 +78,6 @@ impl SimConfig {
     }
 }
 
-/// `$STELLAR_VENV/bin/python`, falling back to `python3` on the PATH.
-pub fn default_python() -> PathBuf {
-    std::env::var_os(VENV_ENV)
-        .map(|v| PathBuf::from(v).join("bin").join("python"))
-        .filter(|p| p.exists())
-        .unwrap_or_else(|| PathBuf::from("python3"))
-}
-
-/// `$STELLAR_LIBERO_PYTHON`, else `libero-venv/bin/python` in the cache folder
-/// (`$STELLAR_CACHE`, else `$XDG_CACHE_HOME/stellar`, else `~/.cache/stellar`), where
-/// `scripts/libero-env.sh` installs it; LIBERO's pins clash with Meta-World's, so it has an
-/// environment of its own.
-pub fn default_libero_python() -> PathBuf {
-    if let Some(p) = std::env::var_os(LIBERO_PYTHON_ENV) {
-        return PathBuf::from(p);
-    }
-    let cache = std::env::var_os("STELLAR_CACHE")
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("XDG_CACHE_HOME").map(|c| PathBuf::from(c).join("stellar")))
-        .or_else(|| {
-            std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache").join("stellar"))
-        })
-        .unwrap_or_else(|| PathBuf::from(".cache/stellar"));
-    cache.join("libero-venv").join("bin").join("python")
-}
-
-/// `$STELLAR_SIM_SERVER`, else the script shipped in this crate's `python/` folder, else
-/// `datasets/sim/python/stellar_sim_server.py` under the current directory or an ancestor.
-///
-/// The compile-time path alone is not enough: a shared target directory may hand a binary
-/// built in one checkout to another, whose first checkout has since moved or gone.
-pub fn default_script() -> PathBuf {
-    const IN_REPO: &str = "datasets/sim/python/stellar_sim_server.py";
-    let built = PathBuf::from(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/python/stellar_sim_server.py"
-    ));
-    if let Some(v) = std::env::var_os(SERVER_ENV) {
-        return PathBuf::from(v);
-    }
-    if built.is_file() {
-        return built;
-    }
-    std::env::current_dir()
-        .ok()
-        .and_then(|dir| {
-            dir.ancestors()
-                .map(|a| a.join(IN_REPO))
-                .find(|p| p.is_file())
-        })
-        .unwrap_or(built)
-}
-
 /// One scripted-expert demonstration as returned by the server.
 #[derive(Clone, Debug)]
 pub struct ExpertRollout {
@@ -156,6 +97,8 @@ pub struct SimClient {
     stdin: Option<ChildStdin>,
     replies: Receiver<std::io::Result<Option<Message>>>,
     stderr: Arc<Mutex<VecDeque<String>>>,
+    /// The thread reading the server's stderr (finished once the server closed it).
+    stderr_reader: std::thread::JoinHandle<()>,
     next_id: u64,
     spec: EnvSpec,
     timeout: Duration,
@@ -165,6 +108,11 @@ pub struct SimClient {
 impl SimClient {
     /// Starts the server, checks the protocol version and configures rendering.
     pub fn spawn(cfg: &SimConfig) -> Result<Self> {
+        // The server this binary ships is written to the cache at its first use.
+        ensure_shipped(&cfg.script).map_err(|source| Error::ShippedServer {
+            dir: cfg.script.parent().map(PathBuf::from).unwrap_or_default(),
+            source,
+        })?;
         if !cfg.script.is_file() {
             return Err(Error::ScriptMissing(cfg.script.clone()));
         }
@@ -212,7 +160,7 @@ impl SimClient {
         });
         let stderr = Arc::new(Mutex::new(VecDeque::new()));
         let sink = stderr.clone();
-        std::thread::spawn(move || {
+        let stderr_reader = std::thread::spawn(move || {
             for line in BufReader::new(stderr_pipe).lines() {
                 let Ok(line) = line else { break };
                 if let Ok(mut q) = sink.lock() {
@@ -228,6 +176,7 @@ impl SimClient {
             stdin: Some(stdin),
             replies,
             stderr,
+            stderr_reader,
             next_id: 0,
             spec: EnvSpec {
                 backend: cfg.backend.clone(),
@@ -266,11 +215,19 @@ impl SimClient {
         self.child.id()
     }
 
+    /// The last lines the server wrote to stderr, or a line saying it wrote none (so an error
+    /// never ends in nothing).
     fn stderr_tail(&self) -> String {
-        self.stderr
+        let tail = self
+            .stderr
             .lock()
             .map(|q| q.iter().cloned().collect::<Vec<_>>().join("\n"))
-            .unwrap_or_default()
+            .unwrap_or_default();
+        if tail.trim().is_empty() {
+            "(the server wrote nothing to stderr)".into()
+        } else {
+            tail
+        }
     }
 
     fn exit_status(&mut self, within: Duration) -> Option<ExitStatus> {
@@ -292,8 +249,12 @@ impl SimClient {
             || "still running, stdout closed".to_string(),
             |s| s.to_string(),
         );
-        // Let the stderr thread drain the last lines of a traceback.
-        std::thread::sleep(Duration::from_millis(50));
+        // Let the stderr thread drain the last lines of a traceback: it ends when the exited
+        // server's stderr closes (a loaded machine may take a while to schedule it).
+        let deadline = Instant::now() + Duration::from_secs(2);
+        while !self.stderr_reader.is_finished() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(10));
+        }
         Error::Exited {
             op: op.into(),
             status,

@@ -29,8 +29,25 @@ pub enum Error {
         backend: String,
     },
     /// The server script is missing.
-    #[error("environment server script not found (set STELLAR_SIM_SERVER): {}", .0.display())]
+    #[error(
+        "environment server script not found: {} (STELLAR_SIM_SERVER names it; unset, the \
+         binary runs the server it ships)",
+        .0.display()
+    )]
     ScriptMissing(PathBuf),
+    /// The server shipped inside the binary could not be written to the cache folder.
+    #[error(
+        "cannot write the environment server this binary ships to {}: {source} (set \
+         STELLAR_CACHE to a writable folder, or STELLAR_SIM_SERVER to a server script)",
+        dir.display()
+    )]
+    ShippedServer {
+        /// The folder it goes to.
+        dir: PathBuf,
+        /// The cause.
+        #[source]
+        source: std::io::Error,
+    },
     /// Writing a request to the server failed (its stdin closed).
     #[error("sending `{op}` to the environment server failed: {source}; server stderr:\n{stderr}")]
     Send {

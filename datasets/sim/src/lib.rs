@@ -7,17 +7,19 @@
 mod client;
 mod error;
 mod export;
+mod locate;
 pub mod protocol;
 mod tasks;
 
-pub use client::{
-    ExpertRollout, LIBERO_PYTHON_ENV, SERVER_ENV, SimClient, SimConfig, VENV_ENV,
-    default_libero_python, default_python, default_script,
-};
+pub use client::{ExpertRollout, SimClient, SimConfig};
 pub use error::{Error, Result};
 pub use export::{
     CW10, EXPORT_REPORT_PATH, ExportConfig, ExportEvent, ExportReport, TaskExport, VAL10,
     export_demos, metaworld_action_names, metaworld_state_names,
+};
+pub use locate::{
+    CACHE_ENV, LIBERO_PYTHON_ENV, SERVER_ENV, VENV_ENV, cache_dir, default_libero_python,
+    default_python, default_script, ensure_shipped, shipped_server_dir,
 };
 pub use tasks::{
     LIBERO_SUITES, LiberoTask, SimBackend, libero_by_instruction, libero_by_name, libero_knows,

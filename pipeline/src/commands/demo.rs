@@ -33,7 +33,8 @@ pub struct DemoArgs {
     /// Report folder.
     #[arg(long, default_value = "runs/demo")]
     pub out: PathBuf,
-    /// Where the exported dataset is cached (default: $STELLAR_CACHE/datasets/...).
+    /// Where the exported dataset is cached (default: `datasets/` in Stellar's cache,
+    /// `$STELLAR_CACHE`, else `~/.cache/stellar`).
     #[arg(long)]
     pub dataset: Option<PathBuf>,
     /// Timely worker threads.
@@ -46,19 +47,12 @@ pub struct DemoArgs {
     pub rerun: Option<String>,
 }
 
-fn cache_dir() -> PathBuf {
-    std::env::var_os("STELLAR_CACHE")
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/stellar")))
-        .unwrap_or_else(|| PathBuf::from(".stellar-cache"))
-}
-
 /// Runs `stellar demo`: export (once, cached), then T-Stellar and ER through the pipeline.
 pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     let n = args.tasks.clamp(1, CW10.len());
     let observation = if args.images { "64px" } else { "state" };
     let dataset = args.dataset.clone().unwrap_or_else(|| {
-        cache_dir().join(format!(
+        stellar_sim::cache_dir().join(format!(
             "datasets/cw10-first{n}-{}eps-{observation}",
             args.episodes
         ))
