@@ -35,6 +35,10 @@ use stellar_robot::{
 
 mod common;
 use common::{ok, s, stellar};
+// The robot sink's test helpers: its deploy logs read back, as its own tests read them.
+#[path = "../../sinks/robot/tests/common/mod.rs"]
+mod robot;
+use robot::{deploy_events, deploy_log_layout, task_metadata};
 
 /// Tasks a briefly trained state-only policy solves sometimes (`pipeline/tests/stream.rs`).
 const TASKS: [&str; 2] = ["drawer-close-v3", "reach-v3"];
@@ -288,19 +292,6 @@ impl ChunkSource for Scripted {
     }
 }
 
-fn layout(g1: &Embodiment) -> RecordingLayout {
-    RecordingLayout {
-        state_topics: vec![wire::STATE_TOPIC.to_string()],
-        action_topics: g1.command_topics(),
-        instruction: InstructionSource::Metadata {
-            name: "task".into(),
-            key: "instruction".into(),
-        },
-        rate_hz: g1.control_rate_hz,
-        cameras: Vec::new(),
-    }
-}
-
 /// The G1's demonstrations, as a fleet robot delivers them: each a deploy log of the
 /// kinematic G1 driven by a scripted motion (read back here as an episode, for the baseline),
 /// uploaded to `stellar serve`, which appends them to a LeRobot dataset while its learner
@@ -325,11 +316,8 @@ fn learn_from_the_fleet(dir: &Path) -> (PathBuf, Vec<stellar_data::Episode>) {
             SteppedClock::new(),
         )
         .unwrap();
-        d.write_metadata(
-            "task",
-            BTreeMap::from([("instruction".to_string(), INSTRUCTION.to_string())]),
-        )
-        .unwrap();
+        d.write_metadata("task", task_metadata(INSTRUCTION))
+            .unwrap();
         let target: Vec<f32> = (0..16)
             .map(|j| 0.3 + 0.2 * ((i * 16 + j) as f32).sin())
             .collect();
@@ -344,7 +332,7 @@ fn learn_from_the_fleet(dir: &Path) -> (PathBuf, Vec<stellar_data::Episode>) {
         );
         assert!(d.robot().sim().violations().is_empty());
         d.finish().unwrap();
-        let rec = read_recording(&path, &layout(&g1)).unwrap();
+        let rec = read_recording(&path, &deploy_log_layout(&g1)).unwrap();
         assert!(rec.frames.len() >= TICKS);
         episodes.push(rec.into_episode(i, task.clone()));
         files.push(path);
@@ -539,17 +527,6 @@ fn ticks_of(rec: &serde_json::Value, g1: &Embodiment) -> Vec<(u64, Vec<f64>)> {
         .collect()
 }
 
-/// The deploy log's events, decoded from their `std_msgs/String` JSON.
-fn deploy_events(path: &Path) -> Vec<serde_json::Value> {
-    let bytes = std::fs::read(path).unwrap();
-    mcap::MessageStream::new(&bytes)
-        .unwrap()
-        .map(|m| m.unwrap())
-        .filter(|m| m.channel.topic == stellar_robot::EVENT_TOPIC)
-        .map(|m| serde_json::from_str(&stellar_ros2::decode_string(&m.data).unwrap()).unwrap())
-        .collect()
-}
-
 /// Starts `stellar sim-g1` on a free port; returns the process and its address.
 fn sim_g1(args: &[&str]) -> (Child, String) {
     let mut child = stellar()
@@ -645,7 +622,7 @@ fn a_policy_learned_on_the_g1_drives_it_within_its_limits_and_is_stopped_when_it
     let g1 = Embodiment::agibot_g1();
     let commands = rec["commands"].as_array().unwrap();
     assert_eq!(commands.len(), 40 * g1.groups.len());
-    let log = read_recording(&out.join("deploy.mcap"), &layout(&g1)).unwrap();
+    let log = read_recording(&out.join("deploy.mcap"), &deploy_log_layout(&g1)).unwrap();
     assert_eq!(log.instruction, INSTRUCTION);
     assert_eq!(log.action_names.len(), 16);
     // Message by message (the workspace's CDR codec), the log's commands are the robot's.

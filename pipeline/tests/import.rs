@@ -10,31 +10,23 @@ use std::path::Path;
 use serde_json::Value;
 use stellar_data::Image;
 use stellar_lerobot::LeRobotDataset;
-use stellar_report::{Measure, read_csv};
 
 mod common;
 use common::{
-    TINY_CONFIG as CONFIG, repo, run_er, stellar_with as stellar, text, write_hdf5_fixtures,
+    offline_matrix, repo, run_er, stellar_with as stellar, text, tiny_config, write_hdf5_fixtures,
 };
 
 /// Writes the fixtures with h5py into `dir`: LIBERO files of 4 demonstrations (128 x 128
 /// cameras), an AgiBot World folder of 2 tasks x 4 episodes (three 64 x 48 H.264 cameras
-/// each, written by the ffmpeg CLI).
+/// each, written by the ffmpeg CLI); returns the values written.
 fn write_fixtures(dir: &Path) -> Value {
-    write_hdf5_fixtures(dir, &["--demos", "4", "--frames", "16"]);
-    serde_json::from_str(&std::fs::read_to_string(dir.join("expected.json")).unwrap()).unwrap()
+    write_hdf5_fixtures(dir, &["--demos", "4", "--frames", "16"])
 }
 
 /// The run learned both tasks and scored them by action error on held-out episodes.
 fn assert_offline_report(out: &Path, log: &str) {
     assert!(log.contains("evaluation: offline"), "{log}");
-    let r = read_csv(&out.join("R_er_seed0.csv")).unwrap();
-    assert_eq!(r.measure(), Measure::ActionError);
-    assert_eq!(r.stages(), 2);
-    for (i, j) in [(0, 0), (1, 0), (1, 1)] {
-        let v = r.get(i, j).unwrap();
-        assert!(v.is_finite() && v > 0.0, "R[{i}][{j}] = {v}");
-    }
+    offline_matrix(out);
     assert!(
         out.join("checkpoints/er_seed0/task_1/policy.safetensors")
             .is_file()
@@ -45,8 +37,7 @@ fn assert_offline_report(out: &Path, log: &str) {
 fn a_libero_hdf5_folder_trains_through_stellar_run_with_offline_evaluation() {
     let dir = tempfile::tempdir().unwrap();
     let expected = write_fixtures(dir.path());
-    let config = dir.path().join("tiny.toml");
-    std::fs::write(&config, CONFIG).unwrap();
+    let config = tiny_config(dir.path());
     let data = dir.path().join("libero");
     let out = dir.path().join("out");
     let o = run_er(&data, &config, &out, "offline");
@@ -112,8 +103,7 @@ fn a_libero_hdf5_folder_trains_through_stellar_run_with_offline_evaluation() {
 fn an_agibot_world_folder_with_cameras_trains_through_stellar_run_and_imports_to_lerobot() {
     let dir = tempfile::tempdir().unwrap();
     let expected = write_fixtures(dir.path());
-    let config = dir.path().join("tiny.toml");
-    std::fs::write(&config, CONFIG).unwrap();
+    let config = tiny_config(dir.path());
     let data = dir.path().join("agibot");
     let out = dir.path().join("out");
     // `auto` evaluates offline and says why, in the run's lines and in the report.

@@ -9,16 +9,15 @@ use std::path::Path;
 use stellar::feed::{DatasetTasks, TaskFeed, held_out_episodes};
 use stellar_lerobot::LeRobotDataset;
 use stellar_report::{Measure, read_csv};
-use stellar_sim::{ExportConfig, export_demos};
 
 mod common;
-use common::{TINY_CONFIG as CONFIG, run_er as run, text};
+use common::{
+    TINY_CONFIG as CONFIG, export_metaworld, offline_matrix, run_er as run, text, tiny_config,
+};
 
+/// Two Meta-World tasks' demonstrations, `episodes` each, state only.
 fn export(data: &Path, episodes: usize) {
-    let mut export = ExportConfig::cw10(data, episodes);
-    export.tasks = vec!["drawer-close-v3".into(), "reach-v3".into()];
-    export.sim.cameras = Vec::new();
-    export_demos(&export, &mut |_| {}).unwrap();
+    export_metaworld(data, &["drawer-close-v3", "reach-v3"], episodes);
 }
 
 #[test]
@@ -26,8 +25,7 @@ fn offline_evaluation_scores_held_out_episodes_that_training_never_sees() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
     export(&data, 4);
-    let config = dir.path().join("tiny.toml");
-    std::fs::write(&config, CONFIG).unwrap();
+    let config = tiny_config(dir.path());
 
     // The split the dataflow feeds: with holdout 0.25 of 4 episodes, the last one of each task
     // is held out; the learned ones are the other three, on every worker shard together.
@@ -70,13 +68,7 @@ fn offline_evaluation_scores_held_out_episodes_that_training_never_sees() {
     assert!(log.contains("action error on the seen tasks"), "{log}");
     let csv = std::fs::read_to_string(out.join("R_er_seed0.csv")).unwrap();
     assert!(csv.starts_with("# measure: action_error"), "{csv}");
-    let r = read_csv(&out.join("R_er_seed0.csv")).unwrap();
-    assert_eq!(r.measure(), Measure::ActionError);
-    assert_eq!(r.stages(), 2);
-    for (i, j) in [(0, 0), (1, 0), (1, 1)] {
-        let v = r.get(i, j).unwrap();
-        assert!(v.is_finite() && v > 0.0, "R[{i}][{j}] = {v}");
-    }
+    let r = offline_matrix(&out);
     // Scaled actions are in [-1, 1]: an untrained-scale error would be far above this bound.
     assert!(r.get(1, 1).unwrap() < 4.0, "{csv}");
     let heatmap = out.join("R_er_seed0_heatmap.png");
@@ -110,8 +102,7 @@ fn a_task_too_small_to_hold_out_from_is_refused_naming_it() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
     export(&data, 1);
-    let config = dir.path().join("tiny.toml");
-    std::fs::write(&config, CONFIG).unwrap();
+    let config = tiny_config(dir.path());
     let out = dir.path().join("out");
     let o = run(&data, &config, &out, "offline");
     let log = text(&o);

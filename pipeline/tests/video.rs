@@ -5,33 +5,18 @@
 //! PNG import of the same data and trains through `stellar run --eval offline`.
 #![allow(clippy::unwrap_used)]
 
-use std::path::Path;
-
-use stellar_data::Episode;
-use stellar_lerobot::LeRobotDataset;
 use stellar_video::psnr;
 
 mod common;
 use common::{
-    TINY_CONFIG as CONFIG, repo, run_er as run, stellar_with as stellar, text, write_hdf5_fixtures,
+    assert_camera_in_checkpoint, read_episodes, repo, run_er as run, stellar_with as stellar, text,
+    tiny_config, write_hdf5_fixtures,
 };
-
-/// The first task's checkpoint holds a camera encoder (`resnet_*` tensors) and names `camera`
-/// in its embedded configuration: the network read images, not the state alone.
-fn assert_camera_in_checkpoint(out: &Path, camera: &str) {
-    let bytes = std::fs::read(out.join("checkpoints/er_seed0/task_0/policy.safetensors")).unwrap();
-    let has = |s: &str| bytes.windows(s.len()).any(|w| w == s.as_bytes());
-    assert!(
-        has("resnet_") && has(&format!("\\\"{camera}\\\"")),
-        "no camera {camera} in the checkpoint"
-    );
-}
 
 #[test]
 fn a_lerobot_dataset_with_av1_cameras_trains_through_stellar_run() {
     let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("tiny.toml");
-    std::fs::write(&config, CONFIG).unwrap();
+    let config = tiny_config(dir.path());
     let data = repo().join("datasets/lerobot/tests/data/video_sample");
     let out = dir.path().join("out");
     // Two tasks, one of a single episode: nothing to hold out, so no evaluation.
@@ -51,26 +36,14 @@ fn a_lerobot_dataset_with_av1_cameras_trains_through_stellar_run() {
     }
 }
 
-/// Writes LIBERO fixtures with h5py into `dir` (the `libero/` folder: 128 x 128 cameras).
-fn write_fixtures(dir: &Path) {
-    write_hdf5_fixtures(
-        dir,
-        &["--demos", "4", "--frames", "12", "--image-size", "64"],
-    );
-}
-
-fn read_all(root: &Path) -> Vec<Episode> {
-    LeRobotDataset::open(root)
-        .unwrap()
-        .stream()
-        .collect::<stellar_data::Result<_>>()
-        .unwrap()
-}
-
 #[test]
 fn import_with_video_av1_writes_video_cameras_that_train_offline() {
     let dir = tempfile::tempdir().unwrap();
-    write_fixtures(dir.path());
+    // LIBERO files, their cameras at 64 x 64.
+    write_hdf5_fixtures(
+        dir.path(),
+        &["--demos", "4", "--frames", "12", "--image-size", "64"],
+    );
     let libero = dir.path().join("libero").display().to_string();
     let (png, av1) = (dir.path().join("png"), dir.path().join("av1"));
     let o = stellar(&["import", &libero, "--out", &png.display().to_string()]);
@@ -104,7 +77,7 @@ fn import_with_video_av1_writes_video_cameras_that_train_offline() {
     // frames beside it. The fixture's cameras carry uniform per-pixel noise (0..64 on each
     // channel), which CRF 30 smooths away: 22 dB measured, 20 asked here. The 30 dB criterion
     // is checked on camera-like frames in datasets/video and datasets/lerobot.
-    let (a, b) = (read_all(&png), read_all(&av1));
+    let (a, b) = (read_episodes(&png), read_episodes(&av1));
     assert_eq!(a.len(), b.len());
     let mut worst = f64::INFINITY;
     for (ea, eb) in a.iter().zip(&b) {
@@ -133,8 +106,7 @@ fn import_with_video_av1_writes_video_cameras_that_train_offline() {
     assert!(worst >= 20.0, "lowest PSNR {worst:.2} dB");
 
     // And it trains, scored on held-out episodes.
-    let config = dir.path().join("tiny.toml");
-    std::fs::write(&config, CONFIG).unwrap();
+    let config = tiny_config(dir.path());
     let out = dir.path().join("out");
     let o = run(&av1, &config, &out, "offline");
     let log = text(&o);

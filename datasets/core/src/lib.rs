@@ -15,6 +15,7 @@ mod environment;
 mod episode;
 mod error;
 mod feature;
+pub mod g1;
 mod image;
 mod seed;
 mod source;

@@ -26,26 +26,9 @@ use crate::h5::{H5, Rows};
 pub const AGIBOT_FPS: f32 = 30.0;
 
 /// The G1's arm joints in the order of `state/joint/position` (left arm 1-7, then right arm
-/// 1-7), named as AgiBot's Genie Sim G1 model names them (the same names as the G1 sink's
-/// embodiment in `stellar-robot`, so a policy trained on AgiBot World drives that sink).
-pub const G1_ARM_JOINTS: [&str; 14] = [
-    "idx21_arm_l_joint1",
-    "idx22_arm_l_joint2",
-    "idx23_arm_l_joint3",
-    "idx24_arm_l_joint4",
-    "idx25_arm_l_joint5",
-    "idx26_arm_l_joint6",
-    "idx27_arm_l_joint7",
-    "idx61_arm_r_joint1",
-    "idx62_arm_r_joint2",
-    "idx63_arm_r_joint3",
-    "idx64_arm_r_joint4",
-    "idx65_arm_r_joint5",
-    "idx66_arm_r_joint6",
-    "idx67_arm_r_joint7",
-];
-/// The two grippers of `*/effector/position` (left, right).
-pub const G1_GRIPPERS: [&str; 2] = ["left_gripper", "right_gripper"];
+/// 1-7) and its two grippers of `*/effector/position` (left, right), named as the G1 sink's
+/// embodiment in `stellar-robot` names them ([`stellar_data::g1`]).
+pub use stellar_data::g1::{G1_ARM_JOINTS, G1_GRIPPERS};
 
 /// Which datasets of `proprio_stats.h5` make the state and the action.
 #[derive(Clone, Debug, PartialEq)]

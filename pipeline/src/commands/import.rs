@@ -9,8 +9,9 @@ use anyhow::bail;
 use stellar_data::EpisodeSource;
 use stellar_hdf5::{Hdf5Config, Hdf5Source};
 use stellar_lerobot::{EncoderSettings, VideoCodec};
-use stellar_mcap::{InstructionSource, McapSource, RecordingLayout};
+use stellar_mcap::{McapSource, RecordingLayout};
 
+use crate::commands::mcap_topics::McapTopicArgs;
 use crate::import::{DatasetFormat, ImportRecord, detect, write_lerobot};
 
 /// Arguments of `stellar import`.
@@ -47,16 +48,9 @@ pub struct ImportArgs {
     /// resampled to (MCAP, default 30).
     #[arg(long)]
     pub fps: Option<u32>,
-    /// MCAP: JointState topics of the state, in order, comma separated.
-    #[arg(long, value_delimiter = ',', default_value = "/joint_states")]
-    pub state_topic: Vec<String>,
-    /// MCAP: JointState command topics of the action, in order, comma separated.
-    #[arg(long, value_delimiter = ',', default_value = "/joint_command")]
-    pub action_topic: Vec<String>,
-    /// MCAP: a `std_msgs/msg/String` topic holding the instruction; default the
-    /// `instruction` key of the recording's `task` metadata record.
-    #[arg(long)]
-    pub instruction_topic: Option<String>,
+    /// MCAP: the topics of the state, the action and the instruction.
+    #[command(flatten)]
+    pub topics: McapTopicArgs,
 }
 
 fn parse_codec(name: &str) -> Result<VideoCodec, String> {
@@ -87,20 +81,9 @@ impl ImportArgs {
         cfg
     }
 
-    /// The MCAP recordings' layout these arguments ask for.
+    /// The MCAP recordings' layout these arguments ask for (resampled to `--fps`, default 30).
     pub fn mcap_layout(&self) -> RecordingLayout {
-        RecordingLayout::new(
-            self.state_topic.clone(),
-            self.action_topic.clone(),
-            match &self.instruction_topic {
-                Some(t) => InstructionSource::Topic(t.clone()),
-                None => InstructionSource::Metadata {
-                    name: "task".into(),
-                    key: "instruction".into(),
-                },
-            },
-            f64::from(self.fps.unwrap_or(30)),
-        )
+        self.topics.layout(f64::from(self.fps.unwrap_or(30)))
     }
 }
 

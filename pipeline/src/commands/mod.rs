@@ -9,6 +9,7 @@ pub mod export;
 pub mod fleet_sim;
 pub mod import;
 pub mod knowledge;
+pub mod mcap_topics;
 pub mod metrics;
 pub mod run;
 pub mod serve;

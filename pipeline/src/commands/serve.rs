@@ -16,9 +16,10 @@ use std::time::Duration;
 use stellar_ingest::{
     CommitPolicy, HttpLimits, IngestConfig, IngestService, LearnerHook, LearnerStatus, TlsFiles,
 };
-use stellar_mcap::{InstructionSource, RecordingLayout, RecordingLimits};
+use stellar_mcap::RecordingLimits;
 
 use crate::checkpoint::{KNOWLEDGE, LATEST, MANIFEST, Manifest, run_dir};
+use crate::commands::mcap_topics::McapTopicArgs;
 use crate::commands::run::{config_origin, parse_variant, print_results, stop_on_signals};
 use crate::config::{StellarConfig, Variant};
 use crate::run::{Experiment, Start, run_experiment_with};
@@ -55,16 +56,9 @@ pub struct ServeArgs {
     /// Frame rate of a dataset the service creates (an existing dataset keeps its own).
     #[arg(long)]
     pub fps: Option<u32>,
-    /// JointState topics of the state, in order, comma separated.
-    #[arg(long, value_delimiter = ',', default_value = "/joint_states")]
-    pub state_topic: Vec<String>,
-    /// JointState command topics of the action, in order, comma separated.
-    #[arg(long, value_delimiter = ',', default_value = "/joint_command")]
-    pub action_topic: Vec<String>,
-    /// A `std_msgs/msg/String` topic holding the instruction; default the `instruction` key
-    /// of the recording's `task` metadata record.
-    #[arg(long)]
-    pub instruction_topic: Option<String>,
+    /// The MCAP topics of the state, the action and the instruction.
+    #[command(flatten)]
+    pub topics: McapTopicArgs,
     /// What a client may send and hold (sizes, uploads at once, episode length).
     #[command(flatten)]
     pub limits: Box<ServeLimitArgs>,
@@ -155,20 +149,8 @@ impl ServeArgs {
                 _ => None,
             },
             episodes_per_task: self.episodes_per_task,
-            layout: RecordingLayout {
-                state_topics: self.state_topic.clone(),
-                action_topics: self.action_topic.clone(),
-                instruction: match &self.instruction_topic {
-                    Some(t) => InstructionSource::Topic(t.clone()),
-                    None => InstructionSource::Metadata {
-                        name: "task".into(),
-                        key: "instruction".into(),
-                    },
-                },
-                // Replaced by the dataset's rate.
-                rate_hz: f64::from(self.fps.unwrap_or(30)),
-                cameras: Vec::new(),
-            },
+            // The rate is replaced by the dataset's.
+            layout: self.topics.layout(f64::from(self.fps.unwrap_or(30))),
             fps: self.fps,
             max_upload_bytes: self.limits.max_upload_mb.saturating_mul(1 << 20),
             limits: RecordingLimits {

@@ -74,8 +74,9 @@ pub fn run_er(data: &Path, config: &Path, out: &Path, eval: &str) -> Output {
 }
 
 /// Runs `datasets/hdf5/python/write_fixtures.py` into `dir` with `args`, in the h5py
-/// environment `scripts/hdf5-env.sh` sets up.
-pub fn write_hdf5_fixtures(dir: &Path, args: &[&str]) {
+/// environment `scripts/hdf5-env.sh` sets up; returns the values it wrote
+/// (`dir/expected.json`).
+pub fn write_hdf5_fixtures(dir: &Path, args: &[&str]) -> serde_json::Value {
     let env = Command::new("bash")
         .arg(repo().join("scripts/hdf5-env.sh"))
         .output()
@@ -97,6 +98,7 @@ pub fn write_hdf5_fixtures(dir: &Path, args: &[&str]) {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    serde_json::from_str(&std::fs::read_to_string(dir.join("expected.json")).unwrap()).unwrap()
 }
 
 /// A path as an argument.
@@ -137,4 +139,54 @@ pub fn small_learner(dir: &Path, name: &str, eval: &str) -> PathBuf {
     )
     .unwrap();
     path
+}
+
+/// Writes [`TINY_CONFIG`] to `dir/tiny.toml` and returns its path.
+pub fn tiny_config(dir: &Path) -> PathBuf {
+    let path = dir.join("tiny.toml");
+    std::fs::write(&path, TINY_CONFIG).unwrap();
+    path
+}
+
+/// Exports `episodes` scripted-expert demonstrations of each of `tasks` (Meta-World's
+/// environment names), state only, as a LeRobot dataset at `data`.
+pub fn export_metaworld(data: &Path, tasks: &[&str], episodes: usize) {
+    let mut export = stellar_sim::ExportConfig::cw10(data, episodes);
+    export.tasks = tasks.iter().map(|t| t.to_string()).collect();
+    export.sim.cameras = Vec::new();
+    stellar_sim::export_demos(&export, &mut |_| {}).unwrap();
+}
+
+/// The matrix R of the ER run in `out` after two tasks, scored offline: action errors, every
+/// learned cell finite and positive.
+pub fn offline_matrix(out: &Path) -> stellar_report::SuccessMatrix {
+    let r = stellar_report::read_csv(&out.join("R_er_seed0.csv")).unwrap();
+    assert_eq!(r.measure(), stellar_report::Measure::ActionError);
+    assert_eq!(r.stages(), 2);
+    for (i, j) in [(0, 0), (1, 0), (1, 1)] {
+        let v = r.get(i, j).unwrap();
+        assert!(v.is_finite() && v > 0.0, "R[{i}][{j}] = {v}");
+    }
+    r
+}
+
+/// The first task's checkpoint of the ER run in `out` holds a camera encoder (`resnet_*`
+/// tensors) and names `camera` in its embedded configuration: the network read images, not
+/// the state alone.
+pub fn assert_camera_in_checkpoint(out: &Path, camera: &str) {
+    let bytes = std::fs::read(out.join("checkpoints/er_seed0/task_0/policy.safetensors")).unwrap();
+    let has = |s: &str| bytes.windows(s.len()).any(|w| w == s.as_bytes());
+    assert!(
+        has("resnet_") && has(&format!("\\\"{camera}\\\"")),
+        "no camera {camera} in the checkpoint"
+    );
+}
+
+/// Every episode of the LeRobot dataset at `root`, in order.
+pub fn read_episodes(root: &Path) -> Vec<stellar_data::Episode> {
+    stellar_lerobot::LeRobotDataset::open(root)
+        .unwrap()
+        .stream()
+        .collect::<stellar_data::Result<_>>()
+        .unwrap()
 }

@@ -5,6 +5,8 @@ use std::collections::BTreeSet;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
+// The G1's joints as AgiBot World's recordings name them (said once, in stellar-data).
+use stellar_data::g1::{G1_GRIPPERS, G1_LEFT_ARM, G1_RIGHT_ARM};
 
 use crate::error::{Error, Result};
 
@@ -78,26 +80,6 @@ pub struct Embodiment {
     pub groups: Vec<JointGroup>,
 }
 
-/// Left arm joint names of the G1 (`idx21_arm_l_joint1` ... `idx27_arm_l_joint7`).
-const G1_LEFT: [&str; 7] = [
-    "idx21_arm_l_joint1",
-    "idx22_arm_l_joint2",
-    "idx23_arm_l_joint3",
-    "idx24_arm_l_joint4",
-    "idx25_arm_l_joint5",
-    "idx26_arm_l_joint6",
-    "idx27_arm_l_joint7",
-];
-/// Right arm joint names of the G1.
-const G1_RIGHT: [&str; 7] = [
-    "idx61_arm_r_joint1",
-    "idx62_arm_r_joint2",
-    "idx63_arm_r_joint3",
-    "idx64_arm_r_joint4",
-    "idx65_arm_r_joint5",
-    "idx66_arm_r_joint6",
-    "idx67_arm_r_joint7",
-];
 /// `(lower, upper)` in rad of the left arm's joints 1-7; the right arm mirrors joint 2.
 // The URDF states 3.14 (not π); keep its value exactly.
 #[allow(clippy::approx_constant)]
@@ -175,17 +157,17 @@ impl Embodiment {
             JointGroup {
                 name: "arm_left".into(),
                 topic: "/g1/arm_left/joint_command".into(),
-                joints: arm(G1_LEFT, false),
+                joints: arm(G1_LEFT_ARM, false),
             },
             JointGroup {
                 name: "arm_right".into(),
                 topic: "/g1/arm_right/joint_command".into(),
-                joints: arm(G1_RIGHT, true),
+                joints: arm(G1_RIGHT_ARM, true),
             },
             JointGroup {
                 name: "gripper".into(),
                 topic: "/g1/gripper/command".into(),
-                joints: vec![gripper("left_gripper"), gripper("right_gripper")],
+                joints: G1_GRIPPERS.into_iter().map(gripper).collect(),
             },
         ];
         let action_layout = groups

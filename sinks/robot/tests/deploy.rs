@@ -13,12 +13,15 @@ use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use stellar_mcap::{InstructionSource, RecordingLayout, read_recording};
+use stellar_mcap::read_recording;
 use stellar_robot::{
     ChunkSource, CommandTransport, Deployment, EVENT_TOPIC, Embodiment, Error, JointCommand,
     LocalSimG1, McapLog, Robot, RobotObservation, SafetyConfig, SimG1, StateFault, SteppedClock,
     SystemClock, UdpRobot, wire,
 };
+
+mod common;
+use common::{deploy_events, deploy_log_layout, task_metadata};
 
 /// A scripted policy: `chunks` in turn, then the last one again.
 struct Scripted {
@@ -48,37 +51,6 @@ impl ChunkSource for Scripted {
         self.next += 1;
         Ok(c)
     }
-}
-
-fn layout(g1: &Embodiment) -> RecordingLayout {
-    RecordingLayout {
-        state_topics: vec![wire::STATE_TOPIC.to_string()],
-        action_topics: g1.command_topics(),
-        instruction: InstructionSource::Metadata {
-            name: "task".into(),
-            key: "instruction".into(),
-        },
-        rate_hz: g1.control_rate_hz,
-        cameras: Vec::new(),
-    }
-}
-
-/// The deploy log's events, decoded from their `std_msgs/String` JSON.
-fn events(path: &Path) -> Vec<serde_json::Value> {
-    let bytes = std::fs::read(path).unwrap();
-    mcap::MessageStream::new(&bytes)
-        .unwrap()
-        .map(|m| m.unwrap())
-        .filter(|m| m.channel.topic == EVENT_TOPIC)
-        .map(|m| {
-            let text = stellar_ros2::decode_string(&m.data).unwrap();
-            serde_json::from_str(&text).unwrap()
-        })
-        .collect()
-}
-
-fn task_metadata() -> BTreeMap<String, String> {
-    BTreeMap::from([("instruction".to_string(), "Wave.".to_string())])
 }
 
 /// The robot's received commands grouped by tick (stamp), in embodiment joint order.
@@ -113,7 +85,7 @@ fn out_of_limit_and_nan_actions_reach_the_g1_clamped_or_refused_and_logged() {
         SteppedClock::new(),
     )
     .unwrap();
-    d.write_metadata("task", task_metadata()).unwrap();
+    d.write_metadata("task", task_metadata("Wave.")).unwrap();
     // Two chunks far outside every limit (+5 and -5 on every joint), then one whose third row
     // has a NaN on the right gripper (action dimension 15).
     let far = |v: f32| vec![vec![v; 16]; 8];
@@ -154,14 +126,14 @@ fn out_of_limit_and_nan_actions_reach_the_g1_clamped_or_refused_and_logged() {
     let (_, path) = d.finish().unwrap();
     let path = path.unwrap();
     // The deploy log holds exactly what the robot received, tick by tick.
-    let rec = read_recording(&path, &layout(&g1)).unwrap();
+    let rec = read_recording(&path, &deploy_log_layout(&g1)).unwrap();
     assert_eq!(rec.instruction, "Wave.");
     assert!(rec.frames.len() >= received.len());
     for (k, (frame, (_, want))) in rec.frames.iter().zip(&received).enumerate() {
         let want: Vec<f32> = want.iter().map(|&v| v as f32).collect();
         assert_eq!(frame.action, want, "tick {k}");
     }
-    let ev = events(&path);
+    let ev = deploy_events(&path);
     let kinds: Vec<&str> = ev.iter().map(|e| e["event"].as_str().unwrap()).collect();
     assert!(kinds.contains(&"limited"), "{kinds:?}");
     let refused: Vec<_> = ev.iter().filter(|e| e["event"] == "refused").collect();
@@ -201,7 +173,7 @@ fn a_stalled_observation_stream_holds_then_stops_at_the_deadlines() {
         SteppedClock::new(),
     )
     .unwrap();
-    d.write_metadata("task", task_metadata()).unwrap();
+    d.write_metadata("task", task_metadata("Wave.")).unwrap();
     // A slow wave, well inside the limits.
     let wave: Vec<Vec<f32>> = (0..10).map(|i| vec![0.002 * i as f32; 16]).collect();
     let mut policy = Scripted::new(vec![wave]);
@@ -236,7 +208,7 @@ fn a_stalled_observation_stream_holds_then_stops_at_the_deadlines() {
     }
     assert!(d.robot().sim().violations().is_empty());
     let (_, path) = d.finish().unwrap();
-    let ev = events(&path.unwrap());
+    let ev = deploy_events(&path.unwrap());
     let hold = ev.iter().find(|e| e["event"] == "hold").unwrap();
     let stop = ev.iter().find(|e| e["event"] == "stop").unwrap();
     assert_eq!(hold["tick"].as_u64(), Some(hold_tick));
@@ -361,7 +333,7 @@ fn a_g1_started_away_from_home_is_driven_from_where_it_is_within_its_limits() {
         "{last:?}"
     );
     let (_, path) = d.finish().unwrap();
-    let ev = events(&path.unwrap());
+    let ev = deploy_events(&path.unwrap());
     let started = ev.iter().find(|e| e["event"] == "start").unwrap();
     let logged: Vec<f64> = started["start_pose"]
         .as_array()
@@ -564,7 +536,7 @@ fn a_frozen_or_reordered_state_stream_counts_as_none_so_it_holds_then_stops() {
     assert!(d.sink().is_estopped());
     assert!(d.robot().sim().violations().is_empty());
     let (_, path) = d.finish().unwrap();
-    let ev = events(&path.unwrap());
+    let ev = deploy_events(&path.unwrap());
     // One stale event for the whole run of repeats, at the first one.
     let stale: Vec<_> = ev.iter().filter(|e| e["event"] == "stale").collect();
     assert_eq!(stale.len(), 1, "{ev:?}");
@@ -624,7 +596,7 @@ fn a_nan_or_garbled_state_holds_is_logged_and_ends_the_episode() {
         let again = d.run_episode(&mut policy, 1, 1000, &mut ());
         assert!(again.is_err() || again.unwrap().steps == 0);
         let (_, path) = d.finish().unwrap();
-        let ev = events(&path.unwrap());
+        let ev = deploy_events(&path.unwrap());
         let bad: Vec<_> = ev.iter().filter(|e| e["event"] == "bad_state").collect();
         assert_eq!(bad.len(), 1, "{fault:?}: {ev:?}");
         assert_eq!(bad[0]["tick"].as_u64(), Some(k));

@@ -3,12 +3,14 @@
 //! the (clamped) commands back; the file decodes with the reference Python implementation
 //! (`mcap` + `mcap-ros2-support`); a truncated log is a clear error naming the file.
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use stellar_mcap::{Error as McapError, InstructionSource, RecordingLayout, read_recording};
+use stellar_mcap::{Error as McapError, read_recording};
 use stellar_robot::{Embodiment, McapLog, RobotSink};
+
+mod common;
+use common::{recording_layout, task_metadata};
 
 const STEPS: usize = 40;
 const INSTRUCTION: &str = "Put the cup on the tray.";
@@ -37,11 +39,8 @@ fn expected(g1: &Embodiment) -> Vec<Vec<f64>> {
 fn write_log(path: &Path) -> Embodiment {
     let g1 = Embodiment::agibot_g1();
     let mut log = McapLog::create(path).unwrap();
-    log.write_metadata(
-        "task",
-        BTreeMap::from([("instruction".to_string(), INSTRUCTION.to_string())]),
-    )
-    .unwrap();
+    log.write_metadata("task", task_metadata(INSTRUCTION))
+        .unwrap();
     let mut sink = RobotSink::new(g1.clone(), log).unwrap();
     let rows = chunk_rows();
     let a = sink.send_chunk(&rows[..20]).unwrap();
@@ -65,25 +64,12 @@ fn write_log(path: &Path) -> Embodiment {
     g1
 }
 
-fn layout(g1: &Embodiment) -> RecordingLayout {
-    RecordingLayout {
-        state_topics: g1.command_topics(),
-        action_topics: g1.command_topics(),
-        instruction: InstructionSource::Metadata {
-            name: "task".into(),
-            key: "instruction".into(),
-        },
-        rate_hz: g1.control_rate_hz,
-        cameras: Vec::new(),
-    }
-}
-
 #[test]
 fn sink_to_mcap_to_reader_gives_back_the_clamped_commands() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("deploy.mcap");
     let g1 = write_log(&path);
-    let rec = read_recording(&path, &layout(&g1)).unwrap();
+    let rec = read_recording(&path, &recording_layout(&g1, g1.command_topics())).unwrap();
     assert_eq!(rec.instruction, INSTRUCTION);
     let names: Vec<String> = g1.joints().map(|j| j.name.clone()).collect();
     assert_eq!(rec.action_names, names);
@@ -181,7 +167,7 @@ fn truncated_deploy_log_is_an_error_naming_the_file() {
     for cut in [bytes.len() - 5, bytes.len() / 2, 10] {
         let short = dir.path().join(format!("cut{cut}.mcap"));
         std::fs::write(&short, &bytes[..cut]).unwrap();
-        let err = read_recording(&short, &layout(&g1)).unwrap_err();
+        let err = read_recording(&short, &recording_layout(&g1, g1.command_topics())).unwrap_err();
         assert!(matches!(err, McapError::Mcap { .. }), "cut at {cut}: {err}");
         assert!(err.to_string().contains(&format!("cut{cut}.mcap")), "{err}");
     }
