@@ -198,7 +198,12 @@ fn perturbing_the_collections_input_changes_the_snapshot() {
         let after =
             snapshot_from_total(&cfg, memo.d(), memo.k(), memo.version(), &totals[1]).unwrap();
         assert_eq!(totals[0], exact_total(memo).unwrap(), "{workers} worker(s)");
-        assert_eq!(before, exact_snapshot(memo).unwrap().unwrap());
+        // exact_snapshot adds memoVB's component ids and slots to the collection's snapshot.
+        let ids = (memo.component_ids().to_vec(), memo.component_slots().to_vec());
+        assert_eq!(
+            before.clone().with_identity(ids.0, ids.1),
+            exact_snapshot(memo).unwrap().unwrap()
+        );
         assert_ne!(
             before.means, after.means,
             "the perturbation reaches the snapshot"
