@@ -199,7 +199,10 @@ fn perturbing_the_collections_input_changes_the_snapshot() {
             snapshot_from_total(&cfg, memo.d(), memo.k(), memo.version(), &totals[1]).unwrap();
         assert_eq!(totals[0], exact_total(memo).unwrap(), "{workers} worker(s)");
         // exact_snapshot adds memoVB's component ids and slots to the collection's snapshot.
-        let ids = (memo.component_ids().to_vec(), memo.component_slots().to_vec());
+        let ids = (
+            memo.component_ids().to_vec(),
+            memo.component_slots().to_vec(),
+        );
         assert_eq!(
             before.clone().with_identity(ids.0, ids.1),
             exact_snapshot(memo).unwrap().unwrap()
