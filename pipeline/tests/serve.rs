@@ -969,7 +969,7 @@ fn the_uploader_waits_out_429s_and_503s_and_gives_up_on_other_refusals() {
         &[],
     );
     let base = server.base.clone();
-    let recs: Vec<Recorded> = (0..6)
+    let recs: Vec<Recorded> = (0..7)
         .map(|i| record(d, "Open the drawer.", f64::from(i), 10, &STATE))
         .collect();
 
@@ -993,7 +993,7 @@ fn the_uploader_waits_out_429s_and_503s_and_gives_up_on_other_refusals() {
     let text = resp.body_mut().read_to_string().unwrap();
     assert!(text.contains("robot_uploads_per_minute"), "{text}");
     // r2 has a bucket of its own.
-    assert_eq!(upload(&a, &base, Some("tok-2"), &recs[3].bytes).0, 201);
+    assert_eq!(upload(&a, &base, Some("tok-2"), &recs[6].bytes).0, 201);
 
     // The uploader, throttled, waits and is taken: three more at 1 a second.
     let robot = Uploader::new(&base, "tok-1", None).unwrap();
@@ -1070,5 +1070,5 @@ fn the_uploader_waits_out_429s_and_503s_and_gives_up_on_other_refusals() {
             >= 2
     );
     server.stop();
-    assert_eq!(read_dataset(&d.join("dataset")).len(), 6);
+    assert_eq!(read_dataset(&d.join("dataset")).len(), 7);
 }
