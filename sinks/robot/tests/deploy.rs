@@ -9,15 +9,14 @@
 
 use std::collections::BTreeMap;
 use std::net::UdpSocket;
-use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use stellar_mcap::read_recording;
 use stellar_robot::{
-    ChunkSource, CommandTransport, Deployment, EVENT_TOPIC, Embodiment, Error, JointCommand,
-    LocalSimG1, McapLog, Robot, RobotObservation, SafetyConfig, SimG1, StateFault, SteppedClock,
-    SystemClock, UdpRobot, wire,
+    ChunkSource, CommandTransport, Deployment, Embodiment, Error, JointCommand, LocalSimG1,
+    McapLog, Robot, RobotObservation, SafetyConfig, SimG1, StateFault, SteppedClock, SystemClock,
+    UdpRobot,
 };
 
 mod common;
