@@ -106,37 +106,144 @@ pub enum ConfigError {
     },
 }
 
-/// What a run trains: a policy variant learned task after task, or the multitask bound.
+/// What a run trains: a policy variant learned task after task, one of the paper's baselines
+/// beside ER, or the multitask bound.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Variant {
     /// Continual learning with one of the policy's variants (spelled as it: `t_stellar`, ...).
     Continual(stellar_policy::Variant),
+    /// A baseline of the paper's tables on ER's network (`mode`, `seqft`, `seqlora`).
+    Baseline(Baseline),
     /// Upper bound (`multitask`): T-Stellar trained on all tasks at once.
     Multitask,
 }
 
+/// The paper's baselines that share ER's network (the same diffusion MoE action head, no VAE,
+/// no knowledge space) and differ in what the routers see, what is replayed and what trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Baseline {
+    /// MoDE (`mode`): routers on the noise embedding alone (`f_ro = e_noise`, as MoDE defines
+    /// it), 1% replay.
+    Mode,
+    /// Sequential fine-tuning (`seqft`): ER's network and routing, no replay: the floor that
+    /// says what replay saves.
+    SeqFt,
+    /// Sequential LoRA (`seqlora`): ER's network; from the second task on the base weights are
+    /// frozen and LoRA adapters in every linear layer learn the task, merged into the base
+    /// after it; no replay.
+    SeqLora,
+}
+
+impl Baseline {
+    /// Every baseline, in the order reports list them.
+    pub const ALL: [Baseline; 3] = [Baseline::Mode, Baseline::SeqFt, Baseline::SeqLora];
+
+    fn label(self) -> &'static str {
+        match self {
+            Baseline::Mode => "MoDE",
+            Baseline::SeqFt => "SeqFT",
+            Baseline::SeqLora => "SeqLoRA",
+        }
+    }
+
+    fn slug(self) -> &'static str {
+        match self {
+            Baseline::Mode => "mode",
+            Baseline::SeqFt => "seqft",
+            Baseline::SeqLora => "seqlora",
+        }
+    }
+}
+
 impl Variant {
-    /// The name reports use ("T-Stellar", "ER", ..., "Multitask").
+    /// Every variant a run can name, in the order reports list them.
+    pub fn all() -> Vec<Variant> {
+        stellar_policy::Variant::ALL
+            .into_iter()
+            .map(Variant::Continual)
+            .chain(Baseline::ALL.into_iter().map(Variant::Baseline))
+            .chain([Variant::Multitask])
+            .collect()
+    }
+
+    /// The name reports use ("T-Stellar", "ER", "MoDE", ..., "Multitask").
     pub fn label(self) -> &'static str {
         match self {
             Variant::Continual(v) => v.label(),
+            Variant::Baseline(b) => b.label(),
             Variant::Multitask => "Multitask",
         }
     }
 
-    /// The configuration's spelling (`t_stellar`, ..., `multitask`), used in file names.
+    /// The configuration's spelling (`t_stellar`, ..., `mode`, `multitask`), used in file
+    /// names.
     pub fn slug(self) -> &'static str {
         match self {
             Variant::Continual(v) => v.slug(),
+            Variant::Baseline(b) => b.slug(),
             Variant::Multitask => "multitask",
         }
     }
 
-    /// The policy variant it trains (the multitask bound trains T-Stellar).
+    /// The policy variant it trains (the baselines train ER's network, the multitask bound
+    /// T-Stellar).
     pub fn policy(self) -> stellar_policy::Variant {
         match self {
             Variant::Continual(v) => v,
+            Variant::Baseline(_) => stellar_policy::Variant::Er,
             Variant::Multitask => stellar_policy::Variant::TStellar,
+        }
+    }
+
+    /// What the routers see in a run of this variant whose configuration asks for `routing`:
+    /// MoDE routes on the noise embedding whatever the configuration says.
+    pub fn routing(self, routing: RoutingAblation) -> RoutingAblation {
+        match self {
+            Variant::Baseline(Baseline::Mode) => RoutingAblation::Noise,
+            _ => routing,
+        }
+    }
+
+    /// Whether the variant keeps a replay buffer (all but sequential fine-tuning and LoRA).
+    pub fn replays(self) -> bool {
+        !matches!(
+            self,
+            Variant::Baseline(Baseline::SeqFt | Baseline::SeqLora)
+        )
+    }
+
+    /// Whether the variant learns later tasks through merged LoRA adapters.
+    pub fn lora(self) -> bool {
+        self == Variant::Baseline(Baseline::SeqLora)
+    }
+
+    /// What the routers see, in words, for `stellar config` and the report.
+    pub fn router_input(self, routing: RoutingAblation) -> &'static str {
+        let routing = self.routing(routing);
+        let know = self.policy().has_knowledge() && routing.routes_on_knowledge();
+        match (know, routing.routes_on_language()) {
+            (true, _) => "[e_know || e_lang || e_noise]",
+            (false, true) => "[e_lang || e_noise]",
+            (false, false) => "e_noise",
+        }
+    }
+
+    /// What the variant replays, in words, for `stellar config` and the report.
+    pub fn replay_note(self, fraction: f64) -> String {
+        if self.replays() {
+            format!("{}% of every earlier task's samples", 100.0 * fraction)
+        } else {
+            "nothing (no replay buffer)".into()
+        }
+    }
+
+    /// What learns each task, in words, for `stellar config` and the report.
+    pub fn learns_note(self) -> &'static str {
+        if self.lora() {
+            "everything on the first task, then only LoRA adapters of the linear layers (rank 16 \
+             unless train.lora says), merged after each task"
+        } else {
+            "every weight"
         }
     }
 
@@ -156,21 +263,11 @@ impl fmt::Display for Variant {
 impl FromStr for Variant {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        if s == "multitask" {
-            return Ok(Variant::Multitask);
-        }
-        stellar_policy::Variant::ALL
-            .into_iter()
-            .find(|v| v.slug() == s)
-            .map(Variant::Continual)
-            .ok_or_else(|| {
-                let known: Vec<&str> = stellar_policy::Variant::ALL
-                    .iter()
-                    .map(|v| v.slug())
-                    .chain(["multitask"])
-                    .collect();
-                format!("unknown variant `{s}` (known: {})", known.join(", "))
-            })
+        let all = Variant::all();
+        all.iter().copied().find(|v| v.slug() == s).ok_or_else(|| {
+            let known: Vec<&str> = all.iter().map(|v| v.slug()).collect();
+            format!("unknown variant `{s}` (known: {})", known.join(", "))
+        })
     }
 }
 

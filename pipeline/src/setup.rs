@@ -66,7 +66,7 @@ pub fn data_spec(spec: &DatasetSpec) -> anyhow::Result<DataSpec> {
 pub fn policy_config(cfg: &StellarConfig, data: DataSpec) -> PolicyConfig {
     PolicyConfig {
         variant: cfg.variant.policy(),
-        routing: cfg.routing,
+        routing: cfg.variant.routing(cfg.routing),
         device: cfg.device,
         data,
         network: cfg.model.clone(),
@@ -81,10 +81,23 @@ pub fn knowledge_config(cfg: &StellarConfig) -> stellar_knowledge::KnowledgeConf
     }
 }
 
-/// The trainer of `cfg`, seeded with the run's seed.
+/// The trainer of `cfg`, seeded with the run's seed; a variant without replay keeps none, and
+/// SeqLoRA's adapters are `train.lora`, or rank 16 where it sets none (other variants train
+/// without adapters whatever `train.lora` says).
 pub fn trainer_config(cfg: &StellarConfig) -> TrainerConfig {
     TrainerConfig {
         seed: cfg.seed,
+        replay_fraction: if cfg.variant.replays() {
+            cfg.train.replay_fraction
+        } else {
+            0.0
+        },
+        lora: match cfg.variant.lora() {
+            true if cfg.train.lora.is_off() => stellar_trainer::LoraConfig::seqlora(),
+            true => cfg.train.lora,
+            // Only SeqLoRA trains through adapters; `[train.lora]` sizes its adapters alone.
+            false => stellar_trainer::LoraConfig::default(),
+        },
         ..cfg.train
     }
 }

@@ -198,16 +198,21 @@ fn metrics_with_per_episode_values_print_intervals_and_paired_differences() {
     args.extend(files.iter().map(String::as_str));
     let (ok, md, err) = stellar(&args);
     assert!(ok, "{err}");
-    // T-Stellar's Final SR: (0.7 + 0.8) / 2 = 75%, with a bracketed interval.
-    assert!(md.contains("| 75.0 ["), "{md}");
-    assert!(md.contains("95% intervals"), "{md}");
+    // T-Stellar's Final SR: (0.7 + 0.8) / 2 = 75%; over two seeds the Student-t interval is
+    // 75 ± t(0.975, 1) * 5 = 75 ± 63.5 (scipy: t.ppf(0.975, 1) = 12.7062), and the bootstrap
+    // (which cannot see past these two seeds) is the second table.
+    assert!(md.contains("| T-Stellar | 2 | "), "{md}");
+    assert!(md.contains("75.0 [11.5, 138.5]"), "{md}");
+    assert!(md.contains("95% intervals over seeds (Student-t"), "{md}");
+    assert!(md.contains("percentile-bootstrap intervals"), "{md}");
     let diff = md
         .lines()
         .find(|l| l.starts_with("| T-Stellar - ER"))
         .unwrap_or_else(|| panic!("no paired difference: {md}"));
-    // Final SR differs by 75 - 45 = 30 points, and the interval excludes 0.
+    // Final SR differs by 75 - 45 = 30 points on both seeds: the t interval over the per-seed
+    // differences is [30, 30], and the bootstrap's excludes 0 too.
     assert!(
-        diff.trim_end().ends_with("* |") && diff.contains("30.0 ["),
+        diff.trim_end().ends_with("* |") && diff.contains("30.0 [30.0, 30.0] *"),
         "{diff}"
     );
     // A samples file that does not average to its CSV is refused, naming it.

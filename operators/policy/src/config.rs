@@ -67,8 +67,8 @@ impl Variant {
     }
 }
 
-/// Which parts of the knowledge embedding reach the router (paper Table 5, "Prior-guided
-/// Routing ablation"); `z` itself is always part of `f_know`.
+/// What the routers see: which parts of the knowledge embedding (paper Table 5, "Prior-guided
+/// Routing ablation"; `z` itself is always part of `f_know`), or MoDE's noise-level routing.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum RoutingAblation {
@@ -81,6 +81,10 @@ pub enum RoutingAblation {
     FROnly,
     /// `f_know = [z || f_S]`.
     FSOnly,
+    /// MoDE's routing: the routers see the noise embedding alone, `f_ro = e_noise` (paper,
+    /// "defined in MoDE as the noise embedding"); any knowledge token stays in the sequence,
+    /// with `f_know = [z]`.
+    Noise,
 }
 
 impl RoutingAblation {
@@ -91,6 +95,14 @@ impl RoutingAblation {
     /// Whether the top-K semantic embedding `f_S` is used.
     pub fn uses_semantic(self) -> bool {
         matches!(self, RoutingAblation::Full | RoutingAblation::FSOnly)
+    }
+    /// Whether the routers see e_know (when the network has one).
+    pub fn routes_on_knowledge(self) -> bool {
+        !matches!(self, RoutingAblation::NoKnow | RoutingAblation::Noise)
+    }
+    /// Whether the routers see e_lang.
+    pub fn routes_on_language(self) -> bool {
+        self != RoutingAblation::Noise
     }
 }
 

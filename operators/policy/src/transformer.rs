@@ -6,7 +6,7 @@
 
 use tch::{Kind, Tensor, nn, nn::Module};
 
-use crate::config::{EdmConfig, PolicyConfig, RoutingAblation};
+use crate::config::{EdmConfig, PolicyConfig};
 use crate::edm::{ddim_sample, exponential_schedule, precondition, sample_training_sigma};
 use crate::mlp::Mlp;
 use crate::moe::{MoeFeedForward, Router, Routing, load_balancing_loss};
@@ -113,8 +113,10 @@ pub struct DenoisingHead {
     width: i64,
     chunk: i64,
     action_dim: i64,
-    /// Whether the routers see e_know (not in ER, nor in the `no_know` routing ablation).
+    /// Whether the routers see e_know (not in ER, nor with `no_know` or `noise` routing).
     route_know: bool,
+    /// Whether the routers see e_lang (not with MoDE's `noise` routing).
+    route_lang: bool,
     /// With `moe.router_input_norm`: one layer norm per routing source, in f_ro's order.
     route_norms: Vec<nn::LayerNorm>,
 }
@@ -128,9 +130,10 @@ impl DenoisingHead {
         // e_noise, e_know?, e_lang, obs tokens, e_proprio, action tokens.
         let tokens = 1 + i64::from(has_know) + 1 + cfg.obs_tokens() + 1 + cfg.chunk;
         // The `no_know` ablation keeps the knowledge token in the sequence but routes on
-        // [e_lang || e_noise] alone.
-        let route_know = has_know && cfg.routing != RoutingAblation::NoKnow;
-        let route_dim = w * (2 + i64::from(route_know));
+        // [e_lang || e_noise] alone; MoDE's `noise` routing on e_noise alone.
+        let route_know = has_know && cfg.routing.routes_on_knowledge();
+        let route_lang = cfg.routing.routes_on_language();
+        let route_dim = w * (1 + i64::from(route_lang) + i64::from(route_know));
         let a = &cfg.action_head;
         DenoisingHead {
             noise_mlp: Mlp::new(&(p / "noise_mlp"), w, w, w, 1),
@@ -159,14 +162,12 @@ impl DenoisingHead {
             chunk: cfg.chunk,
             action_dim: cfg.data.action_dim,
             route_know,
+            route_lang,
             route_norms: if cfg.moe.router_input_norm {
-                let sources: &[&str] = if route_know {
-                    &["know", "lang", "noise"]
-                } else {
-                    &["lang", "noise"]
-                };
-                sources
+                [(route_know, "know"), (route_lang, "lang"), (true, "noise")]
                     .iter()
+                    .filter(|(on, _)| *on)
+                    .map(|(_, s)| s)
                     .map(|s| {
                         nn::layer_norm(p / format!("route_norm_{s}"), vec![w], Default::default())
                     })
@@ -178,12 +179,16 @@ impl DenoisingHead {
     }
 
     /// The routing features [e_know || e_lang || e_noise] (no e_know in the ER baseline and
-    /// the `no_know` ablation).
+    /// the `no_know` ablation; e_noise alone with MoDE's `noise` routing).
     pub fn routing_features(&self, cond: &Conditioning, e_noise: &Tensor) -> Tensor {
-        let sources: Vec<&Tensor> = match &cond.know {
-            Some(k) if self.route_know => vec![k, &cond.lang, e_noise],
-            _ => vec![&cond.lang, e_noise],
-        };
+        let mut sources: Vec<&Tensor> = Vec::with_capacity(3);
+        if let Some(k) = cond.know.as_ref().filter(|_| self.route_know) {
+            sources.push(k);
+        }
+        if self.route_lang {
+            sources.push(&cond.lang);
+        }
+        sources.push(e_noise);
         if self.route_norms.is_empty() {
             return Tensor::cat(&sources, -1);
         }

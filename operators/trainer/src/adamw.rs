@@ -70,21 +70,27 @@ impl AdamW {
     /// order the gradient norm sums in, as tch's clipping does).
     pub fn new(vs: &VarStore, cfg: AdamWConfig) -> Self {
         let named = vs.variables();
-        let slots = vs
-            .trainable_variables()
+        let params = vs.trainable_variables().into_iter().map(|param| {
+            let name = named
+                .iter()
+                .find(|(_, t)| t.data_ptr() == param.data_ptr())
+                .map(|(n, _)| n.clone())
+                .unwrap_or_default();
+            (name, param)
+        });
+        Self::over(params, cfg)
+    }
+
+    /// Fresh moments for the named tensors `params` (each a leaf the caller owns, such as
+    /// LoRA adapters; its name keys its moments in the saved state), in the given order.
+    pub fn over(params: impl IntoIterator<Item = (String, Tensor)>, cfg: AdamWConfig) -> Self {
+        let slots = params
             .into_iter()
-            .map(|param| {
-                let name = named
-                    .iter()
-                    .find(|(_, t)| t.data_ptr() == param.data_ptr())
-                    .map(|(n, _)| n.clone())
-                    .unwrap_or_default();
-                Slot {
-                    name,
-                    exp_avg: param.zeros_like(),
-                    exp_avg_sq: param.zeros_like(),
-                    param,
-                }
+            .map(|(name, param)| Slot {
+                name,
+                exp_avg: param.zeros_like(),
+                exp_avg_sq: param.zeros_like(),
+                param,
             })
             .collect();
         Self {
@@ -116,6 +122,17 @@ impl AdamW {
             clip_grad_norm(&grads, max_norm)?;
         }
         self.update(&grads);
+        Ok(())
+    }
+
+    /// Clips `grads` (one per tensor, in order) to global L2 norm `max_norm` (0: no
+    /// clipping), then takes the AdamW update with them: for callers that compute the
+    /// gradients themselves.
+    pub fn step_with(&mut self, grads: &[Tensor], max_norm: f64) -> Result<()> {
+        if max_norm > 0.0 {
+            clip_grad_norm(grads, max_norm)?;
+        }
+        self.update(grads);
         Ok(())
     }
 
@@ -152,22 +169,35 @@ impl AdamW {
 
     /// The moments and step count as safetensors bytes (`path` names the file in errors).
     pub fn state_bytes(&self, path: &Path) -> Result<Vec<u8>> {
-        let tensors = self.slots.iter().flat_map(|s| {
-            [
-                (format!("exp_avg/{}", s.name), s.exp_avg.shallow_clone()),
-                (
-                    format!("exp_avg_sq/{}", s.name),
-                    s.exp_avg_sq.shallow_clone(),
-                ),
-            ]
-        });
-        let meta = HashMap::from([
-            (STEP_KEY.to_owned(), self.step.to_string()),
-            (FORMAT_KEY.to_owned(), FORMAT.to_owned()),
-        ]);
+        let mut meta = self.state_metadata();
+        meta.insert(FORMAT_KEY.to_owned(), FORMAT.to_owned());
         Ok(stellar_policy::checkpoint::tensors_to_bytes(
-            tensors, meta, path,
+            self.state_tensors(),
+            meta,
+            path,
         )?)
+    }
+
+    /// The moments by name (`exp_avg/<variable>`, `exp_avg_sq/<variable>`), for a caller that
+    /// saves them beside its own tensors.
+    pub fn state_tensors(&self) -> Vec<(String, Tensor)> {
+        self.slots
+            .iter()
+            .flat_map(|s| {
+                [
+                    (format!("exp_avg/{}", s.name), s.exp_avg.shallow_clone()),
+                    (
+                        format!("exp_avg_sq/{}", s.name),
+                        s.exp_avg_sq.shallow_clone(),
+                    ),
+                ]
+            })
+            .collect()
+    }
+
+    /// The step count as safetensors metadata.
+    pub fn state_metadata(&self) -> HashMap<String, String> {
+        HashMap::from([(STEP_KEY.to_owned(), self.step.to_string())])
     }
 
     /// Restores moments and step count from [`AdamW::state_bytes`] read from `path`: every
@@ -186,14 +216,28 @@ impl AdamW {
                 meta.get(FORMAT_KEY)
             )));
         }
+        self.load_state_tensors(&st, &meta, 0, path)
+    }
+
+    /// Restores the moments from `st` and the step count from `meta` (as
+    /// [`AdamW::state_tensors`] and [`AdamW::state_metadata`] wrote them); `st` holds `extra`
+    /// tensors of the caller's beside them.
+    pub fn load_state_tensors(
+        &mut self,
+        st: &SafeTensors<'_>,
+        meta: &HashMap<String, String>,
+        extra: usize,
+        path: &Path,
+    ) -> Result<()> {
+        let bad = |reason: String| Error::Data(format!("{}: {reason}", path.display()));
         let step: u64 = meta
             .get(STEP_KEY)
             .and_then(|v| v.parse().ok())
             .ok_or_else(|| bad(format!("metadata `{STEP_KEY}` is missing or not a count")))?;
-        if st.len() != 2 * self.slots.len() {
+        if st.len() != 2 * self.slots.len() + extra {
             return Err(bad(format!(
                 "{} tensors, the policy has {} trainable variables (2 moments each)",
-                st.len(),
+                st.len() - extra.min(st.len()),
                 self.slots.len()
             )));
         }
@@ -203,7 +247,7 @@ impl AdamW {
                 ("exp_avg_sq", &mut s.exp_avg_sq),
             ] {
                 let name = format!("{prefix}/{}", s.name);
-                stellar_policy::checkpoint::copy_tensor_into(&st, &name, dst, path)?;
+                stellar_policy::checkpoint::copy_tensor_into(st, &name, dst, path)?;
             }
         }
         self.step = step;

@@ -8,6 +8,7 @@ mod adamw;
 mod batch;
 mod error;
 mod latent;
+mod lora;
 mod model;
 mod schedule;
 mod train;
@@ -17,6 +18,7 @@ pub use crate::adamw::{AdamW, AdamWConfig};
 pub use crate::batch::{image_tensor, observation, training_batch};
 pub use crate::error::{Error, Result};
 pub use crate::latent::EncodeLatents;
+pub use crate::lora::{LoraAdapters, LoraConfig, adapted_weights};
 pub use crate::model::{Inspection, PolicyModel, prior_tensors};
 pub use crate::schedule::{LrDecay, LrSchedule};
 pub use crate::train::{

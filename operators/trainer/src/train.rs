@@ -34,6 +34,7 @@ use timely::dataflow::operators::generic::OutputBuilder;
 use timely::dataflow::operators::generic::builder_rc::OperatorBuilder;
 
 use crate::adamw::{AdamW, AdamWConfig};
+use crate::lora::{LoraAdapters, LoraConfig};
 use crate::batch::training_batch;
 use crate::error::{Error, Result};
 use crate::model::{Inspection, PolicyModel};
@@ -66,6 +67,10 @@ pub struct TrainerConfig {
     /// the simulator, one thread is fastest.
     #[serde(default)]
     pub torch_threads: usize,
+    /// LoRA adapters (`[train.lora]`; rank 0, the default: none): from the second task on
+    /// only the adapters of the linear weights learn, merged after each task ([`crate::lora`]).
+    #[serde(default, skip_serializing_if = "LoraConfig::is_off")]
+    pub lora: LoraConfig,
     /// The run's seed (each task's streams are seeded from it and the task).
     #[serde(default)]
     pub seed: u64,
@@ -193,9 +198,47 @@ pub struct TaskResume {
     pub optimizer_path: std::path::PathBuf,
 }
 
-/// One task's optimisation: AdamW (fresh at the task's start) and the record of its steps.
+/// What a task's steps update: every trainable variable, or LoRA adapters on the linear
+/// weights.
+enum Optimiser {
+    Full(AdamW),
+    Lora(LoraAdapters),
+}
+
+impl Optimiser {
+    fn set_lr(&mut self, lr: f64) {
+        match self {
+            Optimiser::Full(o) => o.set_lr(lr),
+            Optimiser::Lora(l) => l.set_lr(lr),
+        }
+    }
+
+    fn backward_step(&mut self, loss: &tch::Tensor, max_norm: f64) -> Result<()> {
+        match self {
+            Optimiser::Full(o) => o.backward_step(loss, max_norm),
+            Optimiser::Lora(l) => l.backward_step(loss, max_norm),
+        }
+    }
+
+    fn state_bytes(&self, path: &Path) -> Result<Vec<u8>> {
+        match self {
+            Optimiser::Full(o) => o.state_bytes(path),
+            Optimiser::Lora(l) => l.state_bytes(path),
+        }
+    }
+
+    fn load_state(&mut self, bytes: &[u8], path: &Path) -> Result<()> {
+        match self {
+            Optimiser::Full(o) => o.load_state(bytes, path),
+            Optimiser::Lora(l) => l.load_state(bytes, path),
+        }
+    }
+}
+
+/// One task's optimisation: AdamW (fresh at the task's start; over LoRA adapters from the
+/// second task on when `train.lora` sets a rank) and the record of its steps.
 pub struct TaskTraining {
-    opt: AdamW,
+    opt: Optimiser,
     lr: f64,
     lr_schedule: LrSchedule,
     steps: usize,
@@ -217,17 +260,23 @@ impl TaskTraining {
         model: &mut PolicyModel<E>,
         cfg: &TrainerConfig,
         own: &[ChunkSample],
+        stage: usize,
     ) -> Result<Self> {
         model.observe_normalization(own)?;
-        Ok(Self::fresh(model, cfg))
+        Ok(Self::fresh(model, cfg, stage))
     }
 
-    fn fresh<E: TextEncoder>(model: &mut PolicyModel<E>, cfg: &TrainerConfig) -> Self {
-        let opt = AdamW::new(
-            model.policy().var_store(),
-            AdamWConfig::new(cfg.lr, cfg.weight_decay),
-        );
+    fn fresh<E: TextEncoder>(model: &mut PolicyModel<E>, cfg: &TrainerConfig, stage: usize) -> Self {
+        // LoRA's base weights are the live ones, not the EMA's.
         model.policy_mut().set_training(true);
+        let adamw = AdamWConfig::new(cfg.lr, cfg.weight_decay);
+        let vs = model.policy().var_store();
+        let opt = if cfg.lora.is_off() || stage == 0 {
+            Optimiser::Full(AdamW::new(vs, adamw))
+        } else {
+            let seed = step_seed(cfg.seed, stage, usize::MAX);
+            Optimiser::Lora(LoraAdapters::new(vs, cfg.lora, adamw, seed))
+        };
         let steps = cfg.schedule.steps_per_task;
         Self {
             opt,
@@ -252,7 +301,7 @@ impl TaskTraining {
         cfg: &TrainerConfig,
         resume: &TaskResume,
     ) -> Result<Self> {
-        let mut t = Self::fresh(model, cfg);
+        let mut t = Self::fresh(model, cfg, resume.stage);
         t.opt
             .load_state(&resume.optimizer, &resume.optimizer_path)?;
         let p = &resume.progress;
@@ -655,7 +704,9 @@ impl<'scope> Train<'scope> for Stream<'scope, TaskRound, Vec<TaskPlan>> {
                             .map_err(|_| Error::Data("the model is still lent out".into()))
                             .and_then(|mut m| match &picked_up {
                                 Some(r) => TaskTraining::resume(&mut m, &cfg, r),
-                                None => TaskTraining::start(&mut m, &cfg, plan.own_samples()),
+                                None => {
+                                    TaskTraining::start(&mut m, &cfg, plan.own_samples(), stage)
+                                }
                             });
                         match started {
                             Ok(training) => {

@@ -35,6 +35,8 @@ pub struct ContinualTrainer<E: TextEncoder> {
     knowledge: Option<KnowledgeSpace>,
     replay: ReplayBuffer,
     cfg: TrainerConfig,
+    /// Tasks learned so far (the next task's stage).
+    learned: usize,
 }
 
 impl<E: TextEncoder> std::fmt::Debug for ContinualTrainer<E> {
@@ -70,6 +72,7 @@ impl<E: TextEncoder> ContinualTrainer<E> {
             knowledge,
             replay: ReplayBuffer::new(cfg.replay_fraction)?,
             cfg,
+            learned: 0,
         })
     }
 
@@ -120,7 +123,9 @@ impl<E: TextEncoder> ContinualTrainer<E> {
             self.knowledge.is_some(),
             &mut rng,
         )?;
-        let mut training = TaskTraining::start(&mut self.model, &self.cfg, plan.own_samples())?;
+        let mut training =
+            TaskTraining::start(&mut self.model, &self.cfg, plan.own_samples(), self.learned)?;
+        self.learned += 1;
         let mut update = 0;
         for step in 0..self.cfg.schedule.steps_per_task {
             let loss = training.step(&mut self.model, task.index, step, &plan.batch(step))?;

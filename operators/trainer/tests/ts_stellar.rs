@@ -137,6 +137,7 @@ fn trainer_cfg() -> TrainerConfig {
         grad_clip: 1.0,
         replay_fraction: 0.25,
         torch_threads: 0,
+        lora: Default::default(),
         seed: 11,
         checkpoint_every: 0,
     }

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use crate::config::{PRESETS, StellarConfig};
+use crate::config::{PRESETS, StellarConfig, Variant};
 
 /// Arguments of `stellar config`.
 #[derive(Debug, clap::Args)]
@@ -32,5 +32,25 @@ pub fn run(args: &ConfigArgs) -> anyhow::Result<()> {
         (None, None) => StellarConfig::preset("cpu-small")?,
     };
     print!("{}", config.to_toml());
+    print!("{}", variants_note(&config));
     Ok(())
+}
+
+/// TOML comments naming what every variant's routers see and what it replays with `config`
+/// (`stellar run --variants` picks among them).
+pub fn variants_note(config: &StellarConfig) -> String {
+    let mut out = String::from(
+        "\n# What each variant routes on and replays with this configuration (`--variants`):\n",
+    );
+    for v in Variant::all() {
+        out.push_str(&format!(
+            "#   {:<11} {:<11} routers see {:<30} replays {}; learns {}\n",
+            v.slug(),
+            v.label(),
+            v.router_input(config.routing),
+            v.replay_note(config.train.replay_fraction),
+            v.learns_note()
+        ));
+    }
+    out
 }

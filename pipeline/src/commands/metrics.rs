@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use stellar_report::{
     ClMetrics, MetricSummary, RunSamples, SuccessMatrix, differences_markdown, matrix_markdown,
-    metrics_csv, metrics_markdown, plot_metric_bars, plot_run, read_csv,
+    metric_bars_title, metrics_csv, metrics_markdown, plot_metric_bars, plot_run, read_csv,
 };
 
 use crate::run::{intervals, pairwise};
@@ -155,12 +155,7 @@ pub fn run(args: &MetricsArgs) -> anyhow::Result<()> {
             let rows: Vec<(String, MetricSummary)> =
                 table.iter().map(|(m, s, _)| (m.clone(), *s)).collect();
             let bars = dir.join("metrics.png");
-            let title = if rows.iter().all(|(_, s)| s.ci.is_some()) {
-                "metrics: mean and 95% interval (bootstrap over seeds and episodes)"
-            } else {
-                "metrics: mean ± std over seeds"
-            };
-            plot_metric_bars(&rows, title, &bars)?;
+            plot_metric_bars(&rows, metric_bars_title(&rows), &bars)?;
             eprintln!("wrote {}", bars.display());
         }
     }

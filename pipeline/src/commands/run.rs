@@ -43,7 +43,9 @@ pub struct RunArgs {
     /// Tasks in learning order (names or instructions), comma separated; default all, in dataset order.
     #[arg(long, value_delimiter = ',')]
     pub tasks: Vec<String>,
-    /// Variants to compare (er, wo_vae, wo_ks, t_stellar, ts_stellar, multitask); default the configuration's.
+    /// Variants to compare (er, wo_vae, wo_ks, t_stellar, ts_stellar; the baselines mode,
+    /// seqft, seqlora; multitask); default the configuration's. `stellar config` says what
+    /// each routes on and replays.
     #[arg(long, value_delimiter = ',', value_parser = parse_variant)]
     pub variants: Vec<Variant>,
     /// Seeds per variant, comma separated; default the configuration's.

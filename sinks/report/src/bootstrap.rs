@@ -1,5 +1,7 @@
 //! 95% intervals for the continual-learning metrics, bootstrapped over seeds and over the
-//! episodes behind every cell of R, and paired comparisons of two methods.
+//! episodes behind every cell of R, and paired comparisons of two methods. Reports put the
+//! Student-t intervals over seeds ([`crate::seeds`]) first: with a handful of seeds this
+//! bootstrap cannot see more seed-to-seed spread than those seeds show.
 //!
 //! A run's [`RunSamples`] keeps, for each cell `R[i][j]`, the per-episode values it is the mean
 //! of (each rollout's success as 1 or 0, or each held-out episode's action error), in
@@ -65,6 +67,29 @@ impl Interval {
     }
 }
 
+/// How an interval was made.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum IntervalMethod {
+    /// Percentile bootstrap over the seeds and the episodes behind every cell of R.
+    #[default]
+    Bootstrap,
+    /// Student-t over the per-seed values ([`crate::seed_intervals`]).
+    StudentT,
+}
+
+impl IntervalMethod {
+    /// What the interval resamples or assumes, for the notes under a table.
+    pub fn describe(self) -> &'static str {
+        match self {
+            IntervalMethod::Bootstrap => {
+                "percentile bootstrap, resampling these seeds and the episodes behind every cell of R"
+            }
+            IntervalMethod::StudentT => "Student-t over the per-seed values",
+        }
+    }
+}
+
 /// The four metrics with their intervals.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MetricIntervals {
@@ -83,6 +108,9 @@ pub struct MetricIntervals {
     /// What the runs' cells measure (the intervals are in its unit).
     #[serde(default)]
     pub measure: Measure,
+    /// How the intervals were made.
+    #[serde(default)]
+    pub method: IntervalMethod,
 }
 
 impl MetricIntervals {
@@ -249,6 +277,7 @@ fn intervals(
         draws: n,
         seeds,
         measure,
+        method: IntervalMethod::Bootstrap,
     }
 }
 
@@ -326,4 +355,26 @@ pub fn paired_difference(
         a.len(),
         a[0].measure,
     ))
+}
+
+/// A paired comparison `a - b` of two methods: the t interval over per-seed differences (the
+/// headline; `None` with one seed) and the paired bootstrap over seeds and episodes.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Comparison {
+    /// Student-t over the per-seed differences.
+    pub seed_t: Option<MetricIntervals>,
+    /// Paired percentile bootstrap ([`paired_difference`]).
+    pub bootstrap: MetricIntervals,
+}
+
+/// Compares `a - b` seed by seed ([`Comparison`]); errors as [`paired_difference`] does.
+pub fn compare(a: &[RunSamples], b: &[RunSamples], draws: usize, seed: u64) -> Result<Comparison> {
+    let bootstrap = paired_difference(a, b, draws, seed)?;
+    let per_seed = |runs: &[RunSamples]| -> Result<Vec<ClMetrics>> {
+        runs.iter()
+            .map(|r| Ok(ClMetrics::from_matrix(&r.matrix()?)))
+            .collect()
+    };
+    let seed_t = crate::seeds::paired_seed_intervals(&per_seed(a)?, &per_seed(b)?);
+    Ok(Comparison { seed_t, bootstrap })
 }

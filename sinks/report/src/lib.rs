@@ -1,5 +1,6 @@
 //! Stellar's report sink: the continual-learning success matrix `R`, the metrics the paper
-//! reports (FWT, NBT, AUC, Final SR) with their mean and standard deviation over seeds, and
+//! reports (FWT, NBT, AUC, Final SR) with their mean and standard deviation over seeds, their
+//! Student-t intervals over seeds and bootstrap intervals over seeds and episodes, and
 //! renderings as CSV, markdown and PNG (heatmap of `R`, success curves); and a run's loss log
 //! with its loss curves.
 //!
@@ -22,10 +23,12 @@ mod measure;
 mod metrics;
 mod plot;
 mod render;
+mod seeds;
 mod tsne;
 
 pub use crate::bootstrap::{
-    Interval, MetricIntervals, RunSamples, bootstrap_metrics, paired_difference,
+    Comparison, Interval, IntervalMethod, MetricIntervals, RunSamples, bootstrap_metrics, compare,
+    paired_difference,
 };
 pub use crate::csv::{parse_csv, read_csv, to_csv, write_csv};
 pub use crate::error::{Error, Result};
@@ -34,8 +37,11 @@ pub use crate::matrix::SuccessMatrix;
 pub use crate::measure::Measure;
 pub use crate::metrics::{ClMetrics, MetricSummary};
 pub use crate::plot::{
-    plot_embedding, plot_losses, plot_metric_bars, plot_run, plot_success_curves,
+    metric_bars_title, plot_embedding, plot_losses, plot_metric_bars, plot_run, plot_success_curves,
     plot_success_heatmap,
 };
 pub use crate::render::{differences_markdown, matrix_markdown, metrics_csv, metrics_markdown};
+pub use crate::seeds::{
+    paired_seed_intervals, seed_intervals, student_t_cdf, student_t_quantile, t_interval,
+};
 pub use crate::tsne::{TsneConfig, tsne};

@@ -95,7 +95,8 @@ impl ClMetrics {
         [self.fwt, self.nbt, self.auc, self.final_sr]
     }
 
-    fn from_array(a: [f64; 4], measure: Measure) -> Self {
+    /// The metrics from `[FWT, NBT, AUC, Final SR]` measured as `measure`.
+    pub fn from_array(a: [f64; 4], measure: Measure) -> Self {
         Self {
             fwt: a[0],
             nbt: a[1],
@@ -121,6 +122,10 @@ pub struct MetricSummary {
     /// known ([`crate::bootstrap_metrics`]).
     #[serde(default)]
     pub ci: Option<crate::MetricIntervals>,
+    /// 95% Student-t intervals over the seeds (two or more; [`crate::seed_intervals`]): the
+    /// headline interval.
+    #[serde(default)]
+    pub seed_t: Option<crate::MetricIntervals>,
 }
 
 impl MetricSummary {
@@ -149,6 +154,7 @@ impl MetricSummary {
             std: ClMetrics::from_array(std, measure),
             seeds: runs.len(),
             ci: None,
+            seed_t: crate::seeds::seed_intervals(runs),
         })
     }
 }

@@ -253,8 +253,26 @@ pub fn plot_run(
     Ok(written)
 }
 
-/// The whisker of metric `k` (0 FWT .. 3 Final SR): the 95% interval, or mean +- std.
+/// The title of [`plot_metric_bars`] for `rows`: what its whiskers are.
+pub fn metric_bars_title(rows: &[(String, MetricSummary)]) -> &'static str {
+    if rows.iter().all(|(_, s)| s.seed_t.is_some()) {
+        "metrics: mean and 95% Student-t interval over seeds"
+    } else if rows.iter().all(|(_, s)| s.seed_t.is_some() || s.ci.is_some()) {
+        "metrics: mean and 95% interval (t over seeds; one seed: bootstrap over its episodes)"
+    } else {
+        "metrics: mean ± std over seeds"
+    }
+}
+
+/// The whisker of metric `k` (0 FWT .. 3 Final SR): the 95% t interval over seeds, else the
+/// bootstrap interval, else mean +- std.
 fn whisker(s: &MetricSummary, k: usize) -> (f64, f64) {
+    if let Some(t) = &s.seed_t {
+        let i = t.as_array()[k];
+        if i.lo.is_finite() {
+            return (i.lo, i.hi);
+        }
+    }
     if let Some(ci) = &s.ci {
         let i = ci.as_array()[k];
         return (i.lo, i.hi);
@@ -266,8 +284,9 @@ fn whisker(s: &MetricSummary, k: usize) -> (f64, f64) {
 
 /// The metrics of several methods side by side: for each method a group of bars (FWT, NBT,
 /// AUC, Final SR, in percent; for offline action errors the same four named as errors and in
-/// the error's unit, [`crate::Measure::metric_names`]) with whiskers: the 95% bootstrap
-/// interval where the summary has one, else one standard deviation over seeds. A metric that
+/// the error's unit, [`crate::Measure::metric_names`]) with whiskers: the 95% Student-t
+/// interval over seeds where there are two or more, else the bootstrap interval where the
+/// summary has one, else one standard deviation over seeds. A metric that
 /// does not apply (NaN: FWT and NBT of the multitask bound) has no bar.
 pub fn plot_metric_bars(rows: &[(String, MetricSummary)], title: &str, path: &Path) -> Result<()> {
     register_font();

@@ -1,6 +1,6 @@
 //! Human-readable renderings: the metrics table in markdown and CSV, the matrix in markdown.
 
-use crate::bootstrap::{Interval, MetricIntervals};
+use crate::bootstrap::{Comparison, Interval};
 use crate::matrix::SuccessMatrix;
 use crate::measure::Measure;
 use crate::metrics::MetricSummary;
@@ -46,24 +46,25 @@ fn rows_measure(rows: &[(String, MetricSummary)]) -> Measure {
         .map_or(Measure::SuccessRate, |(_, s)| s.mean.measure)
 }
 
-/// A markdown table with one row per method (`mean ± std` over seeds, and where the
-/// per-episode values are known `mean [95% interval]`, bootstrapped over seeds and episodes;
-/// `n/a` where a metric is undefined, as FWT and NBT are for the multitask bound). Success
-/// rates are in percent under the paper's FWT, NBT, AUC and Final SR; offline action errors in
-/// their own unit under the names of what the same formulas give there
-/// ([`Measure::metric_titles`]: error when learned, forgetting as a rise of error, mean and
-/// final error, each lower-is-better).
+/// A markdown table with one row per method: with two or more seeds `mean [95% interval]`,
+/// the Student-t interval over the seeds, else the mean (`± std` where there is one); `n/a`
+/// where a metric is undefined, as FWT and NBT are for the multitask bound. Where the
+/// per-episode values are known a second table gives the percentile bootstrap over seeds and
+/// episodes, said to be that. Success rates are in percent under the paper's FWT, NBT, AUC and
+/// Final SR; offline action errors in their own unit under the names of what the same formulas
+/// give there ([`Measure::metric_titles`]: error when learned, forgetting as a rise of error,
+/// mean and final error, each lower-is-better).
 pub fn metrics_markdown(rows: &[(String, MetricSummary)]) -> String {
-    let with_ci = rows.iter().any(|(_, s)| s.ci.is_some());
     let measure = rows_measure(rows);
-    let mut out = format!(
+    let header = format!(
         "| method | seeds | {} |\n|---|---|---|---|---|---|\n",
         measure.metric_titles().join(" | ")
     );
+    let mut out = header.clone();
     for (name, s) in rows {
         let m = s.mean.measure;
-        let cells: Vec<String> = match &s.ci {
-            Some(ci) => ci.as_array().iter().map(|i| cell_ci(m, i)).collect(),
+        let cells: Vec<String> = match &s.seed_t {
+            Some(t) => t.as_array().iter().map(|i| cell_ci(m, i)).collect(),
             None => s
                 .mean
                 .as_array()
@@ -78,47 +79,83 @@ pub fn metrics_markdown(rows: &[(String, MetricSummary)]) -> String {
             cells.join(" | ")
         ));
     }
-    if with_ci {
+    if rows.iter().any(|(_, s)| s.seed_t.is_some()) {
         out.push_str(
-            "\nIn brackets: 95% intervals, percentile bootstrap over seeds and over the episodes \
-             behind every cell of R.\n",
+            "\nIn brackets: 95% intervals over seeds (Student-t with seeds - 1 degrees of \
+             freedom on the per-seed values); a method with one seed has none.\n",
         );
+    }
+    if rows.iter().any(|(_, s)| s.ci.is_some()) {
+        out.push_str(
+            "\nThe same metrics with 95% percentile-bootstrap intervals, resampling these seeds \
+             and the episodes behind every cell of R (with few seeds narrower than the \
+             intervals above: the resampled seeds cannot spread more than these do):\n\n",
+        );
+        out.push_str(&header);
+        for (name, s) in rows.iter().filter(|(_, s)| s.ci.is_some()) {
+            let ci = s.ci.as_ref().expect("filtered");
+            let cells: Vec<String> = ci
+                .as_array()
+                .iter()
+                .map(|i| cell_ci(s.mean.measure, i))
+                .collect();
+            out.push_str(&format!(
+                "| {name} | {} | {} |\n",
+                s.seeds,
+                cells.join(" | ")
+            ));
+        }
     }
     out
 }
 
-/// Paired differences `a - b` of methods evaluated on the same seeds and episodes, with
-/// their 95% intervals (success rates in percent, errors in their unit); `*` where the
-/// interval excludes 0.
-pub fn differences_markdown(rows: &[(String, String, MetricIntervals)]) -> String {
+/// Paired differences `a - b` of methods evaluated on the same seeds and episodes (success
+/// rates in percent, errors in their unit): the Student-t interval over the per-seed
+/// differences (`n/a` with one seed), then the paired bootstrap; `*` where an interval
+/// excludes 0.
+pub fn differences_markdown(rows: &[(String, String, Comparison)]) -> String {
     let measure = rows
         .first()
-        .map_or(Measure::SuccessRate, |(_, _, d)| d.measure);
-    let mut out = format!(
-        "| a - b | seeds | {} |\n|---|---|---|---|---|---|\n",
-        measure.metric_names().join(" | ")
-    );
+        .map_or(Measure::SuccessRate, |(_, _, d)| d.bootstrap.measure);
+    let names = measure.metric_names();
+    let headers: Vec<String> = ["t", "bootstrap"]
+        .iter()
+        .flat_map(|how| names.iter().map(move |n| format!("{n} ({how})")))
+        .collect();
+    let mut out = format!("| a - b | seeds | {} |\n", headers.join(" | "));
+    out.push_str(&format!("|---|---|{}\n", "---|".repeat(2 * names.len())));
+    let marked = |m: Measure, i: &Interval| {
+        let mark = match i.sign() {
+            std::cmp::Ordering::Equal => "",
+            _ if i.mean.is_nan() || i.lo.is_nan() => "",
+            _ => " *",
+        };
+        format!("{}{mark}", cell_ci(m, i))
+    };
     for (a, b, d) in rows {
-        let cells: Vec<String> = d
+        let m = d.bootstrap.measure;
+        let t_cells: Vec<String> = match &d.seed_t {
+            Some(t) => t.as_array().iter().map(|i| marked(m, i)).collect(),
+            None => vec!["n/a".into(); 4],
+        };
+        let boot: Vec<String> = d
+            .bootstrap
             .as_array()
             .iter()
-            .map(|i| {
-                let mark = match i.sign() {
-                    std::cmp::Ordering::Equal => "",
-                    _ => " *",
-                };
-                format!("{}{mark}", cell_ci(d.measure, i))
-            })
+            .map(|i| marked(m, i))
             .collect();
         out.push_str(&format!(
-            "| {a} - {b} | {} | {} |\n",
-            d.seeds,
-            cells.join(" | ")
+            "| {a} - {b} | {} | {} | {} |\n",
+            d.bootstrap.seeds,
+            t_cells.join(" | "),
+            boot.join(" | ")
         ));
     }
     out.push_str(
-        "\n`*`: the 95% interval of the paired difference excludes 0 (same seeds and evaluation \
-         episodes for both methods; percentile bootstrap).\n",
+        "\n`*`: the 95% interval of the paired difference excludes 0. (t): Student-t over the \
+         per-seed differences (same seeds for both methods; n/a with one seed). (bootstrap): \
+         percentile bootstrap resampling the seeds and the evaluation episodes, the same \
+         indices for both methods.\n",
     );
     out
 }

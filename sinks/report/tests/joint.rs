@@ -64,7 +64,8 @@ fn renderings_show_undefined_metrics_as_na() {
     assert!((s.std.final_sr - 0.02f64.sqrt()).abs() < 1e-12);
     let md = metrics_markdown(&[("Multitask".into(), s)]);
     assert!(
-        md.contains("| Multitask | 2 | n/a | n/a | 50.0 ± 14.1 | 50.0 ± 14.1 |"),
+        // Two seeds: the t interval 50 ± t(0.975, 1) * 14.1 / sqrt(2) = 50 ± 12.706 * 10.
+        md.contains("| Multitask | 2 | n/a | n/a | 50.0 [-77.1, 177.1] | 50.0 [-77.1, 177.1] |"),
         "{md}"
     );
     let csv = metrics_csv(&[("Multitask".into(), s)]);

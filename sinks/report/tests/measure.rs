@@ -123,7 +123,7 @@ fn offline_metrics_are_named_as_errors_with_arrows_down_in_their_own_unit() {
     );
     assert!(csv.trim_end().ends_with(",1.25,0"), "{csv}");
     // Paired differences of errors: named as errors, in their unit.
-    let d = stellar_report::paired_difference(
+    let d = stellar_report::compare(
         &[stellar_report::RunSamples {
             measure: Measure::ActionError,
             tasks: vec!["t1".into()],
@@ -143,11 +143,14 @@ fn offline_metrics_are_named_as_errors_with_arrows_down_in_their_own_unit() {
     let diff = stellar_report::differences_markdown(&[("A".into(), "B".into(), d)]);
     assert!(
         diff.starts_with(
-            "| a - b | seeds | Error when learned | Error rise | Mean error | Final error |"
+            "| a - b | seeds | Error when learned (t) | Error rise (t) | Mean error (t) | \
+             Final error (t) | Error when learned (bootstrap) |"
         ),
         "{diff}"
     );
-    assert!(diff.contains("0.500 [0.500, 0.500]"), "{diff}");
+    // One seed: no t interval, the bootstrap's in the error's unit.
+    assert!(d.seed_t.is_none());
+    assert!(diff.contains("| n/a |") && diff.contains("0.500 [0.500, 0.500]"), "{diff}");
 }
 
 #[test]
