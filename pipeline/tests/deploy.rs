@@ -30,7 +30,7 @@ use stellar_data::Task;
 use stellar_mcap::{InstructionSource, RecordingLayout, read_recording};
 use stellar_robot::{
     ChunkSource, Deployment, Embodiment, LocalSimG1, McapLog, RobotObservation, SafetyConfig,
-    SimG1, SteppedClock, wire,
+    SimG1, SteppedClock,
 };
 
 mod common;
