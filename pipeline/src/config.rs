@@ -206,10 +206,7 @@ impl Variant {
 
     /// Whether the variant keeps a replay buffer (all but sequential fine-tuning and LoRA).
     pub fn replays(self) -> bool {
-        !matches!(
-            self,
-            Variant::Baseline(Baseline::SeqFt | Baseline::SeqLora)
-        )
+        !matches!(self, Variant::Baseline(Baseline::SeqFt | Baseline::SeqLora))
     }
 
     /// Whether the variant learns later tasks through merged LoRA adapters.

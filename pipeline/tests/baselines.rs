@@ -58,7 +58,9 @@ fn mode_seqft_and_seqlora_learn_two_tasks_as_their_definitions_say() {
 
     // MoDE's routers read e_noise alone: their first layer takes one token's width.
     let width = |slug: &str| -> (i64, i64) {
-        let t = tensors(&out.join(format!("checkpoints/{slug}_seed0/task_0/policy.safetensors")));
+        let t = tensors(&out.join(format!(
+            "checkpoints/{slug}_seed0/task_0/policy.safetensors"
+        )));
         let router = t
             .iter()
             .find(|(n, _)| n.contains("router") && n.ends_with("weight") && !n.starts_with("ema."))
@@ -70,7 +72,11 @@ fn mode_seqft_and_seqlora_learn_two_tasks_as_their_definitions_say() {
     let (mode_in, w) = width("mode");
     assert_eq!(mode_in, w, "MoDE's router input is e_noise alone");
     let (er_like_in, _) = width("seqft");
-    assert_eq!(er_like_in, 2 * w, "ER's routing (seqft): [e_lang || e_noise]");
+    assert_eq!(
+        er_like_in,
+        2 * w,
+        "ER's routing (seqft): [e_lang || e_noise]"
+    );
 
     // SeqLoRA: between the tasks only the linear weights moved, each by a low-rank update;
     // biases and norms stayed as the first task left them.
@@ -84,7 +90,10 @@ fn mode_seqft_and_seqlora_learn_two_tasks_as_their_definitions_say() {
         let after = &t1[name];
         let is_linear_weight = name.ends_with(".weight") && before.dim() == 2;
         if !is_linear_weight {
-            assert!(after.equal(before), "{name} changed in SeqLoRA's second task");
+            assert!(
+                after.equal(before),
+                "{name} changed in SeqLoRA's second task"
+            );
             continue;
         }
         let delta = after - before;
@@ -98,12 +107,18 @@ fn mode_seqft_and_seqlora_learn_two_tasks_as_their_definitions_say() {
                 f64::try_from(sv.get(0)).unwrap(),
                 f64::try_from(sv.get(2)).unwrap(),
             );
-            assert!(third <= 1e-4 * first, "{name}: rank above 2 ({first}, {third})");
+            assert!(
+                third <= 1e-4 * first,
+                "{name}: rank above 2 ({first}, {third})"
+            );
         }
     }
     assert!(moved > 0, "no linear weight learned the second task");
     // `stellar config` says what each routes on and replays.
-    let cfg = ok(stellar(&["config", "--config", &s(&config)]), "stellar config");
+    let cfg = ok(
+        stellar(&["config", "--config", &s(&config)]),
+        "stellar config",
+    );
     for line in [
         "mode        MoDE        routers see e_noise",
         "seqft       SeqFT       routers see [e_lang || e_noise]",

@@ -34,9 +34,9 @@ use timely::dataflow::operators::generic::OutputBuilder;
 use timely::dataflow::operators::generic::builder_rc::OperatorBuilder;
 
 use crate::adamw::{AdamW, AdamWConfig};
-use crate::lora::{LoraAdapters, LoraConfig};
 use crate::batch::training_batch;
 use crate::error::{Error, Result};
+use crate::lora::{LoraAdapters, LoraConfig};
 use crate::model::{Inspection, PolicyModel};
 use crate::schedule::LrSchedule;
 
@@ -266,7 +266,11 @@ impl TaskTraining {
         Ok(Self::fresh(model, cfg, stage))
     }
 
-    fn fresh<E: TextEncoder>(model: &mut PolicyModel<E>, cfg: &TrainerConfig, stage: usize) -> Self {
+    fn fresh<E: TextEncoder>(
+        model: &mut PolicyModel<E>,
+        cfg: &TrainerConfig,
+        stage: usize,
+    ) -> Self {
         // LoRA's base weights are the live ones, not the EMA's.
         model.policy_mut().set_training(true);
         let adamw = AdamWConfig::new(cfg.lr, cfg.weight_decay);

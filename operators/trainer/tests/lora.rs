@@ -25,7 +25,11 @@ fn net(vs: &VarStore) -> nn::Sequential {
     nn::seq()
         .add(nn::linear(&root / "a", IN, HIDDEN, Default::default()))
         .add_fn(|x| x.tanh())
-        .add(nn::layer_norm(&root / "norm", vec![HIDDEN], Default::default()))
+        .add(nn::layer_norm(
+            &root / "norm",
+            vec![HIDDEN],
+            Default::default(),
+        ))
         .add(nn::linear(&root / "b", HIDDEN, OUT, Default::default()))
 }
 
@@ -129,7 +133,10 @@ fn steps_equal_an_explicit_lora_module() {
         let (_, sv, _) = delta.svd(true, false);
         let third = f64::try_from(sv.get(2)).unwrap();
         let first = f64::try_from(sv.get(0)).unwrap();
-        assert!(first > 1e-4 && third < 1e-5 * first, "{name}: {first} {third}");
+        assert!(
+            first > 1e-4 && third < 1e-5 * first,
+            "{name}: {first} {third}"
+        );
     }
 }
 
@@ -143,7 +150,9 @@ fn a_saved_task_continues_bit_for_bit() {
         let mut lora = LoraAdapters::new(&vs, cfg(), adamw(), 7);
         for step in 0..6 {
             if save_after == Some(step) {
-                let bytes = lora.state_bytes(Path::new("optimizer.safetensors")).unwrap();
+                let bytes = lora
+                    .state_bytes(Path::new("optimizer.safetensors"))
+                    .unwrap();
                 // What a resume does: new adapters on the checkpoint's weights, then the state.
                 lora = LoraAdapters::new(&vs, cfg(), adamw(), 999);
                 lora.load_state(&bytes, Path::new("optimizer.safetensors"))

@@ -37,8 +37,8 @@ pub use crate::matrix::SuccessMatrix;
 pub use crate::measure::Measure;
 pub use crate::metrics::{ClMetrics, MetricSummary};
 pub use crate::plot::{
-    metric_bars_title, plot_embedding, plot_losses, plot_metric_bars, plot_run, plot_success_curves,
-    plot_success_heatmap,
+    metric_bars_title, plot_embedding, plot_losses, plot_metric_bars, plot_run,
+    plot_success_curves, plot_success_heatmap,
 };
 pub use crate::render::{differences_markdown, matrix_markdown, metrics_csv, metrics_markdown};
 pub use crate::seeds::{

@@ -257,7 +257,10 @@ pub fn plot_run(
 pub fn metric_bars_title(rows: &[(String, MetricSummary)]) -> &'static str {
     if rows.iter().all(|(_, s)| s.seed_t.is_some()) {
         "metrics: mean and 95% Student-t interval over seeds"
-    } else if rows.iter().all(|(_, s)| s.seed_t.is_some() || s.ci.is_some()) {
+    } else if rows
+        .iter()
+        .all(|(_, s)| s.seed_t.is_some() || s.ci.is_some())
+    {
         "metrics: mean and 95% interval (t over seeds; one seed: bootstrap over its episodes)"
     } else {
         "metrics: mean ± std over seeds"

@@ -150,7 +150,10 @@ fn offline_metrics_are_named_as_errors_with_arrows_down_in_their_own_unit() {
     );
     // One seed: no t interval, the bootstrap's in the error's unit.
     assert!(d.seed_t.is_none());
-    assert!(diff.contains("| n/a |") && diff.contains("0.500 [0.500, 0.500]"), "{diff}");
+    assert!(
+        diff.contains("| n/a |") && diff.contains("0.500 [0.500, 0.500]"),
+        "{diff}"
+    );
 }
 
 #[test]

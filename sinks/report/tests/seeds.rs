@@ -28,7 +28,10 @@ fn quantiles_match_analytic_forms_and_scipy() {
         (100.0, 1.9839715185235518),
     ] {
         let q = student_t_quantile(0.975, df);
-        assert!(close(q, scipy, 1e-9), "df {df}: {q} against scipy's {scipy}");
+        assert!(
+            close(q, scipy, 1e-9),
+            "df {df}: {q} against scipy's {scipy}"
+        );
         assert!(close(student_t_quantile(0.025, df), -scipy, 1e-9));
     }
     assert_eq!(student_t_quantile(0.5, 3.0), 0.0);
@@ -42,7 +45,11 @@ fn cdf_matches_scipy_and_is_symmetric() {
     for t in [-3.0, -0.2, 0.0, 0.9, 40.0] {
         let cauchy = 0.5 + f64::atan(t) / std::f64::consts::PI;
         assert!(close(student_t_cdf(t, 1.0), cauchy, 1e-12), "t = {t}");
-        assert!(close(student_t_cdf(t, 5.0) + student_t_cdf(-t, 5.0), 1.0, 1e-14));
+        assert!(close(
+            student_t_cdf(t, 5.0) + student_t_cdf(-t, 5.0),
+            1.0,
+            1e-14
+        ));
     }
 }
 
