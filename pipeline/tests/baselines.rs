@@ -61,13 +61,9 @@ fn mode_seqft_and_seqlora_learn_two_tasks_as_their_definitions_say() {
         let t = tensors(&out.join(format!(
             "checkpoints/{slug}_seed0/task_0/policy.safetensors"
         )));
-        let router = t
-            .iter()
-            .find(|(n, _)| n.contains("router") && n.ends_with("weight") && !n.starts_with("ema."))
-            .map(|(n, w)| (n.clone(), w.size()))
-            .unwrap_or_else(|| panic!("{slug}: no router weight"));
-        let noise = t["head.noise_mlp.layers.0.weight"].size();
-        (router.1[1], noise[0])
+        let router = t["head.block0.router.mlp.l0.weight"].size();
+        let noise = t["head.noise_mlp.l0.weight"].size();
+        (router[1], noise[0])
     };
     let (mode_in, w) = width("mode");
     assert_eq!(mode_in, w, "MoDE's router input is e_noise alone");

@@ -114,8 +114,9 @@ fn metrics_by_variant_groups_run_files_and_draws_the_comparison() {
         .filter(|l| l.starts_with("| T-Stellar") || l.starts_with("| ER"))
         .collect();
     assert_eq!(rows.len(), 2, "{md}");
+    // Two seeds, FWT 90 and 100: the Student-t interval 95 ± t(0.975, 1) * 7.07 / sqrt(2).
     assert!(
-        rows[0].starts_with("| T-Stellar | 2 | 95.0 ± 7.1 |"),
+        rows[0].starts_with("| T-Stellar | 2 | 95.0 [31.5, 158.5] |"),
         "{md}"
     );
     assert!(rows[1].starts_with("| ER | 1 | 100.0 |"), "{md}");
