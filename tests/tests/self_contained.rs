@@ -6,8 +6,8 @@
 //! --exclude-standard`), text files only:
 //! - no literal `../shared` or `/work/` (the project's side folders and its machines' paths);
 //! - no run of `../` that climbs above the clone, resolved against the file's own folder (how
-//!   `include_str!`, Markdown links and scripts' `dirname` paths resolve) and, for Rust code
-//!   other than `include_*!`, against its crate's folder (how `CARGO_MANIFEST_DIR` joins
+//!   `include_str!`, `#[path]`, Markdown links and scripts' `dirname` paths resolve) and, for
+//!   Rust code other than `include_*!` and `#[path]`, against its crate's folder (how `CARGO_MANIFEST_DIR` joins
 //!   resolve).
 
 use std::path::{Path, PathBuf};
@@ -111,7 +111,8 @@ fn escapes(root: &Path, file: &Path, text: &str) -> Vec<String> {
             }
         }
         for (count, at) in parent_runs(line) {
-            let from_crate = is_rust && !line.contains("include_");
+            // `include_*!` and `#[path]` name files relative to the file itself.
+            let from_crate = is_rust && !line.contains("include_") && !line.contains("#[path");
             let limit = if from_crate {
                 crate_depth
             } else {
@@ -178,6 +179,10 @@ fn the_check_finds_what_it_looks_for() {
     assert!(escapes(&root, rust, r#".join("../core/x")"#).is_empty());
     let include = r#"include_str!("../../../pipeline/presets/paper.toml")"#;
     assert!(escapes(&root, rust, include).is_empty(), "file-relative");
+    let module = r#"#[path = "../../../sinks/robot/tests/common/mod.rs"]"#;
+    assert!(escapes(&root, rust, module).is_empty(), "file-relative too");
+    let outside = r#"#[path = "../../../../elsewhere/mod.rs"]"#;
+    assert_eq!(escapes(&root, rust, outside).len(), 1, "past the root");
     let doc = Path::new("docs/RESULTS.md");
     assert!(escapes(&root, doc, "[readme](../README.md)").is_empty());
     assert_eq!(escapes(&root, doc, "see ../../elsewhere").len(), 1);
