@@ -494,17 +494,7 @@ impl MemoVb {
         for (b, r) in self.batches.iter().zip(resp.iter()) {
             ss.push(Summary::from_resp(self.cfg.obs, b.x.view(), r.view())?);
         }
-        let k = resp.first().map_or(0, Array2::ncols);
-        let total = sum_summaries(&ss, self.cfg.obs, k, self.d())?;
-        let model = DpmmModel::global_step(&self.prior, self.cfg.gamma1, self.cfg.gamma0, &total)?;
-        let elbo = model.elbo(&total)?;
-        Ok(State {
-            resp,
-            ss,
-            total,
-            model,
-            elbo,
-        })
+        self.state_from_summaries(resp, ss)
     }
 
     /// `iters` VB sweeps over the batches `touched` (every batch when None): a local step on
